@@ -1,0 +1,45 @@
+cmake_minimum_required(VERSION 3.26)
+project(snowpipe_native LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+# Debian ships FindOpenVDB.cmake in its own folder rather than on the default module path.
+list(APPEND CMAKE_MODULE_PATH "/usr/lib/x86_64-linux-gnu/cmake/OpenVDB" "/usr/lib/cmake/OpenVDB")
+file(GLOB _openvdb_module_dirs "/usr/lib/*/cmake/OpenVDB")
+list(APPEND CMAKE_MODULE_PATH ${_openvdb_module_dirs})
+
+find_package(Python 3.11 COMPONENTS Interpreter Development.Module REQUIRED)
+find_package(nanobind CONFIG REQUIRED)
+find_package(TBB REQUIRED)
+find_package(OpenVDB REQUIRED)
+find_package(embree 3 REQUIRED)
+
+# One translation unit per concept: OpenVDB tools headers are heavy, so splitting keeps
+# incremental rebuilds and the 2-core CI build short.
+add_library(snowpipe_core STATIC
+  native/levelset.cpp
+  native/scan_convert.cpp
+  native/winding_number.cpp
+  native/transport.cpp
+  native/deposit.cpp
+  native/simulation.cpp
+  native/fluid.cpp
+  native/vdb_io.cpp
+)
+target_include_directories(snowpipe_core PUBLIC native)
+target_link_libraries(snowpipe_core PUBLIC OpenVDB::openvdb TBB::tbb embree Imath-3_1)
+target_compile_options(snowpipe_core PRIVATE -Wall -Wno-deprecated-declarations)
+
+nanobind_add_module(_native STABLE_ABI NB_STATIC
+  native/python/module.cpp
+  native/python/levelset_py.cpp
+  native/python/simulation_py.cpp
+  native/python/fluid_py.cpp
+)
+target_link_libraries(_native PRIVATE snowpipe_core)
+install(TARGETS _native LIBRARY DESTINATION snowpipe)

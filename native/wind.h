@@ -1,0 +1,38 @@
+/// @file wind.h
+/// @brief The wind-field interface that wind packages are advected through (paper 4, 4.2).
+///
+/// Every position and velocity here is in the simulation frame: metres, right-handed, Z up,
+/// gravity along -Z. Implementations must be safe to call concurrently from many TBB threads
+/// (const methods only, no hidden caches) so that package tracing stays deterministic.
+#pragma once
+
+#include <openvdb/openvdb.h>
+#include <memory>
+
+namespace snowpipe {
+
+class WindField {
+public:
+    virtual ~WindField() = default;
+    /// Air velocity at @a position_m (metres, sim frame), in m/s.
+    virtual openvdb::Vec3d velocity(const openvdb::Vec3d& position_m) const = 0;
+    /// An upper bound of |velocity| anywhere, in m/s; bounds the Euler step (CFL).
+    virtual double max_speed() const = 0;
+    /// The cell size the field varies on, in metres (infinity for a uniform field); bounds the step.
+    virtual double cell_size() const = 0;
+};
+
+/// mode "none" and "constant": the same velocity everywhere ("none" is the zero vector).
+class ConstantWind final : public WindField {
+public:
+    explicit ConstantWind(const openvdb::Vec3d& velocity_mps) : m_velocity(velocity_mps) {}
+    openvdb::Vec3d velocity(const openvdb::Vec3d&) const override { return m_velocity; }
+    double max_speed() const override { return m_velocity.length(); }
+    double cell_size() const override { return std::numeric_limits<double>::infinity(); }
+private:
+    openvdb::Vec3d m_velocity;
+};
+
+using WindFieldPtr = std::shared_ptr<const WindField>;
+
+} // namespace snowpipe

@@ -1,0 +1,52 @@
+"""Argument helpers shared by the verbs (one definition of each standard flag)."""
+from __future__ import annotations
+
+import argparse
+import os
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports usage errors as one line and exit code 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"snowpipe {self.prog.split()[-1]}: error: {message}\n")
+
+
+def make_parser(verb: str, description: str) -> argparse.ArgumentParser:
+    parser = _Parser(prog=f"snowpipe {verb}", description=description)
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    parser.add_argument("-q", "--quiet", action="count", default=0, help="less log output")
+    parser.add_argument("--log-json", action="store_true", help="log JSON lines for log shippers")
+    return parser
+
+
+def add_threads(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--threads", type=int, default=None, metavar="N",
+        help="cap TBB, drjit and thread pools at N (default: the CPU affinity count)",
+    )
+
+
+def default_threads() -> int:
+    """The CPUs this process may run on (a farm slot's affinity), not the host's core count."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def parse_frame_range(text: str) -> tuple[int, int]:
+    """'A-B' or 'A' -> (A, B), inclusive; raises argparse-friendly ValueError."""
+    parts = text.split("-") if not text.startswith("-") else [text]
+    try:
+        if len(parts) == 1:
+            a = b = int(parts[0])
+        elif len(parts) == 2:
+            a, b = int(parts[0]), int(parts[1])
+        else:
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--frames must look like A-B (e.g. 1-24), got {text!r}") from None
+    if b < a:
+        raise argparse.ArgumentTypeError(f"--frames {text!r}: end {b} is before start {a}")
+    return a, b

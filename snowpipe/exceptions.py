@@ -1,0 +1,42 @@
+"""Error types. Every bad-input error names the file, key, prim path or frame at fault.
+
+The CLI maps ``SnowpipeError`` subclasses to exit code 2 (bad input) in one place
+(``snowpipe.cli``); anything else is an internal error (exit 1).
+"""
+from __future__ import annotations
+
+
+class SnowpipeError(Exception):
+    """Root of every error snowpipe raises on purpose."""
+
+    exit_code = 2
+
+
+class ConfigError(SnowpipeError):
+    """shot.toml or a --set override is invalid (unknown key, wrong type, out of range)."""
+
+
+class SceneError(SnowpipeError):
+    """The USD scene cannot be opened, or holds nothing that collides."""
+
+
+class MeshError(SceneError):
+    """One prim's geometry is broken (NaN points, bad indices, no faces)."""
+
+
+class OutputError(SnowpipeError):
+    """The output location cannot be written, or holds something we must not overwrite."""
+
+
+class CheckpointError(SnowpipeError):
+    """A checkpoint is corrupt or does not match the shot and its settings."""
+
+
+class ResourceError(SnowpipeError):
+    """The estimated memory exceeds what is allowed or available."""
+
+
+class Interrupted(SnowpipeError):
+    """A signal stopped the run after a checkpoint was written."""
+
+    exit_code = 3
