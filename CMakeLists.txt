@@ -29,6 +29,7 @@ add_library(snowpipe_core STATIC
   native/deposit.cpp
   native/simulation.cpp
   native/fluid.cpp
+  native/flake.cpp
   native/vdb_io.cpp
 )
 target_include_directories(snowpipe_core PUBLIC native)
