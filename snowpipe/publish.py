@@ -1,0 +1,351 @@
+"""Publish simulated snow as USD: one layer per frame, a value-clip assembly, and a shot layer.
+
+Layout under an output folder ``OUT`` (see ``frame_layer_path`` and friends)::
+
+    vdb/snow.NNNN.vdb       grids ``snow`` and ``surface`` (written by the native core)
+    frames/snow.NNNN.usdc   /Snow (Xform) with /Snow/Mesh and /Snow/Volume for frame NNNN
+    snow.usda               UsdUtils.StitchClips over the frame layers (+ .topology/.manifest)
+    shot_snow.usda          sublayers snow.usda and the input scene
+    stats.json              run statistics
+
+This module is a USD adapter at the edge: it takes meshes already converted to the stage's
+units and axes (``snowpipe.units``) and never touches the simulation. Every file goes through
+``snowpipe.fsutil.atomic_path``, so a reader never sees a half-written layer under its name.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdUtils, UsdVol, Vt
+
+from snowpipe.exceptions import OutputError, SceneError
+from snowpipe.fsutil import atomic_path, atomic_write_text
+
+log = logging.getLogger(__name__)
+
+SNOW_PRIM_PATH = Sdf.Path("/Snow")
+MESH_PRIM_PATH = SNOW_PRIM_PATH.AppendChild("Mesh")
+VOLUME_PRIM_PATH = SNOW_PRIM_PATH.AppendChild("Volume")
+# Volume field relationship name == OpenVDBAsset prim name == VDB grid name.
+FIELD_NAMES: tuple[str, ...] = ("snow", "surface")
+SNOW_LAYER_NAME = "snow.usda"
+SHOT_LAYER_NAME = "shot_snow.usda"
+STATS_NAME = "stats.json"
+FRAMES_DIR = "frames"
+VDB_DIR = "vdb"
+
+
+@dataclass(frozen=True)
+class StageInfo:
+    """What a published layer needs to know about the shot and its input scene."""
+
+    shot_name: str
+    scene_path: Path
+    up_axis: str  # "Y" or "Z", the input scene's upAxis
+    meters_per_unit: float  # the input scene's metersPerUnit
+    fps: float  # timeCodesPerSecond and framesPerSecond of every published layer
+    start_frame: int
+    end_frame: int
+
+
+@dataclass(frozen=True)
+class SnowMesh:
+    """One frame's snow surface, in the STAGE's units and axes (the caller converts)."""
+
+    points: np.ndarray  # (N,3) float32
+    face_vertex_counts: np.ndarray  # (F,) int32
+    face_vertex_indices: np.ndarray  # (K,) int32
+    normals: np.ndarray  # (N,3) float32, unit length, pointing out of the snow
+
+
+def frame_layer_path(out_dir: Path, frame: int) -> Path:
+    """``OUT/frames/snow.NNNN.usdc``: the USD layer holding one frame's snow."""
+    return Path(out_dir) / FRAMES_DIR / f"snow.{frame:04d}.usdc"
+
+
+def vdb_path(out_dir: Path, frame: int) -> Path:
+    """``OUT/vdb/snow.NNNN.vdb``: the native core's level sets for one frame."""
+    return Path(out_dir) / VDB_DIR / f"snow.{frame:04d}.vdb"
+
+
+def snow_layer_path(out_dir: Path) -> Path:
+    """``OUT/snow.usda``: the value-clip assembly over all frame layers."""
+    return Path(out_dir) / SNOW_LAYER_NAME
+
+
+def shot_layer_path(out_dir: Path) -> Path:
+    """``OUT/shot_snow.usda``: scene plus snow, the file artists open."""
+    return Path(out_dir) / SHOT_LAYER_NAME
+
+
+def relative_asset_path(target: Path, anchor_dir: Path) -> str:
+    """Asset path to ``target`` relative to ``anchor_dir``, './'-prefixed so USD anchors it."""
+    rel = Path(os.path.relpath(Path(target).resolve(), Path(anchor_dir).resolve())).as_posix()
+    return rel if rel.startswith("../") else f"./{rel}"
+
+
+def mesh_problems(
+    points: np.ndarray,
+    face_vertex_counts: np.ndarray,
+    face_vertex_indices: np.ndarray,
+    normals: np.ndarray,
+    extent: np.ndarray | None = None,
+) -> list[str]:
+    """Everything wrong with one mesh sample, as short sentences; empty when it is valid.
+
+    The one definition of a valid snow mesh, shared by ``publish_frame`` (refuse to write it)
+    and ``snowpipe.validate`` (report it after the fact). An empty mesh is valid.
+    """
+    problems: list[str] = []
+    points = np.asarray(points)
+    counts = np.asarray(face_vertex_counts)
+    indices = np.asarray(face_vertex_indices)
+    normals = np.asarray(normals)
+    if points.size and (points.ndim != 2 or points.shape[1] != 3):
+        return [f"points must be (N,3), got shape {points.shape}"]
+    points = points.reshape(-1, 3)
+    if not np.all(np.isfinite(points)):
+        problems.append("points hold NaN or infinity")
+    if counts.size and counts.min() < 3:
+        problems.append(f"faceVertexCounts has a face with {int(counts.min())} vertices (need >= 3)")
+    if int(counts.sum()) != indices.size:
+        problems.append(
+            f"faceVertexCounts sum to {int(counts.sum())} but there are {indices.size} faceVertexIndices"
+        )
+    if indices.size and (indices.min() < 0 or indices.max() >= len(points)):
+        problems.append(
+            f"faceVertexIndices range [{int(indices.min())}, {int(indices.max())}] is outside "
+            f"[0, {len(points) - 1}] for {len(points)} points"
+        )
+    if normals.size % 3 or normals.size // 3 != len(points):
+        problems.append(
+            f"{normals.size / 3:g} normals for {len(points)} points (vertex interpolation needs one per point)"
+        )
+    if extent is not None and len(points):
+        extent = np.asarray(extent, dtype=np.float64).reshape(-1, 3)
+        if extent.shape != (2, 3):
+            problems.append(f"extent must hold 2 corners, got {len(extent)}")
+        elif np.any(points < extent[0]) or np.any(points > extent[1]):
+            problems.append(f"extent {extent.tolist()} does not contain all points")
+    return problems
+
+
+def publish_frame(out_dir: Path, frame: int, info: StageInfo, mesh: SnowMesh) -> Path:
+    """Write ``frames/snow.NNNN.usdc`` for one frame atomically and return its path.
+
+    The mesh topology changes every frame, so points, counts, indices, normals and extent are
+    all time samples at ``frame``; the layer's own start/end time code is ``frame`` too, which
+    ``UsdUtils.StitchClips`` needs to place it. The frame's VDB is expected at ``vdb_path``
+    (written by the native core); the layer points at it with a relative asset path.
+
+    @throw OutputError  the mesh is malformed or the layer cannot be written (names the path).
+    """
+    final = frame_layer_path(out_dir, frame)
+    points = np.ascontiguousarray(mesh.points, dtype=np.float32).reshape(-1, 3)
+    counts = np.ascontiguousarray(mesh.face_vertex_counts, dtype=np.int32).reshape(-1)
+    indices = np.ascontiguousarray(mesh.face_vertex_indices, dtype=np.int32).reshape(-1)
+    normals = np.ascontiguousarray(mesh.normals, dtype=np.float32)
+    problems = mesh_problems(points, counts, indices, normals)
+    if problems:
+        raise OutputError(f"{final}: frame {frame}: refusing to publish a broken mesh: {problems[0]}")
+    normals = normals.reshape(-1, 3)
+
+    layer = Sdf.Layer.CreateAnonymous(f"snow.{frame:04d}.usdc")
+    stage = Usd.Stage.Open(layer)
+    time = Usd.TimeCode(frame)
+    snow = UsdGeom.Xform.Define(stage, SNOW_PRIM_PATH)
+    _author_mesh(stage, time, points, counts, indices, normals)
+    _author_volume(stage, time, relative_asset_path(vdb_path(out_dir, frame), final.parent))
+    _set_layer_metadata(layer, info, frame, frame, snow.GetPrim().GetName())
+    _export(layer, final)
+    log.debug("published frame %d: %d points, %d faces -> %s", frame, len(points), len(counts), final)
+    return final
+
+
+def assemble(out_dir: Path, info: StageInfo, frames: Sequence[int]) -> Path:
+    """(Re)write ``snow.usda`` (+ topology and manifest) and ``shot_snow.usda``; return the latter.
+
+    ``UsdUtils.StitchClips`` writes its layers itself, so it runs in a scratch folder inside
+    ``out_dir`` and the results are exported into place through ``atomic_path``: manifest and
+    topology first, then ``snow.usda`` and ``shot_snow.usda``, so that a reader never sees an
+    assembly whose sublayers are missing. The same inputs give the same bytes.
+
+    @throw OutputError  no frames, a frame layer is missing, or a layer cannot be written.
+    """
+    out_dir = Path(out_dir)
+    frames = sorted(set(int(f) for f in frames))
+    snow_final = snow_layer_path(out_dir)
+    if not frames:
+        raise OutputError(f"{snow_final}: no frames to assemble")
+    clip_files = [frame_layer_path(out_dir, f) for f in frames]
+    for clip in clip_files:
+        if not clip.is_file():
+            raise OutputError(f"{clip}: frame layer missing, cannot assemble {snow_final}")
+    _forget_cached_layers(clip_files)
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=".assemble.", dir=out_dir) as scratch:
+        stitched = _stitch(Path(scratch) / SNOW_LAYER_NAME, clip_files, frames, snow_final)
+        topology_name = UsdUtils.GenerateClipTopologyName(SNOW_LAYER_NAME)
+        manifest_name = UsdUtils.GenerateClipManifestName(SNOW_LAYER_NAME)
+        topology = Sdf.Layer.FindOrOpen(str(Path(scratch) / topology_name))
+        manifest = Sdf.Layer.FindOrOpen(str(Path(scratch) / manifest_name))
+        if topology is None or manifest is None:
+            raise OutputError(f"{snow_final}: StitchClips wrote no {topology_name} / {manifest_name}")
+        # StitchClips anchors clip paths at the scratch folder; re-anchor them at out_dir.
+        _set_clip_asset_paths(stitched, [relative_asset_path(c, out_dir) for c in clip_files])
+        for layer in (stitched, topology):
+            _set_layer_metadata(layer, info, info.start_frame, info.end_frame, SNOW_PRIM_PATH.name)
+        _export(manifest, out_dir / manifest_name)
+        _export(topology, out_dir / topology_name)
+        _export(stitched, snow_final)
+        del stitched, topology, manifest  # release the scratch layers before the folder goes
+    shot_final = _write_shot_layer(out_dir, info)
+    log.info("assembled %d frames (%d-%d) -> %s", len(frames), frames[0], frames[-1], shot_final)
+    return shot_final
+
+
+def write_stats(out_dir: Path, stats: dict) -> Path:
+    """Write ``OUT/stats.json`` atomically: pretty-printed, sorted keys, numpy values as JSON."""
+    final = Path(out_dir) / STATS_NAME
+    try:
+        text = json.dumps(stats, indent=2, sort_keys=True, default=_json_default) + "\n"
+    except TypeError as exc:
+        raise OutputError(f"{final}: stats are not JSON-serialisable: {exc}") from None
+    try:
+        atomic_write_text(final, text)
+    except OSError as exc:
+        raise OutputError(f"{final}: cannot write: {exc.strerror or exc}") from None
+    return final
+
+
+def _author_mesh(
+    stage: Usd.Stage,
+    time: Usd.TimeCode,
+    points: np.ndarray,
+    counts: np.ndarray,
+    indices: np.ndarray,
+    normals: np.ndarray,
+) -> None:
+    mesh = UsdGeom.Mesh.Define(stage, MESH_PRIM_PATH)
+    # Uniform attributes cannot vary over time: they are defaults, identical in every frame.
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
+    mesh.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(points), time)
+    mesh.CreateFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts), time)
+    mesh.CreateFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(indices), time)
+    mesh.CreateNormalsAttr().Set(Vt.Vec3fArray.FromNumpy(normals), time)
+    mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    # An empty frame still gets a (degenerate) extent so every clip has the same attributes.
+    lo, hi = (points.min(axis=0), points.max(axis=0)) if len(points) else (np.zeros(3), np.zeros(3))
+    mesh.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(np.array([lo, hi], dtype=np.float32)), time)
+
+
+def _author_volume(stage: Usd.Stage, time: Usd.TimeCode, vdb_asset: str) -> None:
+    volume = UsdVol.Volume.Define(stage, VOLUME_PRIM_PATH)
+    for name in FIELD_NAMES:
+        field = UsdVol.OpenVDBAsset.Define(stage, VOLUME_PRIM_PATH.AppendChild(name))
+        field.CreateFieldNameAttr(name)
+        field.CreateFieldClassAttr(UsdVol.Tokens.levelSet)
+        field.CreateFilePathAttr().Set(Sdf.AssetPath(vdb_asset), time)
+        volume.CreateFieldRelationship(name, field.GetPath())
+
+
+def _set_layer_metadata(layer: Sdf.Layer, info: StageInfo, start: int, end: int, default_prim: str) -> None:
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, info.up_axis)
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, float(info.meters_per_unit))
+    layer.timeCodesPerSecond = float(info.fps)
+    layer.framesPerSecond = float(info.fps)
+    layer.startTimeCode = float(start)
+    layer.endTimeCode = float(end)
+    layer.defaultPrim = default_prim
+
+
+def _stitch(scratch_layer: Path, clip_files: list[Path], frames: list[int], final: Path) -> Sdf.Layer:
+    """Run StitchClips into ``scratch_layer``; its topology/manifest land beside it."""
+    stitched = Sdf.Layer.CreateNew(str(scratch_layer))
+    try:
+        ok = UsdUtils.StitchClips(
+            stitched, [str(c) for c in clip_files], SNOW_PRIM_PATH, float(frames[0]), float(frames[-1])
+        )
+    except Tf.ErrorException as exc:
+        raise OutputError(f"{final}: StitchClips failed: {_first_line(exc)}") from None
+    if not ok:
+        raise OutputError(f"{final}: StitchClips failed over {len(clip_files)} frame layers")
+    return stitched
+
+
+def _set_clip_asset_paths(layer: Sdf.Layer, asset_paths: list[str]) -> None:
+    spec = layer.GetPrimAtPath(SNOW_PRIM_PATH)
+    clips = dict(spec.GetInfo("clips"))
+    clip_set = dict(clips["default"])
+    authored = [Path(a.path).name for a in clip_set["assetPaths"]]
+    by_name = {Path(a).name: a for a in asset_paths}
+    # Keep StitchClips' order (the "active" indices refer to it); only the anchor changes.
+    clip_set["assetPaths"] = Sdf.AssetPathArray([Sdf.AssetPath(by_name[name]) for name in authored])
+    clips["default"] = clip_set
+    spec.SetInfo("clips", clips)
+
+
+def _write_shot_layer(out_dir: Path, info: StageInfo) -> Path:
+    final = shot_layer_path(out_dir)
+    layer = Sdf.Layer.CreateAnonymous(SHOT_LAYER_NAME)
+    # Snow first: it is the stronger sublayer, so it wins wherever the scene overlaps /Snow.
+    layer.subLayerPaths.append(f"./{SNOW_LAYER_NAME}")
+    layer.subLayerPaths.append(relative_asset_path(info.scene_path, out_dir))
+    default_prim = _scene_default_prim(Path(info.scene_path)) or SNOW_PRIM_PATH.name
+    _set_layer_metadata(layer, info, info.start_frame, info.end_frame, default_prim)
+    _export(layer, final)
+    return final
+
+
+def _scene_default_prim(scene_path: Path) -> str:
+    try:
+        # Metadata only: a production scene can be gigabytes, and we want one field.
+        scene = Sdf.Layer.OpenAsAnonymous(str(scene_path), True)
+    except Tf.ErrorException as exc:
+        raise SceneError(f"{scene_path}: cannot open scene: {_first_line(exc)}") from None
+    if scene is None:
+        raise SceneError(f"{scene_path}: cannot open scene")
+    return scene.defaultPrim
+
+
+def _forget_cached_layers(paths: Sequence[Path]) -> None:
+    """Reload frame layers this process already holds, so stitching sees what is on disk."""
+    for path in paths:
+        cached = Sdf.Layer.Find(str(path))
+        if cached is not None:
+            cached.Reload(True)
+
+
+def _export(layer: Sdf.Layer, final: Path) -> None:
+    try:
+        with atomic_path(final) as tmp:
+            if not layer.Export(str(tmp)):
+                raise OutputError(f"{final}: USD could not write the layer")
+    except Tf.ErrorException as exc:
+        raise OutputError(f"{final}: cannot write: {_first_line(exc)}") from None
+    except OSError as exc:
+        raise OutputError(f"{final}: cannot write: {exc.strerror or exc}") from None
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[-1].strip() if text else type(exc).__name__
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return value.as_posix()
+    raise TypeError(f"{type(value).__name__} is not JSON-serialisable")
