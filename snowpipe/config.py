@@ -1,0 +1,568 @@
+"""Shot configuration: ``shots/<name>/shot.toml`` parsed into frozen, validated dataclasses.
+
+Schema first (OpenTimelineIO style): the dataclass fields below *are* the schema. Each field
+carries a spec (type, range or choices, unit) in its metadata and its default, so validation,
+defaults, ``to_toml`` and the docs table (``docs/shot-toml.md``) all come from one place.
+
+A file names its layout with ``[shot] schema = N`` (optional, default: the current version).
+Older layouts go through the upgrade functions registered with ``@register_upgrade(N)``, each
+taking a raw TOML dict of version N to version N + 1, before validation. Every error is one
+:class:`~snowpipe.exceptions.ConfigError` line naming the file (or the ``--set`` text), the
+dotted key, the value and what is allowed.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import json
+import logging
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from snowpipe.exceptions import ConfigError
+
+log = logging.getLogger(__name__)
+
+CURRENT_SCHEMA = 1
+SHOT_FILE = "shot.toml"
+
+# Bumped when the payload hashed by config_hash changes shape, so old checkpoints stop matching.
+_HASH_FORMAT = 1
+
+
+class _Invalid(Exception):
+    """A value failed its spec; the argument says what is allowed."""
+
+
+def _is_number(value: Any) -> bool:
+    # bool is a subclass of int in Python, but `alpha = true` is a mistake, not 1.
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _fmt(number: float) -> str:
+    return str(int(number)) if float(number).is_integer() and abs(number) < 1e15 else repr(float(number))
+
+
+def _toml_scalar(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        # A JSON string with non-ASCII kept literally is a valid TOML basic string.
+        return json.dumps(value, ensure_ascii=False)
+    if isinstance(value, float):
+        return repr(value)  # repr round-trips exactly; values are validated finite
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_scalar(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} as TOML")
+
+
+# --------------------------------------------------------------------------------------------
+# Value specs: one per kind of key. ``coerce`` returns the canonical Python value or raises
+# _Invalid with the allowed-values text.
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Spec:
+    unit: str = ""
+    doc: str = ""
+
+    def coerce(self, value: Any) -> Any:
+        raise NotImplementedError
+
+    def allowed(self) -> str:
+        raise NotImplementedError
+
+    def to_plain(self, value: Any) -> Any:
+        """The TOML-native value (tuples become lists) for to_toml and hashing."""
+        return list(value) if isinstance(value, tuple) else value
+
+
+@dataclass(frozen=True)
+class _Number(_Spec):
+    integer: bool = False
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def allowed(self) -> str:
+        kind = "an integer" if self.integer else "a finite number"
+        if self.lo is not None and self.hi is not None:
+            left, right = "(" if self.lo_open else "[", ")" if self.hi_open else "]"
+            text = f"{kind} in {left}{_fmt(self.lo)}, {_fmt(self.hi)}{right}"
+        elif self.lo is not None:
+            text = f"{kind} {'>' if self.lo_open else '>='} {_fmt(self.lo)}"
+        elif self.hi is not None:
+            text = f"{kind} {'<' if self.hi_open else '<='} {_fmt(self.hi)}"
+        else:
+            text = kind
+        return f"{text} ({self.unit})" if self.unit else text
+
+    def coerce(self, value: Any) -> Any:
+        if self.integer:
+            if not _is_int(value):
+                raise _Invalid(self.allowed())
+        elif not _is_number(value) or not math.isfinite(value):
+            raise _Invalid(self.allowed())
+        number = int(value) if self.integer else float(value)
+        too_low = self.lo is not None and (number <= self.lo if self.lo_open else number < self.lo)
+        too_high = self.hi is not None and (number >= self.hi if self.hi_open else number > self.hi)
+        if too_low or too_high:
+            raise _Invalid(self.allowed())
+        return number
+
+
+@dataclass(frozen=True)
+class _Text(_Spec):
+    pattern: str = ""  # full-match regex; "" accepts any string
+    pattern_text: str = ""
+
+    def allowed(self) -> str:
+        return f"a string matching {self.pattern_text or self.pattern}" if self.pattern else "a string"
+
+    def coerce(self, value: Any) -> Any:
+        if not isinstance(value, str) or (self.pattern and not re.fullmatch(self.pattern, value)):
+            raise _Invalid(self.allowed())
+        return value
+
+
+@dataclass(frozen=True)
+class _Choice(_Spec):
+    options: tuple[str, ...] = ()
+
+    def allowed(self) -> str:
+        return "one of " + ", ".join(repr(o) for o in self.options)
+
+    def coerce(self, value: Any) -> Any:
+        if value not in self.options or not isinstance(value, str):
+            raise _Invalid(self.allowed())
+        return value
+
+
+@dataclass(frozen=True)
+class _Array(_Spec):
+    """A fixed-length array of numbers; optionally ordered, optionally given as one scalar."""
+
+    length: int = 2
+    item: _Number = _Number()
+    ordered: bool = False  # item[0] <= item[1], e.g. an inclusive frame range
+    scalar_ok: bool = False  # `resolution = 512` means [512, 512]
+
+    def allowed(self) -> str:
+        text = f"an array of {self.length} items, each {self.item.allowed()}"
+        if self.ordered:
+            text += ", first <= last"
+        if self.scalar_ok:
+            text = f"one integer or {text}"
+        return text
+
+    def coerce(self, value: Any) -> Any:
+        if self.scalar_ok and _is_number(value):
+            value = [value] * self.length
+        if not isinstance(value, list) or len(value) != self.length:
+            raise _Invalid(self.allowed())
+        try:
+            items = tuple(self.item.coerce(v) for v in value)
+        except _Invalid:
+            raise _Invalid(self.allowed()) from None
+        if self.ordered and list(items) != sorted(items):
+            raise _Invalid(self.allowed())
+        return items
+
+
+_REQUIRED = dataclasses.MISSING
+
+
+def _key(spec: _Spec, default: Any = _REQUIRED) -> Any:
+    """A dataclass field whose metadata holds its spec: the schema lives on the dataclass."""
+    return dataclasses.field(default=default, metadata={"spec": spec})
+
+
+def _float(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
+           hi_open: bool = False, unit: str = "") -> _Number:
+    return _Number(unit=unit, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open)
+
+
+def _int(lo: int | None = None, hi: int | None = None, unit: str = "") -> _Number:
+    return _Number(unit=unit, integer=True, lo=lo, hi=hi)
+
+
+# --------------------------------------------------------------------------------------------
+# The schema (version 1). Ranges and meanings are documented in docs/shot-toml.md.
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ShotSection:
+    name: str = _key(_Text(pattern=r"[A-Za-z0-9_.-]+", pattern_text="[A-Za-z0-9_.-]+"))
+    scene: str = _key(_Text(pattern=r".+", pattern_text="a non-empty path"))
+    # Frames start at 0 or later: `--frames A-B` and farm frame ranges cannot spell negatives.
+    frames: tuple[int, int] = _key(_Array(length=2, item=_int(0), ordered=True), (1, 24))
+    fps: float = _key(_float(0, lo_open=True, unit="frames per second"), 24.0)
+    # Always CURRENT_SCHEMA after load: older files are upgraded before validation.
+    schema: int = _key(_int(0, CURRENT_SCHEMA), CURRENT_SCHEMA)
+
+
+@dataclass(frozen=True)
+class SnowSection:
+    # The paper's angle-of-repose fit (Fearing) is valid for T in [-35, 0] degrees C.
+    temperature_c: float = _key(_float(-35.0, 0.0, unit="degrees Celsius"), -5.0)
+    package_radius_m: float = _key(_float(0.0, 10.0, lo_open=True, unit="metres"), 0.05)
+    snowfall_depth_m: float = _key(_float(0.0, 100.0, lo_open=True, unit="metres"), 0.25)
+    # The shape-function smoothing alpha is defined on (0, 1]; the paper uses 0.8 throughout.
+    alpha: float = _key(_float(0.0, 1.0, lo_open=True), 0.8)
+    propagation_buffer: int = _key(_int(1, 1_000_000, unit="propagations"), 128)
+    seed: int = _key(_int(0), 1)
+    fall_speed_mps: float = _key(_float(0.0, 10.0, lo_open=True, unit="m/s"), 1.0)
+
+
+@dataclass(frozen=True)
+class GridSection:
+    # One of the two sets the level-set voxel size; both given is an error, neither = 128.
+    resolution: int | None = _key(_int(8, 4096, unit="voxels across the largest horizontal extent"), 128)
+    voxel_size_m: float | None = _key(_float(0.0, lo_open=True, unit="metres"), None)
+
+
+@dataclass(frozen=True)
+class WindSection:
+    mode: str = _key(_Choice(options=("none", "constant", "fluid")), "none")
+    velocity_mps: tuple[float, float, float] = _key(
+        _Array(length=3, item=_float(), unit="m/s, stage axes"), (0.0, 0.0, 0.0))
+    fluid_resolution: int = _key(_int(8, 512, unit="cells across the largest extent"), 64)
+    viscosity_m2ps: float = _key(_float(0.0, unit="m^2/s"), 1.5e-5)  # air at about 15 C
+    advection: str = _key(_Choice(options=("semi_lagrangian", "bfecc", "maccormack")), "semi_lagrangian")
+    vorticity_confinement: float = _key(_float(0.0), 0.0)
+
+
+@dataclass(frozen=True)
+class RenderSection:
+    resolution: tuple[int, int] = _key(
+        _Array(length=2, item=_int(16, 8192), scalar_ok=True, unit="pixels, width x height"), (512, 512))
+    spp: int = _key(_int(1, 65536, unit="samples per pixel"), 64)
+    turntable_frames: int = _key(_int(1, 10000), 48)
+    sun_elevation_deg: float = _key(_float(-90.0, 90.0, unit="degrees"), 45.0)
+    sun_azimuth_deg: float = _key(_float(-360.0, 360.0, unit="degrees"), 135.0)
+    sun_irradiance: float = _key(_float(0.0, lo_open=True, unit="W/m^2, relative"), 3.0)
+    sky_radiance: float = _key(_float(0.0, unit="W/m^2/sr, relative"), 0.4)
+    # "" = automatic turntable camera, else an absolute USD prim path such as /World/Cam.
+    camera: str = _key(_Text(pattern=r"(/[A-Za-z_][A-Za-z0-9_]*)*",
+                             pattern_text="'' or an absolute prim path like /World/Camera"), "")
+    camera_elevation_deg: float = _key(_float(-89.0, 89.0, unit="degrees"), 25.0)
+    variant: str = _key(_Choice(options=("auto", "cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")), "auto")
+
+
+SECTIONS: dict[str, type] = {
+    "shot": ShotSection, "snow": SnowSection, "grid": GridSection,
+    "wind": WindSection, "render": RenderSection,
+}
+
+
+def _fields(section: str) -> dict[str, dataclasses.Field]:
+    return {f.name: f for f in dataclasses.fields(SECTIONS[section])}
+
+
+def _known_dotted() -> list[str]:
+    return [f"{s}.{k}" for s in SECTIONS for k in _fields(s)]
+
+
+@dataclass(frozen=True)
+class ShotConfig:
+    shot: ShotSection
+    snow: SnowSection
+    grid: GridSection
+    wind: WindSection
+    render: RenderSection
+    path: Path  # the shot.toml, absolute
+
+    @property
+    def shot_dir(self) -> Path:
+        return self.path.parent
+
+    @property
+    def scene_path(self) -> Path:
+        """The USD scene, absolute; ``shot.scene`` is relative to the shot.toml's folder."""
+        return (self.shot_dir / self.shot.scene).resolve()
+
+    def default_out_dir(self) -> Path:
+        """``out/<shot name>``, relative to the current directory."""
+        return Path("out") / self.shot.name
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """TOML-native nested dict of every key (unset grid key omitted)."""
+        data: dict[str, dict[str, Any]] = {}
+        for section in SECTIONS:
+            values = getattr(self, section)
+            data[section] = {
+                name: f.metadata["spec"].to_plain(getattr(values, name))
+                for name, f in _fields(section).items() if getattr(values, name) is not None
+            }
+        return data
+
+    def to_toml(self) -> str:
+        """Canonical shot.toml text (current schema, every key explicit); round-trips via load."""
+        lines = [f"# snowpipe shot config, schema {CURRENT_SCHEMA}; keys: docs/shot-toml.md"]
+        for section, values in self.to_dict().items():
+            lines += ["", f"[{section}]"] + [f"{k} = {_toml_scalar(v)}" for k, v in values.items()]
+        return "\n".join(lines) + "\n"
+
+    def replace(self, **dotted: Any) -> ShotConfig:
+        """A validated copy with ``section.key`` values changed: ``cfg.replace(**{'grid.resolution': 64})``."""
+        data = self.to_dict()
+        sources: dict[str, str] = {}
+        for key, value in dotted.items():
+            _set_dotted(data, sources, key, _plain(value), f"replace({key}={value!r})")
+        return _build(data, sources, self.path)
+
+
+def _plain(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value
+
+
+# --------------------------------------------------------------------------------------------
+# Schema upgrades
+# --------------------------------------------------------------------------------------------
+
+Upgrade = Callable[[dict[str, Any], str], dict[str, Any]]
+_UPGRADES: dict[int, Upgrade] = {}
+
+
+def register_upgrade(from_version: int) -> Callable[[Upgrade], Upgrade]:
+    """Register ``fn(raw, source) -> raw`` taking a raw TOML dict from ``from_version`` to +1."""
+
+    def register(fn: Upgrade) -> Upgrade:
+        if from_version in _UPGRADES:
+            raise ValueError(f"an upgrade from schema {from_version} is already registered")
+        _UPGRADES[from_version] = fn
+        return fn
+
+    return register
+
+
+@register_upgrade(0)
+def _upgrade_0_to_1(raw: dict[str, Any], source: str) -> dict[str, Any]:
+    """Schema 0 named the temperature ``snow.temperature``; schema 1 adds the unit: ``temperature_c``."""
+    snow = raw.get("snow")
+    if isinstance(snow, dict) and "temperature" in snow:
+        if "temperature_c" in snow:
+            raise ConfigError(f"{source}: snow.temperature and snow.temperature_c both given in a "
+                              f"schema-0 file; keep only snow.temperature (schema 0's name)")
+        snow["temperature_c"] = snow.pop("temperature")
+    return raw
+
+
+def _upgrade(raw: dict[str, Any], source: str) -> dict[str, Any]:
+    shot = raw.get("shot")
+    version = shot.get("schema", CURRENT_SCHEMA) if isinstance(shot, dict) else CURRENT_SCHEMA
+    if not _is_int(version) or not 0 <= version <= CURRENT_SCHEMA:
+        raise ConfigError(f"{source}: shot.schema = {_show(version)}: expected an integer in "
+                          f"[0, {CURRENT_SCHEMA}] (this snowpipe reads schemas up to {CURRENT_SCHEMA})")
+    for step in range(version, CURRENT_SCHEMA):
+        raw = _UPGRADES[step](raw, source)
+        log.info("%s: upgraded shot config from schema %d to %d", source, step, step + 1)
+    if isinstance(raw.get("shot"), dict):
+        raw["shot"]["schema"] = CURRENT_SCHEMA
+    return raw
+
+
+# --------------------------------------------------------------------------------------------
+# Validation
+# --------------------------------------------------------------------------------------------
+
+
+def _show(value: Any) -> str:
+    """The offending value on one line, shortened: fuzzed or pasted values can be huge."""
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _name(text: str) -> str:
+    """A section or key name as typed, quoted when TOML needed quotes (it may hold newlines)."""
+    return text if re.fullmatch(r"[A-Za-z0-9_-]+", text) else repr(text)
+
+
+def _suggest(section: str, key: str | None) -> str:
+    if key is None:
+        match = difflib.get_close_matches(section, list(SECTIONS), n=1)
+        return f"; did you mean [{match[0]}]?" if match else f"; sections: {', '.join(SECTIONS)}"
+    match = difflib.get_close_matches(key, list(_fields(section)), n=1)
+    if match:
+        return f"; did you mean {section}.{match[0]}?"
+    match = difflib.get_close_matches(f"{section}.{key}", _known_dotted(), n=1)
+    if match:
+        return f"; did you mean {match[0]}?"
+    return f"; keys in [{section}]: {', '.join(_fields(section))}"
+
+
+def _section_values(section: str, table: dict[str, Any], sources: dict[str, str], default_source: str) -> Any:
+    fields = _fields(section)
+    for key, value in table.items():
+        if key not in fields:
+            src = sources.get(f"{section}.{key}", default_source)
+            raise ConfigError(f"{src}: unknown key {section}.{_name(key)} = {_show(value)}"
+                              f"{_suggest(section, key)}")
+    if section == "grid":
+        _check_grid_choice(table, sources, default_source)
+    values: dict[str, Any] = {}
+    for name, f in fields.items():
+        dotted = f"{section}.{name}"
+        if name not in table:
+            if f.default is _REQUIRED:
+                raise ConfigError(f"{default_source}: missing required key {dotted} "
+                                  f"(expected {f.metadata['spec'].allowed()})")
+            values[name] = f.default
+            continue
+        try:
+            values[name] = f.metadata["spec"].coerce(table[name])
+        except _Invalid as bad:
+            src = sources.get(dotted, default_source)
+            raise ConfigError(f"{src}: {dotted} = {_show(table[name])}: expected {bad}") from None
+    if section == "grid" and "voxel_size_m" in table:
+        values["resolution"] = None  # the voxel size was given instead
+    return SECTIONS[section](**values)
+
+
+def _check_grid_choice(table: dict[str, Any], sources: dict[str, str], default_source: str) -> None:
+    if "resolution" in table and "voxel_size_m" in table:
+        src = sources.get("grid.voxel_size_m", default_source)
+        raise ConfigError(f"{src}: grid.resolution = {_show(table['resolution'])} and grid.voxel_size_m = "
+                          f"{_show(table['voxel_size_m'])} both given; expected one of them, not both")
+
+
+def _build(raw: dict[str, Any], sources: dict[str, str], path: Path) -> ShotConfig:
+    """Validate an upgraded raw dict into a ShotConfig.
+
+    ``sources`` maps the dotted keys set by overrides to their ``--set`` text, so an error
+    names what the user typed; every other key is blamed on the file.
+    """
+    file_src = str(path)
+    for section, table in raw.items():
+        if section not in SECTIONS:
+            raise ConfigError(f"{file_src}: unknown section [{_name(section)}]{_suggest(section, None)}")
+        if not isinstance(table, dict):
+            raise ConfigError(f"{file_src}: {section} = {_show(table)}: expected a table [{section}]")
+    if "shot" not in raw:
+        raise ConfigError(f"{file_src}: missing required section [shot] (with name and scene)")
+    sections = {s: _section_values(s, raw.get(s, {}), sources, file_src) for s in SECTIONS}
+    return ShotConfig(path=path, **sections)
+
+
+# --------------------------------------------------------------------------------------------
+# Loading and overrides
+# --------------------------------------------------------------------------------------------
+
+
+def _set_dotted(raw: dict[str, Any], sources: dict[str, str], dotted: str, value: Any, source: str) -> None:
+    section, _, key = dotted.partition(".")
+    if not section or not key or "." in key:
+        raise ConfigError(f"{source}: key {dotted!r} must look like section.key, e.g. snow.temperature_c")
+    if dotted == "shot.schema":
+        raise ConfigError(f"{source}: shot.schema cannot be overridden (it names the file's layout)")
+    if section not in SECTIONS:
+        raise ConfigError(f"{source}: unknown section [{_name(section)}]{_suggest(section, None)}")
+    table = raw.setdefault(section, {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: [{section}] in the file is not a table")
+    # Setting one grid key replaces the file's choice of the other: --set grid.resolution=32
+    # on a shot that gives voxel_size_m means "use resolution 32". Two overrides still clash.
+    other = {"grid.resolution": "voxel_size_m", "grid.voxel_size_m": "resolution"}.get(dotted)
+    if other and f"grid.{other}" not in sources:
+        table.pop(other, None)
+    table[key] = value
+    sources[dotted] = source
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``'snow.temperature_c=-8'`` -> ``('snow.temperature_c', -8)``; the value is parsed as TOML.
+
+    A value that is not valid TOML is taken as a bare string, so ``wind.mode=constant`` works.
+    """
+    source = f"--set {text!r}"
+    key, eq, value_text = text.partition("=")
+    key = key.strip()
+    if not eq or not key:
+        raise ConfigError(f"{source}: expected section.key=value, e.g. snow.temperature_c=-8")
+    if "\n" in value_text or "\r" in value_text:
+        raise ConfigError(f"{source}: the value must be on one line")
+    try:
+        value = tomllib.loads(f"v = {value_text}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = value_text.strip()
+    return key, value
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: shot config not found") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read shot config ({exc.strerror})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        message = str(exc)
+        where = re.search(r"\(at line (\d+), column (\d+)\)", message)
+        if where:
+            message = message[: where.start()].strip()
+            raise ConfigError(f"{path}:{where.group(1)}:{where.group(2)}: TOML syntax error: {message}") from None
+        raise ConfigError(f"{path}: TOML syntax error: {message}") from None
+
+
+def shot_file(path: Path | str) -> Path:
+    """The absolute shot.toml for a shot folder or a shot.toml path."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / SHOT_FILE
+    return path.absolute()
+
+
+def load_shot(path: Path | str, overrides: Sequence[str] = ()) -> ShotConfig:
+    """Load, upgrade and validate a shot; ``overrides`` are ``--set section.key=value`` texts.
+
+    ``path`` is the shot folder or its shot.toml. Raises ConfigError (one line) on any problem.
+    """
+    toml_path = shot_file(path)
+    if not toml_path.is_file():
+        raise ConfigError(f"{toml_path}: shot config not found (give a shot folder or its {SHOT_FILE})")
+    raw = _upgrade(_read_toml(toml_path), str(toml_path))
+    sources: dict[str, str] = {}  # dotted key -> the --set text that gave it
+    for text in overrides:
+        key, value = parse_override(text)
+        _set_dotted(raw, sources, key, value, f"--set {text!r}")
+    return _build(raw, sources, toml_path)
+
+
+def config_hash(cfg: ShotConfig, extra: bytes = b"") -> str:
+    """sha256 hex over the settings that change the simulation, plus ``extra`` (the scene bytes).
+
+    Covers the first frame, fps and the snow, grid and wind sections. Render settings and the
+    last frame are left out on purpose: re-rendering or extending a shot keeps its checkpoints.
+    """
+    plain = cfg.to_dict()
+    payload = {
+        "hash_format": _HASH_FORMAT,
+        "schema": CURRENT_SCHEMA,
+        "first_frame": cfg.shot.frames[0],
+        "fps": cfg.shot.fps,
+        "snow": plain["snow"],
+        "grid": {"resolution": cfg.grid.resolution, "voxel_size_m": cfg.grid.voxel_size_m},
+        "wind": plain["wind"],
+    }
+    digest = hashlib.sha256(json.dumps(payload, sort_keys=True, separators=(",", ":")).encode())
+    digest.update(b"\0")
+    digest.update(extra)
+    return digest.hexdigest()
