@@ -98,6 +98,7 @@ def validate_output(out_dir: Path) -> ValidationReport:
             f"{out_dir}: not a snowpipe output folder (no shot_snow.usda, snow.usda or frames/)"
         )
     report = ValidationReport(out_dir)
+    _reload_cached_layers(out_dir)
     shot_stage = _open_stage(shot_layer_path(out_dir), report)
     snow_stage = _open_stage(snow_layer_path(out_dir), report)
     frames = _frame_range(snow_stage or shot_stage, report)
@@ -142,15 +143,25 @@ def vdb_grid_names(path: Path) -> list[str]:
     return [m.group(1).strip() for m in re.finditer(r"^Name: (.+)$", output, re.MULTILINE)]
 
 
+def _reload_cached_layers(out_dir: Path) -> None:
+    """Re-read layers under ``out_dir`` that this process still holds, to judge what is on disk."""
+    root = out_dir.resolve()
+    for layer in Sdf.Layer.GetLoadedLayers():
+        real = Path(layer.realPath) if layer.realPath else None
+        # Dirty layers hold someone's unsaved edits: leave them alone.
+        if real is None or layer.dirty or not real.is_relative_to(root):
+            continue
+        try:
+            layer.Reload(True)
+        except Tf.ErrorException:
+            log.debug("could not reload %s (deleted?)", real)
+
+
 def _open_stage(path: Path, report: ValidationReport) -> Usd.Stage | None:
     if not path.is_file():
         report._problem(f"{path}: missing")
         return None
     try:
-        # Reload a copy this process may still hold, so we judge the bytes on disk.
-        cached = Sdf.Layer.Find(str(path))
-        if cached is not None:
-            cached.Reload(True)
         stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
     except Tf.ErrorException as exc:
         report._problem(f"{path}: does not open: {str(exc).strip().splitlines()[-1]}")

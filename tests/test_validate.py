@@ -1,0 +1,221 @@
+"""Tests for snowpipe.validate and the ``snowpipe validate`` verb.
+
+Each test builds a real output folder with publish_frame/assemble (``build_output`` from
+tests/test_publish.py), injects one fault the way it happens in production (a lost frame
+layer, a hand-edited mesh, a missing or truncated VDB, a moved scene) and checks that the
+report names it. VDB checks need a VDB writer (the native core's test helper, or Debian's
+vdb_tool); without one those tests are skipped with the reason.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Callable, Iterator
+
+import pytest
+from pxr import Sdf, Usd, UsdGeom
+
+from snowpipe.cli import main as snowpipe_main
+from snowpipe.exceptions import OutputError
+from snowpipe.publish import assemble, frame_layer_path, vdb_path
+from snowpipe.validate import validate_output, vdb_grid_names
+from test_publish import FRAMES, build_output, vdb_writer_reason, write_test_vdb
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+NO_VDB_WRITER = vdb_writer_reason()
+needs_vdb_writer = pytest.mark.skipif(NO_VDB_WRITER is not None, reason=str(NO_VDB_WRITER))
+
+
+def edit_frame_mesh(out: Path, frame: int, edit: Callable[[UsdGeom.Mesh, Usd.TimeCode], None]) -> None:
+    """Hand-edit one frame layer's mesh sample in place (publish_frame would refuse to write it)."""
+    layer = Sdf.Layer.FindOrOpen(str(frame_layer_path(out, frame)))
+    stage = Usd.Stage.Open(layer)
+    edit(UsdGeom.Mesh(stage.GetPrimAtPath("/Snow/Mesh")), Usd.TimeCode(frame))
+    assert layer.Save()
+
+
+@pytest.fixture
+def restore_logging() -> Iterator[None]:
+    """The verb points the 'snowpipe' logger at capsys's stderr; put it back afterwards."""
+    logger = logging.getLogger("snowpipe")
+    saved = (list(logger.handlers), logger.level, logger.propagate)
+    yield
+    logger.handlers[:], logger.level, logger.propagate = saved
+
+
+def problems_mentioning(report_problems: list[str], *fragments: str) -> list[str]:
+    return [p for p in report_problems if all(f in p for f in fragments)]
+
+
+def run_cli_subprocess(*args: str) -> subprocess.CompletedProcess[str]:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO_ROOT), os.environ.get("PYTHONPATH", "")]))
+    return subprocess.run(
+        [sys.executable, "-m", "snowpipe.cli", "validate", *args],
+        cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=120,
+    )
+
+
+@needs_vdb_writer
+def test01_good_folder_is_clean_and_everything_was_checked(tmp_path: Path) -> None:
+    out, _ = build_output(tmp_path)
+    report = validate_output(out)
+    assert report.problems == []
+    assert report.warnings == []
+    assert report.ok
+    assert report.time_codes_checked == len(FRAMES)
+    assert report.frame_layers_checked == len(FRAMES)
+    assert report.meshes_checked == len(FRAMES)  # one snow mesh, one sample per frame
+    assert report.vdbs_checked == len(FRAMES)  # one VDB per frame holds both fields
+
+
+def test02_deleted_frame_layer_is_reported(tmp_path: Path) -> None:
+    out, _ = build_output(tmp_path, with_vdbs=False)
+    frame_layer_path(out, 3).unlink()
+    report = validate_output(out)
+    assert not report.ok
+    assert problems_mentioning(report.problems, "frame 3", "missing layer", "snow.0003.usdc")
+
+
+def _bad_index(mesh: UsdGeom.Mesh, time: Usd.TimeCode) -> None:
+    indices = list(mesh.GetFaceVertexIndicesAttr().Get(time))
+    indices[-1] = len(mesh.GetPointsAttr().Get(time))  # one past the last point
+    mesh.GetFaceVertexIndicesAttr().Set(indices, time)
+
+
+def _two_vertex_face(mesh: UsdGeom.Mesh, time: Usd.TimeCode) -> None:
+    counts = list(mesh.GetFaceVertexCountsAttr().Get(time))
+    mesh.GetFaceVertexCountsAttr().Set([2, 4] + counts[2:], time)  # same sum, one degenerate face
+
+
+def _missing_normal(mesh: UsdGeom.Mesh, time: Usd.TimeCode) -> None:
+    mesh.GetNormalsAttr().Set(list(mesh.GetNormalsAttr().Get(time))[:-1], time)
+
+
+def _shrunk_extent(mesh: UsdGeom.Mesh, time: Usd.TimeCode) -> None:
+    lo, hi = mesh.GetExtentAttr().Get(time)
+    mesh.GetExtentAttr().Set([lo, (hi[0] * 0.5, hi[1] * 0.5, hi[2])], time)
+
+
+def _short_indices(mesh: UsdGeom.Mesh, time: Usd.TimeCode) -> None:
+    mesh.GetFaceVertexIndicesAttr().Set(list(mesh.GetFaceVertexIndicesAttr().Get(time))[:-1], time)
+
+
+@pytest.mark.parametrize(
+    "edit, expected",
+    [
+        (_bad_index, "faceVertexIndices range"),
+        (_two_vertex_face, "2 vertices"),
+        (_missing_normal, "normals for"),
+        (_shrunk_extent, "extent"),
+        (_short_indices, "sum to"),
+    ],
+    ids=["bad-index", "two-vertex-face", "missing-normal", "shrunk-extent", "short-indices"],
+)
+def test03_broken_mesh_sample_is_reported_at_its_frame(
+    tmp_path: Path, edit: Callable[[UsdGeom.Mesh, Usd.TimeCode], None], expected: str
+) -> None:
+    out, _ = build_output(tmp_path, with_vdbs=False)
+    edit_frame_mesh(out, 3, edit)
+    report = validate_output(out)
+    hits = problems_mentioning(report.problems, "/Snow/Mesh", expected)
+    assert hits, report.problems
+    # Only the edited frame is at fault: the composed stage gives every other frame its own mesh.
+    assert all(hit.startswith("frame 3:") for hit in hits), hits
+
+
+@needs_vdb_writer
+def test04_missing_vdb_is_reported(tmp_path: Path) -> None:
+    out, _ = build_output(tmp_path)
+    vdb_path(out, 2).unlink()
+    report = validate_output(out)
+    assert not report.ok
+    assert problems_mentioning(report.problems, "frame 2", "missing VDB", "snow.0002.vdb")
+    assert report.vdbs_checked == len(FRAMES) - 1
+
+
+@needs_vdb_writer
+def test05_truncated_vdb_and_missing_grid_are_reported(tmp_path: Path) -> None:
+    out, _ = build_output(tmp_path)
+    truncated = vdb_path(out, 2)
+    truncated.write_bytes(truncated.read_bytes()[:200])
+    write_test_vdb(vdb_path(out, 4), grid_names=["snow"])
+    report = validate_output(out)
+    assert problems_mentioning(report.problems, "snow.0002.vdb", "not a readable VDB")
+    assert problems_mentioning(report.problems, "snow.0004.vdb", "no grid(s) surface")
+    with pytest.raises(OutputError, match=r"snow\.0002\.vdb"):
+        vdb_grid_names(truncated)
+    assert vdb_grid_names(vdb_path(out, 1)) == ["snow", "surface"]
+
+
+def test06_frame_outside_the_stitched_clips_is_reported(tmp_path: Path) -> None:
+    out, info = build_output(tmp_path, with_vdbs=False)
+    # Re-assemble without the last frame: its layer exists but snow.usda no longer uses it.
+    assemble(out, info, FRAMES[:-1])
+    report = validate_output(out)
+    assert problems_mentioning(report.problems, f"frame {FRAMES[-1]}", "no clip")
+
+
+def test07_moved_scene_is_caught_by_the_usd_validators(tmp_path: Path) -> None:
+    out, info = build_output(tmp_path, with_vdbs=False)
+    Path(info.scene_path).rename(tmp_path / "scene_moved.usda")
+    report = validate_output(out)
+    assert problems_mentioning(report.problems, "shot_snow.usda", "UnresolvableDependency", "scene.usda")
+
+
+def test08_not_an_output_folder_raises(tmp_path: Path) -> None:
+    with pytest.raises(OutputError, match="not a snowpipe output folder"):
+        validate_output(tmp_path)
+    with pytest.raises(OutputError, match="does_not_exist"):
+        validate_output(tmp_path / "does_not_exist")
+
+
+@needs_vdb_writer
+def test09_cli_exit_codes_in_process(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, restore_logging: None
+) -> None:
+    out, _ = build_output(tmp_path)
+    assert snowpipe_main(["validate", str(out)]) == 0
+    assert capsys.readouterr().out.startswith(f"{out}: OK")
+
+    assert snowpipe_main(["validate", str(tmp_path)]) == 2
+    captured = capsys.readouterr()
+    assert captured.err.strip().count("\n") == 0 and str(tmp_path) in captured.err
+
+    # No vdb_print on this host: the VDBs are only checked to exist, which is a warning.
+    monkeypatch.setenv("PATH", str(tmp_path / "empty_bin"))
+    assert snowpipe_main(["validate", str(out)]) == 0
+    assert snowpipe_main(["validate", "--strict", str(out)]) == 1
+    assert "vdb_print is not on PATH" in capsys.readouterr().out
+    monkeypatch.undo()
+
+    frame_layer_path(out, 2).unlink()
+    assert snowpipe_main(["validate", str(out)]) == 1
+    assert "frame 2: missing layer" in capsys.readouterr().out
+
+
+@needs_vdb_writer
+def test10_cli_exit_codes_in_a_subprocess(tmp_path: Path) -> None:
+    out, _ = build_output(tmp_path)
+    good = run_cli_subprocess(str(out))
+    assert good.returncode == 0, good.stdout + good.stderr
+    assert good.stdout.startswith(f"{out}: OK")
+
+    not_output = run_cli_subprocess(str(tmp_path))
+    assert not_output.returncode == 2
+    assert "not a snowpipe output folder" in not_output.stderr
+
+    edit_frame_mesh(out, 3, _bad_index)
+    bad = run_cli_subprocess("--strict", str(out))
+    assert bad.returncode == 1
+    assert "frame 3: /Snow/Mesh: faceVertexIndices range" in bad.stdout
+
+
+def test11_cli_usage_error_is_exit_2(capsys: pytest.CaptureFixture[str], restore_logging: None) -> None:
+    # argparse ends a usage error with SystemExit(2) before any work starts.
+    with pytest.raises(SystemExit) as exit_info:
+        snowpipe_main(["validate"])
+    assert exit_info.value.code == 2
+    assert "OUT_DIR" in capsys.readouterr().err
