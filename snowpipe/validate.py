@@ -58,16 +58,22 @@ class ValidationReport:
     def ok(self) -> bool:
         return not self.problems
 
-    def format(self) -> str:
-        """A short human report: one summary line, then each problem and warning."""
+    def format(self, max_listed: int | None = 20) -> str:
+        """A short human report: a summary line, then up to ``max_listed`` problems and warnings.
+
+        ``max_listed=None`` lists everything (a broken 1000-frame shot repeats itself).
+        """
         verdict = "OK" if self.ok else f"{len(self.problems)} problem(s)"
         lines = [
             f"{self.out_dir}: {verdict}, {len(self.warnings)} warning(s); checked "
             f"{self.time_codes_checked} time codes, {self.frame_layers_checked} frame layers, "
             f"{self.meshes_checked} mesh samples, {self.vdbs_checked} VDB files"
         ]
-        lines += [f"  problem: {text}" for text in self.problems]
-        lines += [f"  warning: {text}" for text in self.warnings]
+        for kind, items in (("problem", self.problems), ("warning", self.warnings)):
+            shown = items if max_listed is None else items[:max_listed]
+            lines += [f"  {kind}: {text}" for text in shown]
+            if len(shown) < len(items):
+                lines.append(f"  ... and {len(items) - len(shown)} more {kind}s (-v lists all)")
         return "\n".join(lines)
 
     def _problem(self, text: str) -> None:

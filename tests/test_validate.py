@@ -219,3 +219,16 @@ def test11_cli_usage_error_is_exit_2(capsys: pytest.CaptureFixture[str], restore
         snowpipe_main(["validate"])
     assert exit_info.value.code == 2
     assert "OUT_DIR" in capsys.readouterr().err
+
+
+def test12_report_lists_a_bounded_number_of_problems(tmp_path: Path) -> None:
+    out, _ = build_output(tmp_path, with_vdbs=False)
+    for frame in FRAMES:
+        frame_layer_path(out, frame).unlink()
+    report = validate_output(out)
+    missing = problems_mentioning(report.problems, "missing layer")
+    assert len(missing) >= len(FRAMES)
+    short = report.format(max_listed=2)
+    assert short.count("  problem: ") == 2
+    assert f"and {len(report.problems) - 2} more problems" in short
+    assert report.format(max_listed=None).count("  problem: ") == len(report.problems)

@@ -34,7 +34,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from snowpipe.validate import validate_output
 
         report = validate_output(args.out_dir)
-        print(report.format())
+        print(report.format(max_listed=None if args.verbose else 20))
         if not report.ok or (args.strict and report.warnings):
             return 1
         return 0
