@@ -1,0 +1,179 @@
+"""The Mitsuba side: in-memory meshes, a sun and sky, one camera, and in-place updates.
+
+Meshes go to Mitsuba as ``mi.Mesh`` objects filled through ``mi.traverse`` (no temporary
+files). Between frames the scene is kept: camera and meshes are updated through
+``mi.traverse``. JIT variants (llvm, cuda) accept arrays of a new size there, so changing
+snow topology is an update too; scalar_rgb cannot resize a mesh, so a topology change
+rebuilds the scene in that variant (cheap next to the render itself).
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from render import backend, camera
+from render.settings import RenderSettings
+from render.usdscene import CameraPose, TriMesh
+
+log = logging.getLogger(__name__)
+
+# Bounces: diffuse snow under a sun and sky converges well before this.
+MAX_DEPTH = 6
+
+
+@dataclass
+class _MeshSlot:
+    name: str
+    mesh: Any  # mi.Mesh
+    color: tuple[float, float, float]
+    points: np.ndarray
+    faces: np.ndarray
+
+
+def _same_array(a: np.ndarray, b: np.ndarray) -> bool:
+    # A static scene hands the same arrays every frame: identity skips the O(n) compare.
+    return a is b or np.array_equal(a, b)
+
+
+def _same_pose(a: CameraPose, b: CameraPose | None) -> bool:
+    return b is not None and all(np.array_equal(x, y) for x, y in zip(
+        (a.origin, a.target, a.up, a.fov_x_deg, a.near, a.far),
+        (b.origin, b.target, b.up, b.fov_x_deg, b.near, b.far)))
+
+
+def _filled(mesh: TriMesh, anchor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mitsuba meshes need a triangle: an empty one becomes a zero-area one, never hit."""
+    if not mesh.is_empty:
+        return mesh.points, mesh.faces
+    return np.repeat(anchor[None].astype(np.float32), 3, axis=0), np.array([[0, 1, 2]], np.uint32)
+
+
+class SceneRenderer:
+    """Holds one Mitsuba scene for a shot and re-renders it as geometry and camera change.
+
+    ``meshes`` are named (``"snow"``, ``"scene_0"``, ...): the same names across frames let
+    the renderer update in place instead of rebuilding.
+    """
+
+    def __init__(self, settings: RenderSettings, up_axis: str, threads: int | None = None) -> None:
+        self.settings = settings
+        self.up_axis = up_axis
+        self.mi: ModuleType
+        self.mi, self.variant = backend.activate(settings.variant, threads)
+        self._scene: Any = None
+        self._slots: dict[str, _MeshSlot] = {}
+        self._pose: CameraPose | None = None
+        self.rebuilds = 0  # how often a whole scene was loaded (tests and the bench read it)
+
+    @property
+    def resizable(self) -> bool:
+        return not self.variant.startswith("scalar")
+
+    # -- building --------------------------------------------------------------------------
+
+    def _bsdf(self, color: tuple[float, float, float]) -> Any:
+        # diffuse is one-sided; scene normals face either way, so shade both sides alike.
+        return self.mi.load_dict({"type": "twosided", "material": {
+            "type": "diffuse", "reflectance": {"type": "rgb", "value": list(color)}}})
+
+    def _new_mesh(self, name: str, mesh: TriMesh, points: np.ndarray, faces: np.ndarray, smooth: bool) -> Any:
+        props = self.mi.Properties()
+        props["bsdf"] = self._bsdf(mesh.color)
+        shape = self.mi.Mesh(name, len(points), len(faces), props, smooth, False)
+        params = self.mi.traverse(shape)
+        self._assign(params, "", points, faces)
+        return shape
+
+    @staticmethod
+    def _assign(params: Any, prefix: str, points: np.ndarray, faces: np.ndarray) -> None:
+        # type(params[key]) is the variant's own array type (llvm Float, scalar ArrayXf, ...).
+        pos_key, face_key = f"{prefix}vertex_positions", f"{prefix}faces"
+        params[pos_key] = type(params[pos_key])(np.ascontiguousarray(points, np.float32).reshape(-1))
+        params[face_key] = type(params[face_key])(np.ascontiguousarray(faces, np.uint32).reshape(-1))
+        params.update()
+
+    def _sensor(self, pose: CameraPose) -> dict[str, Any]:
+        width, height = self.settings.resolution
+        return {
+            "type": "perspective", "fov": pose.fov_x_deg, "fov_axis": "x",
+            "near_clip": pose.near, "far_clip": pose.far,
+            "to_world": self.mi.ScalarTransform4f().look_at(
+                origin=[float(v) for v in pose.origin], target=[float(v) for v in pose.target],
+                up=[float(v) for v in pose.up]),
+            "film": {"type": "hdrfilm", "width": width, "height": height, "pixel_format": "rgb"},
+            "sampler": {"type": "independent", "sample_count": self.settings.spp},
+        }
+
+    def _build(self, meshes: dict[str, TriMesh], pose: CameraPose, anchor: np.ndarray) -> None:
+        s = self.settings
+        sun_dir = camera.direction(self.up_axis, s.sun_elevation_deg, s.sun_azimuth_deg)
+        scene: dict[str, Any] = {
+            "type": "scene",
+            "integrator": {"type": "path", "max_depth": MAX_DEPTH},
+            "sensor": self._sensor(pose),
+            # Mitsuba's direction is where the light travels: from the sun towards the scene.
+            "sun": {"type": "directional", "direction": [float(-v) for v in sun_dir],
+                    "irradiance": s.sun_irradiance},
+            "sky": {"type": "constant", "radiance": s.sky_radiance},
+        }
+        self._slots = {}
+        for name, mesh in meshes.items():
+            points, faces = _filled(mesh, anchor)
+            shape = self._new_mesh(name, mesh, points, faces, smooth=name == "snow")
+            self._slots[name] = _MeshSlot(name, shape, mesh.color, points, faces)
+            scene[name] = shape
+        self._scene = self.mi.load_dict(scene)
+        self._pose = pose
+        self.rebuilds += 1
+        log.debug("built Mitsuba scene: %d meshes, %d triangles", len(meshes),
+                  sum(len(s.faces) for s in self._slots.values()))
+
+    # -- updating --------------------------------------------------------------------------
+
+    def _can_update(self, meshes: dict[str, TriMesh], anchor: np.ndarray) -> bool:
+        if self._scene is None or set(meshes) != set(self._slots):
+            return False
+        for name, mesh in meshes.items():
+            slot = self._slots[name]
+            points, faces = _filled(mesh, anchor)
+            if slot.color != mesh.color:
+                return False  # a new albedo means a new BSDF object: rebuild
+            if not self.resizable and (len(points) != len(slot.points) or len(faces) != len(slot.faces)):
+                return False
+        return True
+
+    def update(self, meshes: dict[str, TriMesh], pose: CameraPose) -> None:
+        """Make the scene show ``meshes`` from ``pose``, updating in place where possible."""
+        anchor = next((m.points[0] for m in meshes.values() if not m.is_empty), np.zeros(3, np.float32))
+        if not self._can_update(meshes, anchor):
+            self._build(meshes, pose, anchor)
+            return
+        params = self.mi.traverse(self._scene)
+        for name, mesh in meshes.items():
+            slot = self._slots[name]
+            points, faces = _filled(mesh, anchor)
+            if _same_array(points, slot.points) and _same_array(faces, slot.faces):
+                continue
+            self._assign(params, f"{name}.", points, faces)
+            slot.points, slot.faces = points, faces
+        if not _same_pose(pose, self._pose):
+            self._set_camera(params, pose)
+
+    def _set_camera(self, params: Any, pose: CameraPose) -> None:
+        params["sensor.to_world"] = self.mi.ScalarTransform4f().look_at(
+            origin=[float(v) for v in pose.origin], target=[float(v) for v in pose.target],
+            up=[float(v) for v in pose.up])
+        params["sensor.x_fov"] = pose.fov_x_deg
+        params["sensor.near_clip"] = pose.near
+        params["sensor.far_clip"] = pose.far
+        params.update()
+        self._pose = pose
+
+    def render(self, seed: int) -> np.ndarray:
+        """Linear RGB, (height, width, 3) float32."""
+        image = self.mi.render(self._scene, spp=self.settings.spp, seed=int(seed) & 0xFFFFFFFF)
+        return np.array(image, dtype=np.float32)[..., :3]
