@@ -1,0 +1,67 @@
+"""snowpipe farm SHOT --engine openjd|opencue --out FILE: write a farm job for one shot.
+
+The job runs ``snowpipe sim`` (one task: the simulation is sequential), ``snowpipe render`` in
+chunks of ``--chunk`` frames, then ``snowpipe dailies``. The Sim memory hint comes from the
+resource estimate of the shot's scene, so the scene must be readable here.
+
+Exit codes: 0 written, 1 internal error, 2 bad shot, scene or arguments.
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Sequence
+
+from snowpipe.cli import run_guarded
+from snowpipe.cli.common import add_threads, make_parser
+from snowpipe.log import setup_logging
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
+    return value
+
+
+def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = make_parser("farm", "Write an OpenJD or OpenCue job (Sim -> Render -> Dailies) for a shot.")
+    parser.add_argument("shot", type=Path, metavar="SHOT", help="shot folder or its shot.toml")
+    parser.add_argument("--engine", required=True, choices=("openjd", "opencue"), help="job format")
+    parser.add_argument("--out", required=True, type=Path, metavar="FILE",
+                        help="job file to write (OpenJD: .yaml or .json; OpenCue: XML spec)")
+    parser.add_argument("--chunk", type=_positive_int, default=8, metavar="N",
+                        help="frames per Render task (default 8)")
+    add_threads(parser)
+    parser.add_argument("--sim-out", type=Path, default=None, metavar="DIR",
+                        help="output folder the job publishes to (default out/<shot name>)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="shot.toml override, e.g. snow.temperature_c=-8; passed on to sim and render")
+    parser.add_argument("--snowpipe", default="snowpipe", metavar="EXE",
+                        help="the snowpipe executable on the farm (default: snowpipe on PATH)")
+    args = parser.parse_args(argv)
+    if args.threads is not None and args.threads < 1:
+        parser.error(f"--threads must be >= 1, got {args.threads}")
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parsed_args(argv)
+    setup_logging(args.verbose - args.quiet, args.log_json)
+
+    def body() -> int:
+        from snowpipe.config import load_shot
+        from snowpipe.farm import FarmJob, estimate_for_shot, write_job
+
+        cfg = load_shot(args.shot, args.overrides)
+        out_dir = (args.sim_out or cfg.default_out_dir()).absolute()
+        job = FarmJob(cfg=cfg, out_dir=out_dir, chunk=args.chunk, threads=args.threads,
+                      overrides=tuple(args.overrides), snowpipe=args.snowpipe,
+                      estimate=estimate_for_shot(cfg))
+        print(write_job(job, args.engine, args.out))
+        return 0
+
+    return run_guarded(body)
