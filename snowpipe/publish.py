@@ -160,10 +160,10 @@ def publish_frame(out_dir: Path, frame: int, info: StageInfo, mesh: SnowMesh) ->
     layer = Sdf.Layer.CreateAnonymous(f"snow.{frame:04d}.usdc")
     stage = Usd.Stage.Open(layer)
     time = Usd.TimeCode(frame)
-    snow = UsdGeom.Xform.Define(stage, SNOW_PRIM_PATH)
+    UsdGeom.Xform.Define(stage, SNOW_PRIM_PATH)
     _author_mesh(stage, time, points, counts, indices, normals)
     _author_volume(stage, time, relative_asset_path(vdb_path(out_dir, frame), final.parent))
-    _set_layer_metadata(layer, info, frame, frame, snow.GetPrim().GetName())
+    _set_layer_metadata(layer, info, frame, frame, SNOW_PRIM_PATH.name)
     _export(layer, final)
     log.debug("published frame %d: %d points, %d faces -> %s", frame, len(points), len(counts), final)
     return final
@@ -188,7 +188,8 @@ def assemble(out_dir: Path, info: StageInfo, frames: Sequence[int]) -> Path:
     for clip in clip_files:
         if not clip.is_file():
             raise OutputError(f"{clip}: frame layer missing, cannot assemble {snow_final}")
-    _forget_cached_layers(clip_files)
+    # StitchClips opens frame layers through the layer registry: make it read today's files.
+    reload_layers_under(out_dir / FRAMES_DIR)
 
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=".assemble.", dir=out_dir) as scratch:
@@ -208,8 +209,28 @@ def assemble(out_dir: Path, info: StageInfo, frames: Sequence[int]) -> Path:
         _export(stitched, snow_final)
         del stitched, topology, manifest  # release the scratch layers before the folder goes
     shot_final = _write_shot_layer(out_dir, info)
+    # A stage this process already holds on the old assembly now sees the new one when reopened.
+    reload_layers_under(out_dir)
     log.info("assembled %d frames (%d-%d) -> %s", len(frames), frames[0], frames[-1], shot_final)
     return shot_final
+
+
+def reload_layers_under(root: Path) -> None:
+    """Re-read layers below ``root`` that this process still holds, so USD sees what is on disk.
+
+    USD's layer registry keeps any layer that is still referenced and hands it back on the next
+    open, even after the file was replaced (republished frame) or deleted (a fault to report).
+    """
+    root = Path(root).resolve()
+    for layer in Sdf.Layer.GetLoadedLayers():
+        real = Path(layer.realPath) if layer.realPath else None
+        # Dirty layers hold someone's unsaved edits: leave them alone.
+        if real is None or layer.dirty or not real.is_relative_to(root):
+            continue
+        try:
+            layer.Reload(True)
+        except Tf.ErrorException:
+            log.debug("could not reload %s (deleted?)", real)
 
 
 def write_stats(out_dir: Path, stats: dict) -> Path:
@@ -315,14 +336,6 @@ def _scene_default_prim(scene_path: Path) -> str:
     if scene is None:
         raise SceneError(f"{scene_path}: cannot open scene")
     return scene.defaultPrim
-
-
-def _forget_cached_layers(paths: Sequence[Path]) -> None:
-    """Reload frame layers this process already holds, so stitching sees what is on disk."""
-    for path in paths:
-        cached = Sdf.Layer.Find(str(path))
-        if cached is not None:
-            cached.Reload(True)
 
 
 def _export(layer: Sdf.Layer, final: Path) -> None:

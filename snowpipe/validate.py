@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pxr import Sdf, Tf, Usd, UsdGeom, UsdValidation, UsdVol
+from pxr import Tf, Usd, UsdGeom, UsdValidation, UsdVol
 
 from snowpipe.exceptions import OutputError
 from snowpipe.publish import (
@@ -31,6 +31,7 @@ from snowpipe.publish import (
     SNOW_PRIM_PATH,
     frame_layer_path,
     mesh_problems,
+    reload_layers_under,
     shot_layer_path,
     snow_layer_path,
 )
@@ -104,7 +105,7 @@ def validate_output(out_dir: Path) -> ValidationReport:
             f"{out_dir}: not a snowpipe output folder (no shot_snow.usda, snow.usda or frames/)"
         )
     report = ValidationReport(out_dir)
-    _reload_cached_layers(out_dir)
+    reload_layers_under(out_dir)  # judge the files on disk, not copies this process holds
     shot_stage = _open_stage(shot_layer_path(out_dir), report)
     snow_stage = _open_stage(snow_layer_path(out_dir), report)
     frames = _frame_range(snow_stage or shot_stage, report)
@@ -147,20 +148,6 @@ def vdb_grid_names(path: Path) -> list[str]:
         reason = errors[0] if errors else f"vdb_print exited {result.returncode}"
         raise OutputError(f"{path}: not a readable VDB: {reason}")
     return [m.group(1).strip() for m in re.finditer(r"^Name: (.+)$", output, re.MULTILINE)]
-
-
-def _reload_cached_layers(out_dir: Path) -> None:
-    """Re-read layers under ``out_dir`` that this process still holds, to judge what is on disk."""
-    root = out_dir.resolve()
-    for layer in Sdf.Layer.GetLoadedLayers():
-        real = Path(layer.realPath) if layer.realPath else None
-        # Dirty layers hold someone's unsaved edits: leave them alone.
-        if real is None or layer.dirty or not real.is_relative_to(root):
-            continue
-        try:
-            layer.Reload(True)
-        except Tf.ErrorException:
-            log.debug("could not reload %s (deleted?)", real)
 
 
 def _open_stage(path: Path, report: ValidationReport) -> Usd.Stage | None:

@@ -255,16 +255,15 @@ def test08_reassemble_picks_up_new_and_republished_frames(tmp_path: Path) -> Non
     publish_frame(out, 2, info, fan_mesh(5))
     publish_frame(out, 3, info, fan_mesh(6))
     assemble(out, info, [1, 2, 3])
-    del old_stage
 
-    layer = Sdf.Layer.FindOrOpen(str(snow_layer_path(out)))
-    layer.Reload(True)
-    stage = Usd.Stage.Open(layer)
+    # Opened while old_stage still holds the previous snow.usda and frame layers.
+    stage = Usd.Stage.Open(str(snow_layer_path(out)))
     clips = Usd.ClipsAPI(stage.GetPrimAtPath("/Snow"))
     assert [a.path for a in clips.GetClipAssetPaths()] == [f"./frames/snow.000{f}.usdc" for f in (1, 2, 3)]
     points = stage.GetPrimAtPath("/Snow/Mesh").GetAttribute("points")
     assert len(points.Get(2)) == len(fan_mesh(5).points)
     assert len(points.Get(3)) == len(fan_mesh(6).points)
+    del old_stage
 
 
 def test09_broken_mesh_is_refused_and_nothing_is_written(tmp_path: Path) -> None:
