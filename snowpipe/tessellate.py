@@ -311,15 +311,16 @@ def is_surface_gprim(prim: Usd.Prim) -> bool:
 def tessellate_gprim(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Shape:
     """Local-space triangles of a surface gprim at ``time``, in stage units.
 
-    A leftHanded ``orientation`` is flipped so every result is right-handed. ``where`` names the
-    prim (file and path) in errors.
+    A Mesh whose ``orientation`` is leftHanded is flipped so every result is right-handed; the
+    other gprims are always built outward (their inside is defined by the shape). ``where``
+    names the prim (file and path) in errors.
 
     @throw MeshError for broken or degenerate geometry; ValueError for an unsupported type.
     """
     for schema, reader in _READERS:
         if prim.IsA(schema):
             points, triangles = reader(prim, time, where)
-            if UsdGeom.Gprim(prim).GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded:
+            if schema is UsdGeom.Mesh and UsdGeom.Mesh(prim).GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded:
                 triangles = triangles[:, ::-1].copy()
             return points, triangles
     raise ValueError(f"{where}: type {prim.GetTypeName()!r} is not a supported surface gprim")
