@@ -1,0 +1,217 @@
+"""The dailies page: one self-contained folder with an index.html card per shot.
+
+Each card shows the turntable and buildup movies, the contact sheet, the snow volume plotted
+against frame (an inline SVG drawn from stats.json, so nothing extra to install), the last
+top-view depth map when the sim wrote one, and the shot's key numbers. Media are copied in
+beside index.html and linked relatively, so the folder can be zipped, mailed or served as is.
+"""
+from __future__ import annotations
+
+import html
+import json
+import logging
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+from render.files import write_text
+from render.pipeline import CONTACT_SHEET, RENDER_DIR, finish_shot, read_manifest
+
+log = logging.getLogger(__name__)
+
+PLOT_W, PLOT_H, PLOT_PAD = 420, 200, 40
+VOLUME_SERIES = (("deposited", "#2b7bba"), ("measured", "#d9822b"))
+
+
+@dataclass
+class ShotCard:
+    name: str
+    media: dict[str, str] = field(default_factory=dict)  # role -> path relative to index.html
+    numbers: dict[str, str] = field(default_factory=dict)
+    plot_svg: str = ""
+
+
+def _read_stats(out_dir: Path) -> dict[str, Any]:
+    try:
+        return json.loads((out_dir / "stats.json").read_text())
+    except (OSError, ValueError) as exc:
+        log.warning("%s: no usable stats.json (%s)", out_dir, exc)
+        return {}
+
+
+def volume_plot_svg(frames: list[dict[str, Any]]) -> str:
+    """An inline SVG line plot of snow volume (m^3) against frame, one line per series."""
+    series = {name: [(float(f["frame"]), float(f.get("volume_m3", {}).get(name, 0.0))) for f in frames
+                     if name in f.get("volume_m3", {})] for name, _ in VOLUME_SERIES}
+    points = [p for values in series.values() for p in values]
+    if not points:
+        return ""
+    x0, x1 = min(p[0] for p in points), max(p[0] for p in points)
+    y1 = max(max(p[1] for p in points), 1e-12)
+    width, height = PLOT_W - 2 * PLOT_PAD, PLOT_H - 2 * PLOT_PAD
+
+    def sx(x: float) -> float:
+        return PLOT_PAD + (x - x0) / max(x1 - x0, 1e-12) * width
+
+    def sy(y: float) -> float:
+        return PLOT_PAD + height - y / y1 * height
+
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" class="plot" width="{PLOT_W}" height="{PLOT_H}" '
+             f'viewBox="0 0 {PLOT_W} {PLOT_H}" role="img" aria-label="snow volume against frame">',
+             f'<rect x="{PLOT_PAD}" y="{PLOT_PAD}" width="{width}" height="{height}" fill="none" stroke="#999"/>',
+             f'<text x="{PLOT_W / 2}" y="{PLOT_H - 8}" text-anchor="middle">frame</text>',
+             f'<text x="{PLOT_PAD}" y="{PLOT_PAD - 10}">volume (m&#179;), max {y1:.4g}</text>',
+             f'<text x="{PLOT_PAD}" y="{PLOT_PAD + height + 16}" text-anchor="middle">{x0:g}</text>',
+             f'<text x="{PLOT_PAD + width}" y="{PLOT_PAD + height + 16}" text-anchor="middle">{x1:g}</text>']
+    for i, (name, color) in enumerate(VOLUME_SERIES):
+        values = series[name]
+        if not values:
+            continue
+        path = " ".join(f"{sx(x):.1f},{sy(y):.1f}" for x, y in values)
+        parts.append(f'<polyline class="series-{name}" fill="none" stroke="{color}" stroke-width="2" points="{path}"/>')
+        parts.append(f'<text x="{PLOT_PAD + width - 90}" y="{PLOT_PAD + 16 + 16 * i}" fill="{color}">{name}</text>')
+    parts.append("</svg>")
+    return "\n".join(parts)
+
+
+def _sum_wall_time(frames: list[dict[str, Any]]) -> float:
+    total = 0.0
+    for frame in frames:
+        wall = frame.get("wall_time_s", {})
+        total += float(wall["total"]) if "total" in wall else sum(float(v) for v in wall.values())
+    return total
+
+
+def _render_seconds(render_dir: Path) -> float:
+    total = 0.0
+    for sidecar in render_dir.glob("*.json"):
+        try:
+            total += float(json.loads(sidecar.read_text()).get("seconds", 0.0))
+        except (OSError, ValueError, AttributeError):
+            continue
+    return total
+
+
+def _first(*values: Any) -> Any:
+    return next((v for v in values if v is not None), None)
+
+
+def _key_numbers(out_dir: Path, stats: dict[str, Any], manifest: dict[str, Any]) -> dict[str, str]:
+    meta = manifest.get("metadata", {})
+    frames = stats.get("frames", [])
+    numbers: dict[str, str] = {}
+    temperature = _first(meta.get("snowpipe:temperature_c"), stats.get("temperature_c"))
+    radius = _first(meta.get("snowpipe:package_radius_m"), stats.get("package_radius_m"))
+    grid = _first(meta.get("snowpipe:grid_resolution"), stats.get("grid_resolution"))
+    if temperature is not None:
+        numbers["temperature"] = f"{float(temperature):g} &#176;C"
+    if radius is not None:
+        numbers["r_wp"] = f"{float(radius):g} m"
+    if grid is not None:
+        numbers["grid resolution"] = html.escape(str(grid))
+    settings = manifest.get("settings", {})
+    if "resolution" in settings:
+        w, h = settings["resolution"]
+        numbers["render resolution"] = f"{w}&#215;{h}, {settings.get('spp')} spp"
+    if frames:
+        numbers["frames"] = f"{frames[0]['frame']}&#8211;{frames[-1]['frame']}"
+        numbers["sim time"] = f"{_sum_wall_time(frames):.1f} s"
+        for key, value in frames[-1].get("packages", {}).items():
+            numbers[f"packages {html.escape(str(key))}"] = html.escape(str(value))
+    numbers["render time"] = f"{_render_seconds(out_dir / RENDER_DIR):.1f} s"
+    return numbers
+
+
+def _copy(source: Path, dest_dir: Path, name: str, root: Path) -> str | None:
+    if not source.is_file():
+        return None
+    dest_dir.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(source, dest_dir / name)
+    return (dest_dir / name).relative_to(root).as_posix()
+
+
+def _card(out_dir: Path, dest: Path, slug: str) -> ShotCard:
+    manifest = read_manifest(out_dir) or {}
+    stats = _read_stats(out_dir)
+    finish_shot(out_dir)  # movies and sheet, if a farm rendered the frames in chunks
+    card = ShotCard(name=str(manifest.get("metadata", {}).get("snowpipe:shot", out_dir.name)))
+    media_dir = dest / slug
+    render_dir = out_dir / RENDER_DIR
+    for role, name in (("turntable", "turntable.mp4"), ("buildup", "buildup.mp4"), ("contact", CONTACT_SHEET)):
+        rel = _copy(render_dir / name, media_dir, name, dest)
+        if rel:
+            card.media[role] = rel
+    depth_maps = sorted((out_dir / "depth").glob("depth.*.png"))
+    if depth_maps:
+        card.media["depth"] = _copy(depth_maps[-1], media_dir, "depth.png", dest) or ""
+    card.plot_svg = volume_plot_svg(stats.get("frames", []))
+    card.numbers = _key_numbers(out_dir, stats, manifest)
+    return card
+
+
+_STYLE = """
+body { font-family: sans-serif; background: #1e1e1e; color: #ddd; margin: 1.5em; }
+.card { background: #2a2a2a; border-radius: 8px; padding: 1em; margin-bottom: 1.5em; }
+.media { display: flex; flex-wrap: wrap; gap: 1em; align-items: flex-start; }
+video, img { max-width: 512px; border: 1px solid #444; }
+figure { margin: 0; } figcaption { font-size: 0.85em; color: #aaa; }
+.plot { background: #fff; color: #000; } .plot text { font-size: 11px; }
+table { border-collapse: collapse; } td { padding: 2px 12px 2px 0; }
+"""
+
+# Marks the page once everything has loaded, so a headless browser (and a test) can tell
+# whether any image failed to load.
+_CHECK_SCRIPT = """
+window.addEventListener('load', function () {
+  var images = Array.prototype.slice.call(document.images);
+  var broken = images.filter(function (im) { return !im.complete || im.naturalWidth === 0; });
+  document.body.setAttribute('data-images', String(images.length));
+  document.body.setAttribute('data-broken-images', String(broken.length));
+});
+"""
+
+
+def _card_html(card: ShotCard) -> str:
+    name = html.escape(card.name)
+    parts = [f'<section class="card" id="{name}"><h2>{name}</h2><div class="media">']
+    for role in ("turntable", "buildup"):
+        if role in card.media:
+            src = html.escape(card.media[role])
+            parts.append(f'<figure><video src="{src}" controls loop muted playsinline></video>'
+                         f'<figcaption>{role} (<a href="{src}">{role}.mp4</a>)</figcaption></figure>')
+    if "contact" in card.media:
+        parts.append(f'<figure><img src="{html.escape(card.media["contact"])}" alt="contact sheet">'
+                     "<figcaption>contact sheet</figcaption></figure>")
+    if card.plot_svg:
+        parts.append(f"<figure>{card.plot_svg}<figcaption>snow volume against frame</figcaption></figure>")
+    if card.media.get("depth"):
+        parts.append(f'<figure><img src="{html.escape(card.media["depth"])}" alt="top-view depth map">'
+                     "<figcaption>top-view depth, last frame</figcaption></figure>")
+    parts.append("</div><table>")
+    parts += [f"<tr><td>{html.escape(k)}</td><td>{v}</td></tr>" for k, v in card.numbers.items()]
+    parts.append("</table></section>")
+    return "\n".join(parts)
+
+
+def write_dailies(out_dirs: Sequence[Path], dest: Path) -> Path:
+    """Write ``dest/index.html`` with one card per output folder; returns its path."""
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    cards: list[ShotCard] = []
+    used: set[str] = set()
+    for out_dir in out_dirs:
+        out_dir = Path(out_dir)
+        slug = out_dir.name or "shot"
+        while slug in used:  # two folders with one name keep separate media
+            slug += "_"
+        used.add(slug)
+        cards.append(_card(out_dir, dest, slug))
+        log.info("dailies: %s -> %s", out_dir, dest / slug)
+    body = "\n".join(_card_html(c) for c in cards)
+    page = (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>snowpipe dailies</title>'
+            f"<style>{_STYLE}</style><script>{_CHECK_SCRIPT}</script></head>\n"
+            f"<body><h1>snowpipe dailies</h1>\n{body}\n</body></html>\n")
+    index = dest / "index.html"
+    write_text(index, page)
+    return index

@@ -1,0 +1,48 @@
+"""``snowpipe dailies OUT_DIR... --out DIR``: an HTML dailies page for rendered shots.
+
+Writes DIR/index.html plus copies of every movie and image it shows, linked relatively, so
+DIR can be copied or served as one folder. Shots rendered in farm chunks get their movies
+and contact sheet here, once all their frames exist.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from snowpipe.cli import run_guarded
+from snowpipe.cli.common import make_parser
+
+log = logging.getLogger(__name__)
+
+
+def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = make_parser("dailies", __doc__.splitlines()[0])
+    parser.add_argument("out_dirs", nargs="+", type=Path, metavar="OUT_DIR", help="published + rendered shot folders")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="where index.html and media go")
+    return parser.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parsed_args(sys.argv[1:] if argv is None else argv)
+
+    def body() -> int:
+        from render.dailies import write_dailies
+        from snowpipe.exceptions import OutputError
+        from snowpipe.log import setup_logging
+
+        setup_logging(args.verbose - args.quiet, args.log_json)
+        missing = [d for d in args.out_dirs if not d.is_dir()]
+        if missing:
+            raise OutputError(f"{missing[0]}: output folder not found")
+        index = write_dailies(args.out_dirs, args.out)
+        print(index)  # data on stdout, so `snowpipe dailies ... | xargs xdg-open` works
+        return 0
+
+    return run_guarded(body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,108 @@
+"""``snowpipe render SHOT``: render turntable and buildup frames from the published USD.
+
+Frame numbers (so farm chunks compose): buildup frames are numbered by sim frame; the
+turntable frames are numbered on the same timeline from the shot's first frame and show the
+last sim frame. ``--frames A-B`` renders every buildup and turntable frame numbered in
+[A, B]; frames already rendered with the same settings are skipped. Movies and the contact
+sheet are written when the range covers every frame (or later by ``snowpipe dailies``).
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+from snowpipe.cli import run_guarded
+from snowpipe.cli.common import add_threads, make_parser, parse_frame_range
+
+log = logging.getLogger(__name__)
+
+
+def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = make_parser("render", __doc__.splitlines()[0])
+    parser.add_argument("shot", metavar="SHOT", help="shot folder or its shot.toml")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+                        help="the published output folder (default: out/<shot name>)")
+    parser.add_argument("--frames", type=parse_frame_range, default=None, metavar="A-B",
+                        help="render only frames numbered A..B (buildup: sim frames; turntable: "
+                             "numbered from the shot's first frame)")
+    parser.add_argument("--turntable", type=int, default=None, metavar="N", help="turntable frame count")
+    parser.add_argument("--res", type=int, default=None, metavar="W", help="image width; height keeps the aspect")
+    parser.add_argument("--spp", type=int, default=None, metavar="S", help="samples per pixel")
+    parser.add_argument("--variant", default=None, choices=("auto", "cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb"),
+                        help="Mitsuba variant (default: the shot's render.variant)")
+    add_threads(parser)
+    args = parser.parse_args(argv)
+    for name in ("turntable", "res", "spp", "threads"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            parser.error(f"--{name} must be >= 1, got {value}")
+    return args
+
+
+def settings_from_config(cfg: Any, width: int | None = None, spp: int | None = None,
+                         variant: str | None = None) -> Any:
+    """RenderSettings from a ShotConfig's [render] section plus command-line overrides."""
+    from render.settings import RenderSettings
+
+    section = cfg.render
+    w, h = section.resolution
+    if width is not None:
+        w, h = width, max(1, round(width * h / w))
+    return RenderSettings(
+        resolution=(w, h), spp=spp or section.spp, turntable_frames=section.turntable_frames,
+        sun_elevation_deg=section.sun_elevation_deg, sun_azimuth_deg=section.sun_azimuth_deg,
+        sun_irradiance=section.sun_irradiance, sky_radiance=section.sky_radiance, camera=section.camera,
+        camera_elevation_deg=section.camera_elevation_deg, variant=variant or section.variant,
+        fps=cfg.shot.fps)
+
+
+def metadata_from_config(cfg: Any) -> dict[str, Any]:
+    """The EXR header values a lighting TD looks for, from the shot config."""
+    from snowpipe import __version__
+
+    return {"snowpipe:shot": cfg.shot.name, "snowpipe:temperature_c": float(cfg.snow.temperature_c),
+            "snowpipe:package_radius_m": float(cfg.snow.package_radius_m),
+            "snowpipe:grid_resolution": str(cfg.grid.resolution),
+            "snowpipe:version": __version__}
+
+
+def _translate_render_errors(body: Any) -> int:
+    """Renderer errors are about inputs or the machine: exit 2 with one line, as verbs do."""
+    from render.errors import BackendError, RenderInputError
+    from snowpipe.exceptions import OutputError, SceneError
+
+    try:
+        return body()
+    except RenderInputError as exc:
+        raise SceneError(str(exc)) from None
+    except BackendError as exc:
+        raise OutputError(str(exc)) from None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parsed_args(sys.argv[1:] if argv is None else argv)
+
+    def body() -> int:
+        from render.pipeline import render_shot
+        from snowpipe.config import load_shot
+        from snowpipe.log import setup_logging
+
+        setup_logging(args.verbose - args.quiet, args.log_json)
+        cfg = load_shot(args.shot)
+        out_dir = args.out or cfg.default_out_dir()
+        settings = settings_from_config(cfg, args.res, args.spp, args.variant)
+        result = _translate_render_errors(lambda: render_shot(
+            out_dir, settings, metadata_from_config(cfg), args.frames, args.turntable, args.threads))
+        log.info("render: %d rendered, %d up to date, variant %s, %.1fs -> %s",
+                 len(result.rendered), len(result.skipped), result.variant or "-", result.seconds,
+                 result.render_dir)
+        return 0
+
+    return run_guarded(body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
