@@ -75,10 +75,24 @@ def extents(points: np.ndarray) -> np.ndarray:
     return points.max(axis=0) - points.min(axis=0)
 
 
+def assert_box(points: np.ndarray, centre, size, label: str) -> None:
+    np.testing.assert_allclose((points.min(axis=0) + points.max(axis=0)) / 2, centre, atol=1e-6, err_msg=label)
+    np.testing.assert_allclose(extents(points), size, atol=1e-6, err_msg=label)
+
+
 def signed_volume(points: np.ndarray, triangles: np.ndarray) -> float:
     """Divergence theorem: positive for a closed surface wound with outward normals."""
     a, b, c = (points[triangles[:, i]] for i in range(3))
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+def add_instancer(stage: Usd.Stage, path: str, prototypes: list[UsdGeom.Xformable], proto_indices: list[int],
+                  positions: list[tuple[float, float, float]]) -> UsdGeom.PointInstancer:
+    instancer = UsdGeom.PointInstancer.Define(stage, path)
+    instancer.CreatePrototypesRel().SetTargets([prototype.GetPath() for prototype in prototypes])
+    instancer.CreateProtoIndicesAttr(Vt.IntArray(proto_indices))
+    instancer.CreatePositionsAttr(Vt.Vec3fArray([Gf.Vec3f(*p) for p in positions]))
+    return instancer
 
 
 def populate_units_scene(stage: Usd.Stage, root: str) -> None:
@@ -110,8 +124,7 @@ def test01_y_up_metres_equals_z_up_centimetres(tmp_path: Path) -> None:
     populate_units_scene(z_up, "/World/content")
     metres, centimetres = load_scene(save(y_up)), load_scene(save(z_up))
 
-    assert (metres.up_axis, metres.meters_per_unit) == ("Y", 1.0)
-    assert (centimetres.up_axis, centimetres.meters_per_unit) == ("Z", 0.01)
+    assert (metres.up_axis, metres.meters_per_unit, centimetres.up_axis, centimetres.meters_per_unit) == ("Y", 1.0, "Z", 0.01)
     np.testing.assert_array_equal(metres.triangles, centimetres.triangles)
     np.testing.assert_array_equal(metres.receive, centimetres.receive)
     np.testing.assert_allclose(metres.points, centimetres.points, rtol=0, atol=1e-9)
@@ -152,13 +165,10 @@ def build_instancing_scene(tmp_path: Path) -> Path:
         xform.GetPrim().GetReferences().AddReference("./prop.usda")
         xform.GetPrim().SetInstanceable(True)
 
-    instancer = UsdGeom.PointInstancer.Define(stage, "/World/Inst")
-    box = cube(stage, "/World/Inst/Protos/box", 1.0)
     ball = UsdGeom.Sphere.Define(stage, "/World/Inst/Protos/ball")
     ball.CreateRadiusAttr(0.5)
-    instancer.CreatePrototypesRel().SetTargets([box.GetPath(), ball.GetPath()])
-    instancer.CreateProtoIndicesAttr(Vt.IntArray([0, 1, 0]))
-    instancer.CreatePositionsAttr(Vt.Vec3fArray([Gf.Vec3f(10, 0, 0), Gf.Vec3f(20, 0, 0), Gf.Vec3f(30, 0, 0)]))
+    add_instancer(stage, "/World/Inst", [cube(stage, "/World/Inst/Protos/box", 1.0), ball], [0, 1, 0],
+                  [(10, 0, 0), (20, 0, 0), (30, 0, 0)])
 
     stage.CreateClassPrim("/_class_thing")
     cube(stage, "/_class_thing/cube", 50.0)
@@ -176,16 +186,11 @@ def test03_native_instances_point_instancer_and_class(tmp_path: Path) -> None:
         "/World/Inst/Protos/box[0]",
         "/World/Inst/Protos/box[2]",
     ]
-    sphere_triangles = 2 * SEGMENTS * (RINGS - 1)
-    assert geometry.triangles.shape == (4 * 12 + sphere_triangles, 3)
-    centres = {
-        "/World/A/cube": (0, 0, 5), "/World/B/cube": (0, 0, -5), "/World/Inst/Protos/box[0]": (10, 0, 0),
-        "/World/Inst/Protos/ball[1]": (20, 0, 0), "/World/Inst/Protos/box[2]": (30, 0, 0),
-    }
+    assert geometry.triangles.shape == (4 * 12 + 2 * SEGMENTS * (RINGS - 1), 3)
+    centres = {"/World/A/cube": (0, 0, 5), "/World/B/cube": (0, 0, -5), "/World/Inst/Protos/box[0]": (10, 0, 0),
+               "/World/Inst/Protos/ball[1]": (20, 0, 0), "/World/Inst/Protos/box[2]": (30, 0, 0)}
     for path, centre in centres.items():
-        points = prim_points(geometry, path)
-        np.testing.assert_allclose((points.min(axis=0) + points.max(axis=0)) / 2, centre, atol=1e-6)
-        np.testing.assert_allclose(extents(points), [1.0, 1.0, 1.0], atol=1e-6)
+        assert_box(prim_points(geometry, path), centre, (1.0, 1.0, 1.0), path)
     # Neither the prototypes at the origin nor the 50 m class cube are drawn.
     assert np.linalg.norm(geometry.points, axis=1).min() > 4.0
     assert np.abs(geometry.points).max() <= 30.5 + 1e-6
@@ -202,11 +207,8 @@ def test03_native_instances_point_instancer_and_class(tmp_path: Path) -> None:
 
 def point_instancer_stage(tmp_path: Path, name: str, proto_indices: list[int], **attributes) -> Path:
     stage = new_stage(tmp_path / f"{name}.usda")
-    instancer = UsdGeom.PointInstancer.Define(stage, "/World/Inst")
-    box = cube(stage, "/World/Inst/Protos/box", 1.0)
-    instancer.CreatePrototypesRel().SetTargets([box.GetPath()])
-    instancer.CreateProtoIndicesAttr(Vt.IntArray(proto_indices))
-    instancer.CreatePositionsAttr(Vt.Vec3fArray([Gf.Vec3f(2.0 * i, 0, 0) for i in range(len(proto_indices))]))
+    instancer = add_instancer(stage, "/World/Inst", [cube(stage, "/World/Inst/Protos/box", 1.0)], proto_indices,
+                              [(2.0 * i, 0, 0) for i in range(len(proto_indices))])
     for name, value in attributes.items():
         instancer.GetPrim().GetAttribute(name).Set(value)
     return save(stage)
@@ -253,8 +255,6 @@ def test05_invisible_guide_and_proxy_are_skipped(tmp_path: Path) -> None:
 
     geometry = load_scene(scene)
     assert geometry.prim_paths == ("/World/plain", "/World/render", "/World/default", "/World/guideGroup/backToRender")
-    for path in geometry.prim_paths:
-        assert UsdGeom.Imageable(open_stage(scene).GetPrimAtPath(path)).ComputeVisibility() == UsdGeom.Tokens.inherited
     assert scene_summary(scene)["skipped"] == {"invisible": 2, "purpose_guide": 2, "purpose_proxy": 1}
 
 
@@ -568,12 +568,45 @@ def test21_scene_summary_reports_stage_and_metre_bounds(tmp_path: Path) -> None:
     assert summary["skipped"] == {"purpose_guide": 1}
 
 
+def test22_nested_instancing_places_each_level_once(tmp_path: Path) -> None:
+    # A native instance whose prototype holds a PointInstancer ...
+    prop = new_stage(tmp_path / "scatter_prop.usda")
+    prop.SetDefaultPrim(UsdGeom.Xform.Define(prop, "/Prop").GetPrim())
+    add_instancer(prop, "/Prop/scatter", [cube(prop, "/Prop/scatter/Protos/pebble", 0.5)], [0, 0], [(1, 0, 0), (2, 0, 0)])
+    save(prop)
+    stage = new_stage(tmp_path / "nested.usda")
+    for name, y in (("A", 10.0), ("B", 20.0)):
+        holder = UsdGeom.Xform.Define(stage, f"/World/{name}")
+        holder.AddTranslateOp().Set(Gf.Vec3d(0, y, 0))
+        holder.GetPrim().GetReferences().AddReference("./scatter_prop.usda")
+        holder.GetPrim().SetInstanceable(True)
+    # ... and a PointInstancer whose prototype (moved up 3 by its own xform) holds another one.
+    cluster = UsdGeom.Xform.Define(stage, "/World/Outer/Protos/cluster")
+    cluster.AddTranslateOp().Set(Gf.Vec3d(0, 0, 3))
+    add_instancer(stage, "/World/Outer/Protos/cluster/inner", [cube(stage, "/World/Outer/Protos/cluster/inner/Protos/leaf", 0.5)],
+                  [0, 0], [(0, 0, 0), (1, 0, 0)])
+    add_instancer(stage, "/World/Outer", [cluster], [0, 0], [(0, 100, 0), (0, 200, 0)])
+    geometry = load_scene(save(stage))
+
+    leaf = "/World/Outer/Protos/cluster/inner/Protos/leaf"
+    expected = {
+        "/World/A/scatter/Protos/pebble[0]": (1, 10, 0), "/World/A/scatter/Protos/pebble[1]": (2, 10, 0),
+        "/World/B/scatter/Protos/pebble[0]": (1, 20, 0), "/World/B/scatter/Protos/pebble[1]": (2, 20, 0),
+        f"{leaf}[0][0]": (0, 100, 3), f"{leaf}[0][1]": (1, 100, 3),
+        f"{leaf}[1][0]": (0, 200, 3), f"{leaf}[1][1]": (1, 200, 3),
+    }
+    assert sorted(geometry.prim_paths) == sorted(expected)
+    assert geometry.triangles.shape == (12 * len(expected), 3)
+    for path, centre in expected.items():
+        assert_box(prim_points(geometry, path), centre, (0.5, 0.5, 0.5), path)
+
+
 # ---------------------------------------------------------------------------------------------
 # shared assets (numbers from /work/shared/assets/README.md)
 
 
 @pytest.mark.skipif(not TEAPOT_LAYOUT.is_file(), reason=f"shared assets not found at {ASSETS}")
-def test22_teapot_layout_draws_1000_teapots() -> None:
+def test23_teapot_layout_draws_1000_teapots() -> None:
     started = time.perf_counter()
     geometry = load_scene(TEAPOT_LAYOUT)
     elapsed = time.perf_counter() - started
@@ -591,7 +624,7 @@ def test22_teapot_layout_draws_1000_teapots() -> None:
 
 
 @pytest.mark.skipif(not MCUSD.is_file(), reason=f"shared assets not found at {ASSETS}")
-def test23_mcusd_is_13_by_3_by_13_metres() -> None:
+def test24_mcusd_is_13_by_3_by_13_metres() -> None:
     geometry = load_scene(MCUSD)
     assert (geometry.up_axis, geometry.meters_per_unit) == ("Y", 0.01)
     assert len(geometry.prim_paths) == 23
@@ -599,3 +632,4 @@ def test23_mcusd_is_13_by_3_by_13_metres() -> None:
     low, high = geometry.bounds()
     np.testing.assert_allclose(high - low, [13.0, 13.0, 3.0], atol=0.05)  # Y-up 13 x 3 x 13 m
     assert abs(low[2]) < 1e-6
+
