@@ -1,0 +1,280 @@
+"""Tests for snowpipe.resources and snowpipe.farm (OpenJD template, OpenCue spec, farm verb).
+
+OpenJD templates are checked with openjd-model and run with the real `openjd` CLI; with the
+`Snowpipe` job parameter set to `echo`, each task prints the command line it would run.
+OpenCue specs are parsed as XML. Expected numbers come from the documented estimate formula.
+"""
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+import yaml
+from openjd.model import create_job, decode_job_template, preprocess_job_parameters
+
+from snowpipe import resources
+from snowpipe.cli import farm as farm_cli
+from snowpipe.config import ShotConfig, load_shot
+from snowpipe.exceptions import SceneError
+from snowpipe.farm import FarmJob, frame_chunks, opencue_spec, openjd_template, write_job
+from snowpipe.resources import ResourceEstimate, estimate
+
+REPO = Path(__file__).resolve().parents[1]
+VENV_BIN = Path(sys.executable).parent
+OPENJD = shutil.which("openjd", path=str(VENV_BIN)) or shutil.which("openjd")
+
+
+def make_shot(root: Path, frames: tuple[int, int] = (1, 20), extra: str = "") -> ShotConfig:
+    """A shot whose scene is a Z-up cube of size 2 (bound +-1 m, area 24 m^2)."""
+    from pxr import Usd, UsdGeom
+
+    shot_dir = root / "shots" / "cube"
+    shot_dir.mkdir(parents=True)
+    stage = Usd.Stage.CreateNew(str(shot_dir / "scene.usda"))
+    UsdGeom.SetStageUpAxis(stage, "Z")
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdGeom.Cube.Define(stage, "/World/Box").CreateSizeAttr(2.0)
+    stage.SetDefaultPrim(stage.GetPrimAtPath("/World"))
+    stage.GetRootLayer().Save()
+    (shot_dir / "shot.toml").write_text(
+        f'[shot]\nname = "cube"\nscene = "scene.usda"\nframes = [{frames[0]}, {frames[1]}]\n{extra}')
+    return load_shot(shot_dir)
+
+
+@pytest.fixture()
+def cube(tmp_path: Path) -> ShotConfig:
+    return make_shot(tmp_path)
+
+
+# ---- resources ------------------------------------------------------------------------------
+
+
+def test01_voxel_size_uses_the_largest_horizontal_extent(cube: ShotConfig) -> None:
+    cfg = cube.replace(**{"grid.resolution": 40})
+    # 4 m in x, 2 m in y, 10 m tall in z (up): the height does not count.
+    assert resources.voxel_size(cfg, (0, 0, 0), (4, 2, 10)) == pytest.approx(0.1)
+    given = cube.replace(**{"grid.voxel_size_m": 0.03})
+    assert resources.voxel_size(given, (0, 0, 0), (4, 2, 10)) == 0.03
+
+
+def test02_estimate_follows_the_documented_formula(cube: ShotConfig) -> None:
+    # 10 x 10 m flat ground, area 100 m^2, resolution 100 -> 0.1 m voxels; r = 0.05 m.
+    cfg = cube.replace(**{"grid.resolution": 100, "snow.package_radius_m": 0.05, "snow.snowfall_depth_m": 0.25})
+    result = estimate(cfg, (0, 0, 0), (10, 10, 0), 100.0)
+    half_width = 1 + 3  # ceil(0.05 / 0.1) + stencil
+    patch = (10 + 2 * 0.5) ** 2  # margin max(2 * 0.05, 5 % of 10 m) = 0.5 m per side
+    voxels = math.ceil(2 * (100 + patch) / 0.1**2 * (2 * half_width + 1) * 1.3)
+    packages = math.ceil(0.25 * patch / (4 / 3 * math.pi * 0.05**3))
+    assert result == ResourceEstimate(
+        voxel_size_m=pytest.approx(0.1), active_voxels=voxels, packages=packages,
+        memory_bytes=voxels * 10 + packages * 128 + 300 * 1024**2)
+
+
+def test03_halving_the_voxel_size_about_quadruples_the_voxels(cube: ShotConfig) -> None:
+    # A small package radius keeps the band at 4 voxels both times, so voxels ~ 1 / v^2.
+    coarse = estimate(cube.replace(**{"grid.voxel_size_m": 0.2, "snow.package_radius_m": 0.01}), (0, 0, 0), (8, 8, 1), 70.0)
+    fine = estimate(cube.replace(**{"grid.voxel_size_m": 0.1, "snow.package_radius_m": 0.01}), (0, 0, 0), (8, 8, 1), 70.0)
+    assert fine.active_voxels / coarse.active_voxels == pytest.approx(4.0, rel=0.01)
+    assert fine.packages == coarse.packages  # packages depend on snowfall, not on the grid
+    assert fine.memory_bytes > coarse.memory_bytes
+
+
+def test04_packages_scale_with_snowfall_depth(cube: ShotConfig) -> None:
+    thin = estimate(cube.replace(**{"snow.snowfall_depth_m": 0.1}), (-1, -1, -1), (1, 1, 1), 24.0)
+    thick = estimate(cube.replace(**{"snow.snowfall_depth_m": 1.0}), (-1, -1, -1), (1, 1, 1), 24.0)
+    assert thick.packages / thin.packages == pytest.approx(10.0, rel=1e-3)
+    assert thick.active_voxels == thin.active_voxels
+
+
+def test05_a_bound_with_no_footprint_is_a_scene_error(cube: ShotConfig) -> None:
+    with pytest.raises(SceneError, match="no horizontal"):
+        estimate(cube, (0, 0, 0), (0, 0, 5), 1.0)
+
+
+# ---- frame chunks ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("first", "last", "chunk", "expected"), [
+    (1, 24, 8, [(1, 8), (9, 16), (17, 24)]),
+    (1, 20, 8, [(1, 8), (9, 16), (17, 20)]),
+    (5, 5, 8, [(5, 5)]),
+    (0, 3, 1, [(0, 0), (1, 1), (2, 2), (3, 3)]),
+    (1, 4, 100, [(1, 4)]),
+])
+def test06_frame_chunks_cover_every_frame_once(first: int, last: int, chunk: int, expected: list) -> None:
+    assert frame_chunks(first, last, chunk) == expected
+    with pytest.raises(ValueError):
+        frame_chunks(first, last, 0)
+
+
+# ---- OpenJD ---------------------------------------------------------------------------------
+
+
+def _job(cfg: ShotConfig, **kwargs) -> FarmJob:
+    est = estimate(cfg, (-1, -1, -1), (1, 1, 1), 24.0)
+    return FarmJob(cfg=cfg, out_dir=cfg.shot_dir.parent.parent / "out" / cfg.shot.name, estimate=est, **kwargs)
+
+
+def test07_openjd_template_validates_and_instantiates(cube: ShotConfig, tmp_path: Path) -> None:
+    job = _job(cube, threads=3, overrides=("grid.resolution=32",))
+    path = write_job(job, "openjd", tmp_path / "job.yaml")
+    template = decode_job_template(template=yaml.safe_load(path.read_text()))
+    values = preprocess_job_parameters(job_template=template, job_parameter_values={},
+                                       job_template_dir=tmp_path, current_working_dir=tmp_path)
+    # PATH defaults are written relative and resolve against the template's folder.
+    assert values["ShotDir"].value == str(cube.shot_dir)
+    assert values["OutDir"].value == str(tmp_path / "out" / "cube")
+    assert values["SimArgs"].value == "--set grid.resolution=32"
+    created = create_job(job_template=template, job_parameter_values=values)
+    assert [s.name for s in created.steps] == ["Sim", "Render", "Dailies"]
+    deps = {s.name: [d.dependsOn for d in (s.dependencies or [])] for s in created.steps}
+    assert deps == {"Sim": [], "Render": ["Sim"], "Dailies": ["Render"]}
+    render = created.steps[1]
+    frames = render.parameterSpace.taskParameterDefinitions["Frames"].range
+    assert list(frames) == ["1-8", "9-16", "17-20"]
+    sim = created.steps[0]
+    amounts = {a.name: a.min for a in sim.hostRequirements.amounts}
+    assert amounts == {"amount.worker.memory": job.estimate.memory_mib, "amount.worker.vcpu": 3}
+
+
+def test08_openjd_job_runs_each_step_in_order(cube: ShotConfig, tmp_path: Path) -> None:
+    assert OPENJD, "openjd CLI not found next to the test interpreter"
+    path = write_job(_job(cube, threads=2, overrides=("snow.temperature_c=-8",)), "openjd", tmp_path / "job.yaml")
+    run = subprocess.run([OPENJD, "run", str(path), "--step", "Dailies", "--run-dependencies",
+                          "-p", "Snowpipe=echo"], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stdout + run.stderr
+    shot, out = str(cube.shot_dir), str(tmp_path / "out" / "cube")
+    printed = [line.split("\t", 1)[-1] for line in run.stdout.splitlines()]
+    expected = [f"sim {shot} --frames 1-20 --out {out} --threads 2 --set snow.temperature_c=-8"]
+    expected += [f"render {shot} --frames {f} --out {out} --threads 2 --set snow.temperature_c=-8"
+                 for f in ("1-8", "9-16", "17-20")]
+    expected += [f"dailies {out} --out {out}/dailies"]
+    assert [line for line in printed if line in expected] == expected
+
+
+def test09_paths_outside_the_job_folder_become_required_parameters(cube: ShotConfig, tmp_path: Path) -> None:
+    elsewhere = tmp_path / "jobs" / "deep"
+    path = write_job(_job(cube), "openjd", elsewhere / "job.json")
+    template = decode_job_template(template=yaml.safe_load(path.read_text()))  # JSON is YAML
+    params = {p.name: p for p in template.parameterDefinitions}
+    assert params["ShotDir"].default is None and params["OutDir"].default is None
+    with pytest.raises(ValueError, match="ShotDir"):
+        preprocess_job_parameters(job_template=template, job_parameter_values={},
+                                  job_template_dir=elsewhere, current_working_dir=tmp_path)
+    values = preprocess_job_parameters(
+        job_template=template, job_parameter_values={"ShotDir": "shots/cube", "OutDir": "out"},
+        job_template_dir=elsewhere, current_working_dir=tmp_path)
+    assert values["ShotDir"].value == str(cube.shot_dir)  # values are relative to the cwd
+
+
+def test10_template_without_threads_or_estimate_has_no_host_requirements(cube: ShotConfig) -> None:
+    template = openjd_template(FarmJob(cfg=cube, out_dir=cube.shot_dir / "out"), cube.shot_dir)
+    assert "hostRequirements" not in template["steps"][0]
+    assert "--threads" not in template["steps"][0]["script"]["actions"]["onRun"]["args"]
+    decode_job_template(template=template)
+
+
+# ---- OpenCue --------------------------------------------------------------------------------
+
+
+def test11_opencue_spec_layers_ranges_chunks_and_depends(cube: ShotConfig) -> None:
+    job = _job(cube, chunk=6, threads=4, overrides=("grid.resolution=32",))
+    root = ET.fromstring(opencue_spec(job))
+    layers = {layer.get("name"): layer for layer in root.iter("layer")}
+    assert list(layers) == ["Sim", "Render", "Dailies"]
+    text = {name: {child.tag: child.text for child in layer} for name, layer in layers.items()}
+    assert (text["Sim"]["range"], text["Sim"]["chunk"]) == ("1-20", "20")  # one task for the shot
+    assert (text["Render"]["range"], text["Render"]["chunk"]) == ("1-20", "6")
+    assert (text["Dailies"]["range"], text["Dailies"]["chunk"]) == ("1-1", "1")
+    assert text["Sim"]["memory"] == f"{job.estimate.memory_mib}m"
+    assert text["Sim"]["cores"] == text["Render"]["cores"] == "4.0"
+    out = str(job.out_dir)
+    assert text["Sim"]["cmd"] == (f"snowpipe sim {cube.shot_dir} --frames '#FRAME_START#-#FRAME_END#' "
+                                  f"--out {out} --threads 4 --set grid.resolution=32")
+    assert text["Render"]["cmd"].startswith(f"snowpipe render {cube.shot_dir} --frames '#FRAME_START#-#FRAME_END#'")
+    assert text["Dailies"]["cmd"] == f"snowpipe dailies {out} --out {out}/dailies"
+    depends = [(d.get("type"), d.findtext("deplayer"), d.findtext("onlayer")) for d in root.iter("depend")]
+    assert depends == [("LAYER_ON_LAYER", "Render", "Sim"), ("LAYER_ON_LAYER", "Dailies", "Render")]
+
+
+# ---- the farm verb --------------------------------------------------------------------------
+
+
+def test12_farm_verb_in_process(cube: ShotConfig, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "cue.xml"
+    assert farm_cli.main([str(cube.shot_dir), "--engine", "opencue", "--out", str(out), "--chunk", "5"]) == 0
+    assert capsys.readouterr().out.strip() == str(out)
+    root = ET.fromstring(out.read_text())
+    render = next(layer for layer in root.iter("layer") if layer.get("name") == "Render")
+    assert render.findtext("chunk") == "5"
+    # The memory hint is the estimate for the cube's analytic bound (+-1 m) and area (24 m^2).
+    sim = next(layer for layer in root.iter("layer") if layer.get("name") == "Sim")
+    assert sim.findtext("memory") == f"{estimate(cube, (-1, -1, -1), (1, 1, 1), 24.0).memory_mib}m"
+    assert farm_cli.main([str(tmp_path / "nope"), "--engine", "openjd", "--out", str(out)]) == 2
+
+
+def test13_farm_verb_subprocess_exit_codes(cube: ShotConfig, tmp_path: Path) -> None:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    base = [sys.executable, "-m", "snowpipe.cli", "farm", str(cube.shot_dir), "--engine", "openjd"]
+    ok = subprocess.run([*base, "--out", str(tmp_path / "job.yaml"), "--set", "snow.seed=3"],
+                        capture_output=True, text=True, env=env, timeout=120)
+    assert ok.returncode == 0, ok.stderr
+    assert "--set snow.seed=3" in (tmp_path / "job.yaml").read_text()
+    bad_set = subprocess.run([*base, "--out", str(tmp_path / "j2.yaml"), "--set", "snow.sed=3"],
+                             capture_output=True, text=True, env=env, timeout=120)
+    assert bad_set.returncode == 2 and "did you mean snow.seed" in bad_set.stderr
+    assert len(bad_set.stderr.strip().splitlines()) == 1
+    bad_chunk = subprocess.run([*base, "--out", str(tmp_path / "j3.yaml"), "--chunk", "0"],
+                               capture_output=True, text=True, env=env, timeout=120)
+    assert bad_chunk.returncode == 2 and "--chunk" in bad_chunk.stderr
+    assert not (tmp_path / "j2.yaml").exists() and not (tmp_path / "j3.yaml").exists()
+
+
+# ---- end to end -----------------------------------------------------------------------------
+
+
+def _snowpipe_launcher(tmp_path: Path) -> str:
+    installed = VENV_BIN / "snowpipe"
+    if installed.exists():
+        return str(installed)
+    launcher = tmp_path / "snowpipe"
+    launcher.write_text(f'#!/bin/sh\nPYTHONPATH="{REPO}" exec "{sys.executable}" -m snowpipe.cli "$@"\n')
+    launcher.chmod(0o755)
+    return str(launcher)
+
+
+def test14_end_to_end_openjd_run_publishes_the_shot(tmp_path: Path) -> None:
+    """Runs the real sim, render and dailies verbs through `openjd run` on a tiny copy of shots/demo.
+
+    Needs `snowpipe sim` and `snowpipe render`; skipped only while snowpipe.simulate is missing.
+    """
+    try:
+        import snowpipe.simulate  # noqa: F401
+    except ImportError as exc:
+        pytest.skip(f"snowpipe.simulate is not importable yet ({exc}); `snowpipe sim` cannot run")
+    demo = load_shot(REPO / "shots" / "demo")
+    shot_dir = tmp_path / "shots" / "demo"
+    shot_dir.mkdir(parents=True)
+    tiny = demo.replace(**{"shot.scene": str(demo.scene_path), "shot.frames": (1, 2),
+                           "render.resolution": (32, 32), "render.spp": 1, "render.turntable_frames": 2})
+    (shot_dir / "shot.toml").write_text(tiny.to_toml())
+    job_file = tmp_path / "job.yaml"
+    farm = subprocess.run(
+        [sys.executable, "-m", "snowpipe.cli", "farm", str(shot_dir), "--engine", "openjd",
+         "--out", str(job_file), "--sim-out", str(tmp_path / "out" / "demo"), "--chunk", "1",
+         "--threads", "2"], capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)},
+        timeout=300)
+    assert farm.returncode == 0, farm.stderr
+    run = subprocess.run([OPENJD, "run", str(job_file), "--step", "Dailies", "--run-dependencies",
+                          "-p", f"Snowpipe={_snowpipe_launcher(tmp_path)}",
+                          "-p", "SimArgs=--set grid.resolution=32"],
+                         capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-2000:]
+    assert (tmp_path / "out" / "demo" / "shot_snow.usda").is_file()
+    assert (tmp_path / "out" / "demo" / "dailies").is_dir()
