@@ -209,8 +209,8 @@ def point_instancer_stage(tmp_path: Path, name: str, proto_indices: list[int], *
     stage = new_stage(tmp_path / f"{name}.usda")
     instancer = add_instancer(stage, "/World/Inst", [cube(stage, "/World/Inst/Protos/box", 1.0)], proto_indices,
                               [(2.0 * i, 0, 0) for i in range(len(proto_indices))])
-    for name, value in attributes.items():
-        instancer.GetPrim().GetAttribute(name).Set(value)
+    for attribute, value in attributes.items():
+        instancer.GetPrim().GetAttribute(attribute).Set(value)
     return save(stage)
 
 
