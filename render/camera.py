@@ -57,3 +57,22 @@ def orbit(bound: tuple[np.ndarray, np.ndarray], up_axis: str, elevation_deg: flo
 def turntable_angle(index: int, count: int) -> float:
     """Degrees of orbit for turntable frame ``index`` (0-based) of ``count`` frames."""
     return 360.0 * index / count
+
+
+def project(pose: CameraPose, point: np.ndarray, width: int, height: int) -> tuple[float, float]:
+    """Pixel (column, row) where ``point`` (stage space) lands in a ``pose`` image.
+
+    Matches Mitsuba's perspective sensor with ``fov_axis="x"``: row 0 is the top of the image.
+    """
+    forward = pose.target - pose.origin
+    forward = forward / np.linalg.norm(forward)
+    right = np.cross(forward, pose.up)
+    right = right / np.linalg.norm(right)
+    up = np.cross(right, forward)
+    d = np.asarray(point, dtype=np.float64) - pose.origin
+    depth = float(d @ forward)
+    tan_x = math.tan(math.radians(pose.fov_x_deg) / 2.0)
+    tan_y = tan_x * height / width
+    u = 0.5 + 0.5 * float(d @ right) / (depth * tan_x)
+    v = 0.5 - 0.5 * float(d @ up) / (depth * tan_y)
+    return u * width, v * height

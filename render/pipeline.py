@@ -99,7 +99,7 @@ def _is_done(render_dir: Path, job: FrameJob, digest: str) -> bool:
         return False
 
 
-class _ShotGeometry:
+class ShotGeometry:
     """Scene and snow triangles per sim frame, reading the scene once when it is static."""
 
     def __init__(self, stage: Any, info: usdscene.StageInfo) -> None:
@@ -144,7 +144,7 @@ def _rotated_about_up(pose: usdscene.CameraPose, pivot: np.ndarray, up_axis: str
                                rot @ pose.up, pose.fov_x_deg, pose.near, pose.far)
 
 
-def _pose(job: FrameJob, settings: RenderSettings, geometry: _ShotGeometry,
+def camera_for(job: FrameJob, settings: RenderSettings, geometry: ShotGeometry,
           bound: tuple[np.ndarray, np.ndarray]) -> usdscene.CameraPose:
     width, height = settings.resolution
     up_axis = geometry.info.up_axis
@@ -226,14 +226,14 @@ def _render_jobs(todo: list[tuple[FrameJob, str]], stage: Any, info: usdscene.St
     from render.mitsuba_scene import SceneRenderer  # imports mitsuba: only when rendering
 
     renderer = SceneRenderer(settings, info.up_axis, threads)
-    geometry = _ShotGeometry(stage, info)
+    geometry = ShotGeometry(stage, info)
     bound = geometry.bound()
     meshes_at: dict[int, dict[str, usdscene.TriMesh]] = {}
     for job, digest in _progress(todo):
         frame_started = time.perf_counter()
         if job.sim_frame not in meshes_at:
             meshes_at = {job.sim_frame: geometry.meshes(job.sim_frame)}  # one frame's worth at a time
-        renderer.update(meshes_at[job.sim_frame], _pose(job, settings, geometry, bound))
+        renderer.update(meshes_at[job.sim_frame], camera_for(job, settings, geometry, bound))
         linear = renderer.render(settings.seed + job.number)
         exr = render_dir / f"{job.stem}.exr"
         images.write_exr(exr, linear, _frame_metadata(job, settings, metadata, renderer.variant))

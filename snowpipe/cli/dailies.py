@@ -30,13 +30,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def body() -> int:
         from render.dailies import write_dailies
-        from snowpipe.exceptions import OutputError
+        from snowpipe.exceptions import SceneError
         from snowpipe.log import setup_logging
 
         setup_logging(args.verbose - args.quiet, args.log_json)
         missing = [d for d in args.out_dirs if not d.is_dir()]
         if missing:
-            raise OutputError(f"{missing[0]}: output folder not found")
+            raise SceneError(f"{missing[0]}: output folder not found")
         index = write_dailies(args.out_dirs, args.out)
         print(index)  # data on stdout, so `snowpipe dailies ... | xargs xdg-open` works
         return 0

@@ -72,14 +72,14 @@ def metadata_from_config(cfg: Any) -> dict[str, Any]:
 def _translate_render_errors(body: Any) -> int:
     """Renderer errors are about inputs or the machine: exit 2 with one line, as verbs do."""
     from render.errors import BackendError, RenderInputError
-    from snowpipe.exceptions import OutputError, SceneError
+    from snowpipe.exceptions import ConfigError, SceneError
 
     try:
         return body()
     except RenderInputError as exc:
         raise SceneError(str(exc)) from None
     except BackendError as exc:
-        raise OutputError(str(exc)) from None
+        raise ConfigError(str(exc)) from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,288 @@
+"""Renderer tests on hand-built published shots: real Mitsuba renders, real EXRs, real movies.
+
+Images are tiny (48x48 or 32x32, a few spp) so the file runs in seconds on two cores.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+
+from render import backend, camera, tessellate, usdscene
+from render.errors import BackendError
+from render.pipeline import FrameJob, ShotGeometry, camera_for, render_shot
+from render.settings import RenderSettings
+from render.testing import BOX_SIZE_M, SNOW_DEPTH_M, publish_fixture
+
+REPO = Path(__file__).resolve().parents[1]
+SMALL = RenderSettings(resolution=(48, 48), spp=8, turntable_frames=4, seed=7)
+META = {"snowpipe:shot": "unit_box", "snowpipe:temperature_c": -7.5, "snowpipe:package_radius_m": 0.05,
+        "snowpipe:version": "0.1.0"}
+
+
+def _pixels(path: Path) -> np.ndarray:
+    buf = oiio.ImageBuf(str(path))
+    return buf.get_pixels(oiio.FLOAT)[..., :3]
+
+
+def _window(image: np.ndarray, col_row: tuple[float, float], half: int = 1) -> float:
+    col, row = int(col_row[0]), int(col_row[1])
+    return float(image[row - half:row + half + 1, col - half:col + half + 1].mean())
+
+
+def _to_stage(point_m: tuple[float, float, float], up_axis: str, mpu: float) -> np.ndarray:
+    x, y, h = point_m
+    p = np.array([x, h, -y]) if up_axis == "Y" else np.array([x, y, h])
+    return p / mpu
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
+    out = publish_fixture(tmp_path_factory.mktemp("shot") / "unit_box")
+    return out, render_shot(out, SMALL, META)
+
+
+def test01_triangulate_ngons_holes_and_handedness() -> None:
+    # a quad, a triangle and a pentagon; the triangle is a hole
+    tris = tessellate.triangulate(np.array([4, 3, 5]), np.arange(12), np.array([1]))
+    assert len(tris) == (4 - 2) + (5 - 2)
+    assert not np.isin(np.arange(4, 7), tris).any()
+    flipped = tessellate.triangulate(np.array([3]), np.array([0, 1, 2]), left_handed=True)
+    assert flipped.tolist() == [[0, 2, 1]]
+    with pytest.raises(ValueError):
+        tessellate.triangulate(np.array([4]), np.arange(3))
+
+
+@pytest.mark.parametrize("shape,extent", [
+    (tessellate.cube(2.0), (1, 1, 1)), (tessellate.sphere(1.0), (1, 1, 1)),
+    (tessellate.cylinder(0.5, 3.0, "Y"), (0.5, 1.5, 0.5)), (tessellate.cone(1.0, 2.0, "X"), (1, 1, 1)),
+    (tessellate.capsule(0.5, 1.0, "Z"), (0.5, 0.5, 1.0))])  # capsule: height/2 + radius
+def test02_gprims_are_closed_and_fill_their_extent(shape: tessellate.Triangles, extent: tuple) -> None:
+    points, faces = shape
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    assert (counts == 2).all(), "every edge of a closed surface is shared by exactly two triangles"
+    assert np.allclose(np.abs(points).max(axis=0), extent)
+
+
+def test03_instanced_scene_gathers_like_an_ingest(tmp_path: Path) -> None:
+    out = publish_fixture(tmp_path / "inst", instanced=True)
+    stage = usdscene.open_published(out)
+    meshes = list(usdscene.gather_scene(stage, 1).values())
+    # ground (2) + instanced box (12) + two PointInstancer pebbles (12 each); the class
+    # prim, the invisible cube, the guide sphere and the pebble prototype are not drawn.
+    assert sum(len(m.faces) for m in meshes) == 2 + 12 + 2 * 12
+    lo, hi = usdscene.bound_of(meshes)
+    assert np.allclose(lo, [-4, 0, -4]) and np.allclose(hi, [4, BOX_SIZE_M, 4])
+    pebble_tops = np.concatenate([m.points for m in meshes])
+    assert np.isclose(pebble_tops[:, 0], 3.1).any() and np.isclose(pebble_tops[:, 2], -3.1).any()
+
+
+def test04_zup_centimetre_stage_with_value_clips(tmp_path: Path) -> None:
+    out = publish_fixture(tmp_path / "cm", up_axis="Z", meters_per_unit=0.01, clips=True)
+    stage = usdscene.open_published(out)
+    info = usdscene.stage_info(stage)
+    assert (info.up_axis, info.meters_per_unit, info.first_frame, info.last_frame) == ("Z", 0.01, 1, 3)
+    assert usdscene.gather_snow(stage, 1, 0.9).is_empty, "no snow has landed on the first frame"
+    top = usdscene.gather_snow(stage, 3, 0.9).points[:, 2].max()
+    assert top == pytest.approx((BOX_SIZE_M + SNOW_DEPTH_M) / 0.01)
+
+
+def test05_auto_variant_falls_back_without_a_gpu() -> None:
+    mi, variant = backend.activate("auto", threads=2)
+    import drjit as dr
+
+    if not dr.has_backend(dr.JitBackend.CUDA):
+        assert variant != "cuda_ad_rgb"
+        with pytest.raises(BackendError):
+            backend.activate("cuda_ad_rgb")
+    if backend.find_libllvm() is not None and variant != "cuda_ad_rgb":
+        assert variant == "llvm_ad_rgb"
+    assert dr.thread_count() == 2
+
+
+def test06_outputs_exist_and_are_not_black(rendered: tuple[Path, object]) -> None:
+    out, result = rendered
+    render_dir = out / "render"
+    names = [f"turntable.{n:04d}" for n in range(1, 5)] + [f"buildup.{n:04d}" for n in range(1, 4)]
+    for name in names:
+        for ext in ("exr", "png", "json"):
+            assert (render_dir / f"{name}.{ext}").is_file(), f"{name}.{ext}"
+        assert _pixels(render_dir / f"{name}.exr").mean() > 0.05
+    assert result.contact_sheet == render_dir / "contact_sheet.png"
+    sheet = oiio.ImageBuf(str(result.contact_sheet)).spec()
+    assert sheet.width >= 4 * 48 and sheet.height > 2 * 48
+
+
+def test07_snow_is_brighter_than_ground_where_it_lies(rendered: tuple[Path, object]) -> None:
+    out, _ = rendered
+    stage = usdscene.open_published(out)
+    info = usdscene.stage_info(stage)
+    geometry = ShotGeometry(stage, info)
+    pose = camera_for(FrameJob("buildup", 3, 3), SMALL, geometry, geometry.bound())
+    snow_top = _to_stage((0.0, 0.0, BOX_SIZE_M + SNOW_DEPTH_M), "Y", 1.0)
+    # Sun-side ground on the camera's right: lit and clear of the box.
+    ground = _to_stage((3.0, -0.5, 0.0), "Y", 1.0)
+    last = _pixels(out / "render" / "buildup.0003.exr")
+    first = _pixels(out / "render" / "buildup.0001.exr")
+    snow_px = camera.project(pose, snow_top, *SMALL.resolution)
+    ground_px = camera.project(pose, ground, *SMALL.resolution)
+    # albedo 0.9 against 0.5 under the same sun and sky
+    assert _window(last, snow_px) > 1.3 * _window(last, ground_px)
+    # Frame 1 has no snow: the same pixels show the grey box top instead.
+    assert _window(last, snow_px) > 1.3 * _window(first, snow_px)
+
+
+def test08_same_seed_same_image(rendered: tuple[Path, object], tmp_path: Path) -> None:
+    out, _ = rendered
+    again = tmp_path / "again"
+    shutil.copytree(out, again, ignore=shutil.ignore_patterns("render"))
+    render_shot(again, SMALL, META, frames=(3, 3))
+    for name in ("turntable.0003.exr", "buildup.0003.exr"):
+        assert np.array_equal(_pixels(out / "render" / name), _pixels(again / "render" / name)), name
+
+
+def test09_exr_metadata_round_trips(rendered: tuple[Path, object]) -> None:
+    out, result = rendered
+    image = oiio.ImageInput.open(str(out / "render" / "turntable.0002.exr"))
+    spec = image.spec()
+    image.close()
+    assert spec.format == oiio.TypeDesc("half") and spec.getattribute("compression") == "zip"
+    assert spec.getattribute("snowpipe:shot") == "unit_box"
+    assert spec.getattribute("snowpipe:temperature_c") == pytest.approx(-7.5)
+    assert spec.getattribute("snowpipe:package_radius_m") == pytest.approx(0.05)
+    assert spec.getattribute("snowpipe:version") == "0.1.0"
+    assert spec.getattribute("snowpipe:sim_frame") == 3, "the turntable shows the last sim frame"
+    assert spec.getattribute("snowpipe:turntable_angle_deg") == pytest.approx(90.0)
+    assert spec.getattribute("snowpipe:render_variant") == result.variant
+    assert spec.getattribute("snowpipe:spp") == SMALL.spp
+
+
+def test10_up_to_date_frames_are_skipped(rendered: tuple[Path, object]) -> None:
+    out, _ = rendered
+    again = render_shot(out, SMALL, META)
+    assert again.rendered == [] and len(again.skipped) == 7
+    changed = render_shot(out, SMALL.replace(spp=4), META, frames=(2, 2))
+    assert len(changed.rendered) == 2, "a new spp invalidates turntable.0002 and buildup.0002"
+    render_shot(out, SMALL, META, frames=(2, 2))  # restore for the tests that follow
+
+
+def test11_movies_have_every_frame_at_the_shot_fps(rendered: tuple[Path, object]) -> None:
+    out, result = rendered
+    assert sorted(p.name for p in result.movies) == ["buildup.mp4", "turntable.mp4"]
+    for name, frames in (("turntable.mp4", 4), ("buildup.mp4", 3)):
+        probe = subprocess.run(
+            ["ffprobe", "-v", "error", "-select_streams", "v:0", "-count_frames", "-show_entries",
+             "stream=codec_name,pix_fmt,r_frame_rate,nb_read_frames,width,height", "-of", "json",
+             str(out / "render" / name)], capture_output=True, text=True, check=True)
+        stream = json.loads(probe.stdout)["streams"][0]
+        assert stream["codec_name"] == "h264" and stream["pix_fmt"] == "yuv420p"
+        assert int(stream["nb_read_frames"]) == frames
+        assert stream["r_frame_rate"] == "24/1"
+        assert (stream["width"], stream["height"]) == SMALL.resolution
+
+
+def test12_farm_chunks_compose(tmp_path: Path) -> None:
+    out = publish_fixture(tmp_path / "chunks")
+    settings = RenderSettings(resolution=(32, 32), spp=2, turntable_frames=4)
+    first = render_shot(out, settings, META, frames=(1, 2))
+    assert len(first.rendered) == 4 and first.movies == [], "a partial chunk makes no movie"
+    second = render_shot(out, settings, META, frames=(3, 4))
+    assert len(second.rendered) == 3  # turntable 3, 4 and buildup 3
+    assert len(second.movies) == 0, "only a call covering every frame (or dailies) makes movies"
+    whole = render_shot(out, settings, META)
+    assert whole.rendered == [] and len(whole.movies) == 2
+
+
+def test13_zup_centimetre_instanced_clips_render(tmp_path: Path) -> None:
+    mpu = 0.01
+    out = publish_fixture(tmp_path / "cm", up_axis="Z", meters_per_unit=mpu, clips=True, instanced=True)
+    settings = SMALL.replace(turntable_frames=1)
+    render_shot(out, settings, META, frames=(3, 3))
+    stage = usdscene.open_published(out)
+    geometry = ShotGeometry(stage, usdscene.stage_info(stage))
+    pose = camera_for(FrameJob("buildup", 3, 3), settings, geometry, geometry.bound())
+    image = _pixels(out / "render" / "buildup.0003.exr")
+    snow = _window(image, camera.project(pose, _to_stage((0, 0, BOX_SIZE_M + SNOW_DEPTH_M), "Z", mpu), 48, 48))
+    ground = _window(image, camera.project(pose, _to_stage((3.0, -0.5, 0.0), "Z", mpu), 48, 48))
+    assert snow > 1.3 * ground > 0.0
+
+
+def test14_llvm_updates_the_scene_in_place(tmp_path: Path) -> None:
+    if backend.find_libllvm() is None:
+        pytest.skip("no libLLVM >= 16 on this machine: llvm_ad_rgb unavailable")
+    from render.mitsuba_scene import SceneRenderer
+
+    out = publish_fixture(tmp_path / "reuse")
+    stage = usdscene.open_published(out)
+    info = usdscene.stage_info(stage)
+    settings = RenderSettings(resolution=(16, 16), spp=1, variant="llvm_ad_rgb")
+    renderer = SceneRenderer(settings, info.up_axis)
+    geometry = ShotGeometry(stage, info)
+    bound = geometry.bound()
+    for frame in info.sim_frames:  # the snow goes from empty to 12 triangles
+        renderer.update(geometry.meshes(frame), camera_for(FrameJob("buildup", frame, frame), settings, geometry, bound))
+        renderer.render(0)
+    assert renderer.rebuilds == 1
+
+
+def test15_scalar_variant_renders_changing_topology(tmp_path: Path) -> None:
+    out = publish_fixture(tmp_path / "scalar")
+    settings = RenderSettings(resolution=(24, 24), spp=2, turntable_frames=1, variant="scalar_rgb")
+    result = render_shot(out, settings, META)
+    assert result.variant == "scalar_rgb"
+    assert all(_pixels(p).mean() > 0.05 for p in result.rendered)
+    backend.activate("auto")  # leave the process on the default variant for other tests
+
+
+def test16_usd_camera_prim(rendered: tuple[Path, object], tmp_path: Path) -> None:
+    from pxr import Gf, Usd, UsdGeom
+
+    out = tmp_path / "cam"
+    shutil.copytree(rendered[0], out, ignore=shutil.ignore_patterns("render"))
+    stage = Usd.Stage.Open(str(out / "shot_snow.usda"))
+    cam = UsdGeom.Camera.Define(stage, "/Cam")
+    cam.AddTranslateOp().Set(Gf.Vec3d(0, 2, 12))  # looking down -Z at the box
+    stage.GetRootLayer().Save()
+    result = render_shot(out, SMALL.replace(camera="/Cam"), META, frames=(3, 3))
+    assert _pixels(out / "render" / "buildup.0003.exr").mean() > 0.05 and result.rendered
+    center = _pixels(out / "render" / "buildup.0003.exr")[20:28, 20:28].mean()
+    sky = _pixels(out / "render" / "buildup.0003.exr")[0:4, 0:4].mean()
+    assert center != pytest.approx(sky, abs=0.02), "the box sits in the middle of the frame"
+
+
+def _write_shot_toml(tmp_path: Path) -> Path:
+    shot = tmp_path / "cli_shot"
+    shot.mkdir()
+    (shot / "scene.usda").write_text("#usda 1.0\n")
+    (shot / "shot.toml").write_text(
+        '[shot]\nname = "cli_shot"\nscene = "scene.usda"\nframes = [1, 3]\n\n'
+        "[render]\nresolution = [32, 32]\nspp = 2\nturntable_frames = 2\n")
+    return shot
+
+
+def test17_cli_in_process_and_subprocess(tmp_path: Path) -> None:
+    from snowpipe.cli import render as render_cli
+
+    shot = _write_shot_toml(tmp_path)
+    out = publish_fixture(tmp_path / "published")
+    assert render_cli.main([str(shot), "--out", str(out), "--frames", "1-1", "--threads", "2", "-q"]) == 0
+    assert (out / "render" / "buildup.0001.exr").is_file() and (out / "render" / "turntable.0001.exr").is_file()
+    meta = oiio.ImageInput.open(str(out / "render" / "buildup.0001.exr"))
+    assert meta.spec().getattribute("snowpipe:shot") == "cli_shot"
+    meta.close()
+    assert render_cli.main([str(shot), "--out", str(tmp_path / "nothing_here"), "-q"]) == 2
+    proc = subprocess.run([sys.executable, "-m", "snowpipe.cli", "render", str(shot), "--out", str(out),
+                           "--res", "24", "--spp", "1", "--turntable", "1", "-q"],
+                          cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "render" / "buildup.mp4").is_file()
+    bad = subprocess.run([sys.executable, "-m", "snowpipe.cli", "render", str(shot), "--frames", "5-2"],
+                         cwd=REPO, capture_output=True, text=True)
+    assert bad.returncode == 2 and "--frames" in bad.stderr
