@@ -1,0 +1,190 @@
+#include "deposit.h"
+
+#include <openvdb/tools/LevelSetTracker.h>
+#include <openvdb/tools/Morphology.h>
+#include <openvdb/tree/LeafManager.h>
+
+#include <tbb/parallel_for.h>
+
+#include <cmath>
+#include <stdexcept>
+
+namespace snowpipe {
+
+namespace {
+constexpr int kBoundarySamples = 16;     // points on the boundary circle of the domain
+constexpr int kMaxInwardIterations = 16; // d_max iterations before giving up on a site
+
+void tangent_basis(const openvdb::Vec3d& n, openvdb::Vec3d& u, openvdb::Vec3d& v)
+{
+    const openvdb::Vec3d helper = std::abs(n[0]) < 0.9 ? openvdb::Vec3d(1, 0, 0) : openvdb::Vec3d(0, 1, 0);
+    u = n.cross(helper);
+    u.normalize();
+    v = n.cross(u);
+}
+
+double degrees_to_radians(double deg) { return deg * M_PI / 180.0; }
+} // namespace
+
+double angle_of_repose(double temperature_c)
+{
+    if (!(temperature_c >= -35.0 && temperature_c <= 0.0))
+        throw std::invalid_argument("temperature must lie in [-35, 0] degrees C (paper 4.1)");
+    if (temperature_c <= -8.5) return 50.0 - 30.0 * std::pow(std::abs(temperature_c + 6.0), -0.25);
+    return -26.1418 / 8.5 * temperature_c;
+}
+
+double shape_volume_coefficient(double alpha)
+{
+    const double a2 = alpha * alpha;
+    return a2 * (1.0 - 0.75 * alpha) + (1.0 + a2 * (2.0 * alpha - 3.0)) / 3.0;
+}
+
+double shape_function(double d, double h, double r, double alpha)
+{
+    if (d < 0.0) d = -d;
+    if (d > r) return 0.0;
+    if (d <= alpha * r) return -(h / (2.0 * alpha * r * r)) * d * d + h * (1.0 - 0.5 * alpha);
+    return -(h / r) * d + h;
+}
+
+double shape_function_slope(double d, double h, double r, double alpha)
+{
+    if (d > r) return 0.0;
+    if (d <= alpha * r) return -h * d / (alpha * r * r);
+    return -h / r;
+}
+
+double stable_height(double theta_deg, double theta_aor_deg, double r)
+{
+    const double psi = degrees_to_radians(theta_deg - theta_aor_deg);
+    if (psi <= 0.0) return 0.0;
+    if (psi >= 0.5 * M_PI) return r;
+    return std::min(r, r * std::tan(psi));
+}
+
+double shape_volume(double h, double r, double alpha)
+{
+    return M_PI * h * r * r * shape_volume_coefficient(alpha);
+}
+
+DepositSite find_deposit_site(const LevelSetSampler& phi_dynamic, const openvdb::Vec3d& x_s,
+                              const openvdb::Vec3d& n, double r)
+{
+    DepositSite site;
+    openvdb::Vec3d u, v;
+    tangent_basis(n, u, v);
+    openvdb::Vec3d x_i = x_s;
+    bool converged = false;
+    for (int iteration = 0; iteration < kMaxInwardIterations; ++iteration) {
+        double d_max = -std::numeric_limits<double>::max();
+        for (int k = 0; k < kBoundarySamples; ++k) {
+            const double t = 2.0 * M_PI * k / kBoundarySamples;
+            d_max = std::max(d_max, phi_dynamic.value(x_i + r * (std::cos(t) * u + std::sin(t) * v)));
+        }
+        if (d_max <= 0.0) { converged = true; break; }
+        x_i -= d_max * n;
+        if ((x_i - x_s).length() >= r) break;
+    }
+    // Paper 4.4: x_i must be inside phi_D, and the domain (radius r around x_i) must still hold
+    // the original surface point x_s. The paper prints the second test as
+    // |phi_D(x_i)| >= |x_s - x_i|, which an exact distance field meets with equality whenever x_s
+    // is the closest point; we test what the sentence states, that x_s lies in the domain.
+    if (!converged || phi_dynamic.value(x_i) > 0.0 || (x_s - x_i).length() >= r) return site;
+    site.accepted = true;
+    site.center = x_i;
+    return site;
+}
+
+openvdb::Vec3d lowest_boundary_point(const Propagation& p)
+{
+    openvdb::Vec3d u, v;
+    tangent_basis(p.normal, u, v);
+    // The lowest point of the circle lies along the downhill tangent direction.
+    openvdb::Vec3d downhill = openvdb::Vec3d(0, 0, -1) + p.normal[2] * p.normal;
+    if (downhill.length() < 1e-9) downhill = u;
+    downhill.normalize();
+    return p.center + p.radius * downhill;
+}
+
+void apply_propagation(openvdb::FloatGrid& phi_dynamic, const Propagation& p, double alpha,
+                       openvdb::MaskGrid& changed)
+{
+    const float band = phi_dynamic.background();
+    const double dx = phi_dynamic.voxelSize()[0];
+    const double reach = p.radius + band;
+    const openvdb::math::Transform& xform = phi_dynamic.transform();
+    const openvdb::Vec3d c = xform.worldToIndex(p.center);
+    const double reach_voxels = reach / dx;
+    const openvdb::Coord lo(openvdb::Coord::floor(c - openvdb::Vec3d(reach_voxels)));
+    const openvdb::Coord hi(openvdb::Coord::ceil(c + openvdb::Vec3d(reach_voxels)));
+    auto acc = phi_dynamic.getAccessor();
+    auto mask = changed.getAccessor();
+    openvdb::Coord ijk;
+    for (ijk[0] = lo[0]; ijk[0] <= hi[0]; ++ijk[0]) {
+        for (ijk[1] = lo[1]; ijk[1] <= hi[1]; ++ijk[1]) {
+            for (ijk[2] = lo[2]; ijk[2] <= hi[2]; ++ijk[2]) {
+                const openvdb::Vec3d offset = xform.indexToWorld(ijk) - p.center;
+                const double dist = offset.length();
+                if (dist > reach) continue;
+                // Shape solid: under F_s over the tangent plane, inside the spherical domain.
+                const double z = offset.dot(p.normal);
+                const double d = (offset - z * p.normal).length();
+                const double slope = shape_function_slope(d, p.height, p.radius, alpha);
+                const double top = (z - shape_function(d, p.height, p.radius, alpha)) /
+                                   std::sqrt(1.0 + slope * slope);
+                const float shape = static_cast<float>(std::max(top, dist - p.radius));
+                if (shape < acc.getValue(ijk)) {
+                    acc.setValue(ijk, std::max(shape, -band));
+                    mask.setValueOn(ijk);
+                }
+            }
+        }
+    }
+}
+
+namespace {
+void restore_solid_bound(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static,
+                         const openvdb::MaskGrid* region)
+{
+    // Renormalization may push phi_D above phi_S by a fraction of a voxel; phi_D <= phi_S holds
+    // by construction (paper 4), so clamp it back.
+    openvdb::tree::LeafManager<openvdb::FloatTree> leaves(phi_dynamic.tree());
+    const float band = phi_dynamic.background();
+    tbb::parallel_for(leaves.leafRange(), [&](const auto& range) {
+        auto solid = phi_static.getConstAccessor();
+        std::unique_ptr<openvdb::MaskGrid::ConstAccessor> mask;
+        if (region) mask.reset(new openvdb::MaskGrid::ConstAccessor(region->getConstAccessor()));
+        for (auto leaf = range.begin(); leaf; ++leaf) {
+            if (mask && !mask->probeConstLeaf(leaf->origin())) continue;
+            for (auto it = leaf->beginValueOn(); it; ++it) {
+                const float bound = solid.getValue(it.getCoord());
+                it.setValue(openvdb::math::Clamp(std::min(*it, bound), -band, band));
+            }
+        }
+    });
+}
+} // namespace
+
+void renormalize_local(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static,
+                       const openvdb::MaskGrid& changed)
+{
+    if (changed.tree().empty()) return;
+    openvdb::MaskGrid region(changed);
+    // The WENO stencil reads three voxels around each updated one.
+    openvdb::tools::dilateActiveValues(region.tree(), 3, openvdb::tools::NN_FACE_EDGE_VERTEX,
+                                       openvdb::tools::IGNORE_TILES);
+    region.tree().topologyIntersection(phi_dynamic.tree());
+    openvdb::tools::LevelSetTracker<openvdb::FloatGrid> tracker(phi_dynamic);
+    tracker.normalize(&region.tree());
+    restore_solid_bound(phi_dynamic, phi_static, &region);
+}
+
+void renormalize_full(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static)
+{
+    openvdb::tools::LevelSetTracker<openvdb::FloatGrid> tracker(phi_dynamic);
+    tracker.normalize();
+    restore_solid_bound(phi_dynamic, phi_static, nullptr);
+}
+
+} // namespace snowpipe

@@ -1,0 +1,92 @@
+/// @file levelset.h
+/// @brief The dual level sets (paper 3 and 4): phi_static for the scene's solids and
+/// phi_dynamic = solids + snow, with sampling, the closest point transform and snow extraction.
+///
+/// All grids share one linear transform: voxel centres sit at integer index coordinates times
+/// the voxel size, world space is the sim frame (metres, Z up). Level set values are metres.
+#pragma once
+
+#include <openvdb/openvdb.h>
+#include <openvdb/tools/Interpolation.h>
+
+#include <cstdint>
+#include <vector>
+
+namespace snowpipe {
+
+/// Linear transform with voxel size @a voxel_size_m (metres) and voxel centres on k * voxel_size.
+openvdb::math::Transform::Ptr make_transform(double voxel_size_m);
+
+/// Narrow band half-width in voxels: at least the package radius plus a few voxels (paper 4.3:
+/// the band must hold |phi| <= r_wp for collision tests) plus room for the renormalization stencil.
+int narrow_band_half_width(double package_radius_m, double voxel_size_m);
+
+/// Read-only trilinear access to a level set for one thread: values, gradients and the CPT.
+class LevelSetSampler {
+public:
+    explicit LevelSetSampler(const openvdb::FloatGrid& grid)
+        : m_grid(grid), m_accessor(grid.getConstAccessor()),
+          m_voxel_size(grid.voxelSize()[0]) {}
+
+    /// phi at @a x (metres, sim frame), trilinear.
+    double value(const openvdb::Vec3d& x) const {
+        const openvdb::Vec3d ijk = m_grid.transform().worldToIndex(x);
+        return openvdb::tools::BoxSampler::sample(m_accessor, ijk);
+    }
+    /// Central-difference gradient of the trilinear field, one voxel apart.
+    openvdb::Vec3d gradient(const openvdb::Vec3d& x) const {
+        const double h = m_voxel_size;
+        return openvdb::Vec3d(value(x + openvdb::Vec3d(h, 0, 0)) - value(x - openvdb::Vec3d(h, 0, 0)),
+                              value(x + openvdb::Vec3d(0, h, 0)) - value(x - openvdb::Vec3d(0, h, 0)),
+                              value(x + openvdb::Vec3d(0, 0, h)) - value(x - openvdb::Vec3d(0, 0, h)))
+               / (2.0 * h);
+    }
+    /// Unit normal (paper eq. 5); zero where the gradient vanishes (outside the band).
+    openvdb::Vec3d normal(const openvdb::Vec3d& x) const {
+        openvdb::Vec3d g = gradient(x);
+        const double len = g.length();
+        return len > 1e-12 ? g / len : openvdb::Vec3d(0.0);
+    }
+    /// Closest point transform x_s = x - phi(x) grad phi(x) (paper eq. 6), iterated because the
+    /// discrete field is only approximately a distance function.
+    openvdb::Vec3d closest_point(openvdb::Vec3d x, int iterations = 3) const {
+        for (int i = 0; i < iterations; ++i) {
+            const double phi = value(x);
+            if (std::abs(phi) < 1e-3 * m_voxel_size) break;
+            x -= phi * normal(x);
+        }
+        return x;
+    }
+    double voxel_size() const { return m_voxel_size; }
+    const openvdb::FloatGrid& grid() const { return m_grid; }
+
+private:
+    const openvdb::FloatGrid& m_grid;
+    openvdb::FloatGrid::ConstAccessor m_accessor;
+    double m_voxel_size;
+};
+
+/// phi_snow = max(phi_dynamic, -phi_static), the CSG difference of paper Fig. 3, over the union
+/// of both grids' active voxels. Slivers thinner than @a min_thickness_m (renormalization noise
+/// where no snow lies) are removed by differencing a solid grown by that much.
+openvdb::FloatGrid::Ptr snow_level_set(const openvdb::FloatGrid& phi_dynamic,
+                                       const openvdb::FloatGrid& phi_static,
+                                       double min_thickness_m);
+
+/// Volume (m^3) enclosed by the zero level set, from tools::LevelSetMeasure.
+double level_set_volume(const openvdb::FloatGrid& grid);
+
+/// Triangle mesh of the zero level set (volumeToMesh), faces wound outward (counter-clockwise
+/// seen from outside), with unit outward normals from the level set gradient.
+struct SurfaceMesh {
+    std::vector<openvdb::Vec3f> points;    ///< metres, sim frame
+    std::vector<openvdb::Vec3f> normals;   ///< unit, outward
+    std::vector<openvdb::Vec3I> triangles;
+    std::vector<openvdb::Vec4I> quads;
+};
+SurfaceMesh mesh_level_set(const openvdb::FloatGrid& grid);
+
+/// Index-space bounding box of the active voxels (empty box for an empty grid).
+openvdb::CoordBBox active_bounds(const openvdb::FloatGrid& grid);
+
+} // namespace snowpipe

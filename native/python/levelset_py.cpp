@@ -1,0 +1,182 @@
+/// Bindings for levelset.h, scan_convert.h, deposit.h (the pure functions) and vdb_io.h.
+#include "arrays.h"
+
+#include "deposit.h"
+#include "levelset.h"
+#include "scan_convert.h"
+#include "vdb_io.h"
+
+#include <nanobind/stl/map.h>
+#include <nanobind/stl/shared_ptr.h>
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/tuple.h>
+#include <nanobind/stl/vector.h>
+
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+
+namespace nb = nanobind;
+using namespace nb::literals;
+using namespace snowpipe;
+using snowpipe::py::Rows3;
+
+namespace {
+
+nb::ndarray<nb::numpy, double> sample_grid(const openvdb::FloatGrid& grid, const Rows3<double>& points)
+{
+    std::vector<double> values(points.shape(0));
+    const std::vector<openvdb::Vec3d> xs = snowpipe::py::to_points(points);
+    {
+        nb::gil_scoped_release release;
+        tbb::parallel_for(tbb::blocked_range<size_t>(0, xs.size(), 256), [&](const auto& r) {
+            LevelSetSampler sampler(grid);
+            for (size_t i = r.begin(); i < r.end(); ++i) values[i] = sampler.value(xs[i]);
+        });
+    }
+    return snowpipe::py::to_numpy(values.data(), values.size(), 0);
+}
+
+// Highest z in [z_low, z_high] where phi crosses from outside (> 0) to inside, per (x, y);
+// NaN where the column never enters the solid. Marches half a voxel, then bisects.
+nb::ndarray<nb::numpy, double> top_heights(const openvdb::FloatGrid& grid,
+                                           nb::ndarray<const double, nb::shape<-1, 2>, nb::c_contig> xy,
+                                           double z_low, double z_high)
+{
+    const size_t n = xy.shape(0);
+    std::vector<double> out(n, std::nan(""));
+    std::vector<openvdb::Vec2d> columns(n);
+    for (size_t i = 0; i < n; ++i) columns[i] = openvdb::Vec2d(xy(i, 0), xy(i, 1));
+    {
+        nb::gil_scoped_release release;
+        tbb::parallel_for(tbb::blocked_range<size_t>(0, n, 64), [&](const auto& r) {
+            LevelSetSampler sampler(grid);
+            const double step = 0.5 * sampler.voxel_size();
+            for (size_t i = r.begin(); i < r.end(); ++i) {
+                const auto at = [&](double z) { return sampler.value({columns[i][0], columns[i][1], z}); };
+                double z_prev = z_high, phi_prev = at(z_high);
+                for (double z = z_high - step; z >= z_low; z -= step) {
+                    const double phi = at(z);
+                    if (phi_prev > 0.0 && phi <= 0.0) {
+                        double lo = z, hi = z_prev;
+                        for (int k = 0; k < 30; ++k) {
+                            const double mid = 0.5 * (lo + hi);
+                            (at(mid) > 0.0 ? hi : lo) = mid;
+                        }
+                        out[i] = 0.5 * (lo + hi);
+                        break;
+                    }
+                    z_prev = z;
+                    phi_prev = phi;
+                }
+            }
+        });
+    }
+    return snowpipe::py::to_numpy(out.data(), out.size(), 0);
+}
+
+nb::tuple mesh_arrays(const openvdb::FloatGrid& grid)
+{
+    SurfaceMesh mesh;
+    {
+        nb::gil_scoped_release release;
+        mesh = mesh_level_set(grid);
+    }
+    return nb::make_tuple(
+        snowpipe::py::to_numpy(reinterpret_cast<const float*>(mesh.points.data()), mesh.points.size(), 3),
+        snowpipe::py::to_numpy(reinterpret_cast<const float*>(mesh.normals.data()), mesh.normals.size(), 3),
+        snowpipe::py::to_numpy(reinterpret_cast<const uint32_t*>(mesh.triangles.data()), mesh.triangles.size(), 3),
+        snowpipe::py::to_numpy(reinterpret_cast<const uint32_t*>(mesh.quads.data()), mesh.quads.size(), 4));
+}
+
+openvdb::Mat4d to_mat4(nb::ndarray<const double, nb::shape<4, 4>, nb::c_contig> m)
+{
+    openvdb::Mat4d out;
+    for (int i = 0; i < 4; ++i)
+        for (int j = 0; j < 4; ++j) out(i, j) = m(i, j);
+    return out;
+}
+
+} // namespace
+
+void bind_levelset(nb::module_& m)
+{
+    nb::class_<openvdb::FloatGrid>(m, "LevelSet",
+        "A narrow-band level set (OpenVDB FloatGrid); world space is the sim frame, metres")
+        .def_prop_ro("name", [](const openvdb::FloatGrid& g) { return g.getName(); })
+        .def_prop_ro("voxel_size", [](const openvdb::FloatGrid& g) { return g.voxelSize()[0]; })
+        .def_prop_ro("background", [](const openvdb::FloatGrid& g) { return g.background(); })
+        .def_prop_ro("active_voxel_count", [](const openvdb::FloatGrid& g) { return g.activeVoxelCount(); })
+        .def("memory_bytes", [](const openvdb::FloatGrid& g) { return g.memUsage(); })
+        .def("sample", &sample_grid, "points"_a, "Trilinear phi at (N,3) points, metres")
+        .def("volume", [](const openvdb::FloatGrid& g) { nb::gil_scoped_release r; return level_set_volume(g); },
+             "Enclosed volume, m^3 (tools::LevelSetMeasure)")
+        .def("mesh", &mesh_arrays, "(points, normals, triangles, quads) of the zero level set, wound outward")
+        .def("top_heights", &top_heights, "xy"_a, "z_low"_a, "z_high"_a)
+        .def("world_bounds", [](const openvdb::FloatGrid& g) {
+            const openvdb::CoordBBox b = g.evalActiveVoxelBoundingBox();
+            const openvdb::Vec3d lo = g.transform().indexToWorld(b.min()), hi = g.transform().indexToWorld(b.max());
+            return nb::make_tuple(nb::make_tuple(lo[0], lo[1], lo[2]), nb::make_tuple(hi[0], hi[1], hi[2]));
+        });
+
+    m.def("angle_of_repose", &angle_of_repose, "temperature_c"_a,
+          "theta_AOR in degrees for a temperature in [-35, 0] C (paper 4.1)");
+    m.def("shape_volume_coefficient", &shape_volume_coefficient, "alpha"_a);
+    m.def("shape_function", &shape_function, "d"_a, "h"_a, "r"_a, "alpha"_a);
+    m.def("stable_height", &stable_height, "theta_deg"_a, "theta_aor_deg"_a, "r"_a);
+    m.def("shape_volume", &shape_volume, "h"_a, "r"_a, "alpha"_a);
+    m.def("narrow_band_half_width", &narrow_band_half_width, "package_radius_m"_a, "voxel_size_m"_a);
+
+    m.def("scan_convert", [](const Rows3<double>& points, const Rows3<int32_t>& triangles,
+                             double voxel_size_m, int half_width_voxels, double sheet_half_thickness_m) {
+        const auto xs = snowpipe::py::to_points(points);
+        const auto tris = snowpipe::py::to_triangles(triangles);
+        ScanConversion scan;
+        {
+            nb::gil_scoped_release release;
+            scan = scan_convert(xs, tris, voxel_size_m, half_width_voxels, sheet_half_thickness_m);
+        }
+        return nb::make_tuple(std::shared_ptr<openvdb::FloatGrid>(scan.phi_static),
+                              scan.volume_components, scan.sheet_components);
+    }, "points"_a, "triangles"_a, "voxel_size_m"_a, "half_width_voxels"_a, "sheet_half_thickness_m"_a,
+       "Mesh -> (phi_static, volume_components, sheet_components)");
+
+    m.def("write_vdb", [](const std::string& path, std::vector<std::shared_ptr<openvdb::FloatGrid>> grids,
+                          std::vector<std::string> names, std::map<std::string, std::string> metadata,
+                          nb::ndarray<const double, nb::shape<4, 4>, nb::c_contig> sim_to_stage,
+                          double value_scale) {
+        if (grids.size() != names.size()) throw nb::value_error("one name per grid");
+        std::vector<openvdb::FloatGrid::ConstPtr> renamed;
+        for (size_t i = 0; i < grids.size(); ++i) {
+            openvdb::FloatGrid::Ptr g = grids[i]->copy();
+            g->setName(names[i]);
+            g->setGridClass(openvdb::GRID_LEVEL_SET);
+            renamed.push_back(g);
+        }
+        const openvdb::Mat4d matrix = to_mat4(sim_to_stage);
+        nb::gil_scoped_release release;
+        write_vdb(path, renamed, metadata, matrix, value_scale);
+    }, "path"_a, "grids"_a, "names"_a, "metadata"_a, "sim_to_stage"_a, "value_scale"_a);
+
+    m.def("read_vdb_grid", [](const std::string& path, const std::string& name, double voxel_size_m,
+                              double value_scale) {
+        return std::shared_ptr<openvdb::FloatGrid>(
+            read_vdb_grid(path, name, *make_transform(voxel_size_m), value_scale));
+    }, "path"_a, "name"_a, "voxel_size_m"_a, "value_scale"_a);
+    m.def("read_vdb_metadata", &read_vdb_metadata, "path"_a);
+    m.def("vdb_grid_names", &vdb_grid_names, "path"_a);
+    m.def("make_sphere", [](double radius_m, double voxel_size_m, float half_width_voxels) {
+        return std::shared_ptr<openvdb::FloatGrid>(make_sphere(radius_m, voxel_size_m, half_width_voxels));
+    }, "radius_m"_a, "voxel_size_m"_a, "half_width_voxels"_a = 3.0f);
+    m.def("write_level_set_sphere_vdb", [](const std::string& path, double radius, double voxel_size,
+                                           std::vector<std::string> grid_names) {
+        openvdb::FloatGrid::Ptr sphere = make_sphere(radius, voxel_size, 3.0f);
+        std::vector<openvdb::FloatGrid::ConstPtr> grids;
+        for (const auto& name : grid_names) {
+            openvdb::FloatGrid::Ptr g = sphere->copy();
+            g->setName(name);
+            grids.push_back(g);
+        }
+        write_vdb(path, grids, {}, openvdb::Mat4d::identity(), 1.0);
+    }, "path"_a, "radius"_a, "voxel_size"_a, "grid_names"_a,
+       "Test helper: a level set sphere written under each of grid_names");
+}

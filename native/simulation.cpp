@@ -1,0 +1,260 @@
+#include "simulation.h"
+
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+
+#include <chrono>
+#include <cmath>
+#include <stdexcept>
+
+namespace snowpipe {
+
+namespace {
+using Clock = std::chrono::steady_clock;
+double seconds_since(Clock::time_point t0)
+{
+    return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+} // namespace
+
+SnowSimulation::SnowSimulation(const SimulationSettings& settings,
+                               const std::vector<openvdb::Vec3d>& points_m,
+                               const std::vector<openvdb::Vec3I>& triangles,
+                               const std::vector<uint8_t>& receive, WindFieldPtr wind)
+    : m_settings(settings), m_receive(receive), m_wind(std::move(wind))
+{
+    const SimulationSettings& s = m_settings;
+    if (!(s.voxel_size_m > 0.0)) throw std::invalid_argument("voxel size must be > 0");
+    if (!(s.package_radius_m > 0.0)) throw std::invalid_argument("package radius must be > 0");
+    if (!(s.alpha > 0.0 && s.alpha <= 1.0)) throw std::invalid_argument("alpha must lie in (0, 1]");
+    if (s.propagation_buffer < 1) throw std::invalid_argument("propagation buffer must be >= 1");
+    if (s.frame_count < 1) throw std::invalid_argument("frame count must be >= 1");
+    if (!(s.snowfall_depth_m > 0.0)) throw std::invalid_argument("snowfall depth must be > 0");
+    if (receive.size() != triangles.size())
+        throw std::invalid_argument("receive flags must have one entry per triangle");
+    if (!m_wind) m_wind = std::make_shared<ConstantWind>(openvdb::Vec3d(0.0));
+    m_angle_of_repose = angle_of_repose(s.temperature_c);
+    m_half_width = narrow_band_half_width(s.package_radius_m, s.voxel_size_m);
+    m_scan = scan_convert(points_m, triangles, s.voxel_size_m, m_half_width,
+                          s.sheet_half_thickness_voxels * s.voxel_size_m);
+    m_phi_static = m_scan.phi_static;
+    m_phi_dynamic = m_phi_static->deepCopy();
+    m_phi_static->setName("phi_static");
+    m_phi_dynamic->setName("surface");
+
+    for (const auto& p : points_m) m_static_bounds.expand(p);
+    const openvdb::Vec3d lo = m_static_bounds.min(), hi = m_static_bounds.max();
+    const double extent = std::max(hi[0] - lo[0], hi[1] - lo[1]);
+    const double margin = std::max(2.0 * s.package_radius_m, 0.05 * extent);
+    m_footprint.lo = openvdb::Vec2d(lo[0] - margin, lo[1] - margin);
+    m_footprint.hi = openvdb::Vec2d(hi[0] + margin, hi[1] + margin);
+    place_patch(hi[2] + s.package_radius_m + (m_half_width + 2) * s.voxel_size_m);
+    m_total_packages = static_cast<size_t>(
+        std::llround(s.snowfall_depth_m * m_patch.area() / package_volume(s.package_radius_m)));
+}
+
+void SnowSimulation::place_patch(double z_emit)
+{
+    // Packages drift with the wind while they fall, so the patch sits upwind of the footprint
+    // and is stretched by the difference in drift between landing on the ground and on the top
+    // of the scene: both then see the footprint's full share of snowfall. Its area does not
+    // depend on z_emit, so the package count stays that of snowfall_depth_m.
+    const openvdb::Vec3d u = m_wind->velocity(m_static_bounds.getCenter());
+    const double t_low = (z_emit - m_static_bounds.min()[2]) / m_settings.fall_speed_mps;
+    const double t_high = (z_emit - m_static_bounds.max()[2]) / m_settings.fall_speed_mps;
+    m_patch.z = z_emit;
+    for (int a = 0; a < 2; ++a) {
+        m_patch.lo[a] = m_footprint.lo[a] - std::max(u[a] * t_low, u[a] * t_high);
+        m_patch.hi[a] = m_footprint.hi[a] - std::min(u[a] * t_low, u[a] * t_high);
+    }
+}
+
+size_t SnowSimulation::packages_for_frame(int frame_index) const
+{
+    const auto share = [&](int f) {
+        return static_cast<size_t>((static_cast<unsigned __int128>(m_total_packages) * f) /
+                                   m_settings.frame_count);
+    };
+    if (frame_index < 0 || frame_index >= m_settings.frame_count) return 0;
+    return share(frame_index + 1) - share(frame_index);
+}
+
+double SnowSimulation::volume_in_flight() const
+{
+    double v = 0.0;
+    for (const auto& p : m_queue) v += p.volume_m3;
+    return v;
+}
+
+openvdb::FloatGrid::Ptr SnowSimulation::phi_snow() const
+{
+    // Slivers thinner than a quarter voxel are renormalization noise, not snow.
+    return snow_level_set(*m_phi_dynamic, *m_phi_static, 0.25 * m_settings.voxel_size_m);
+}
+
+bool SnowSimulation::can_receive(const openvdb::Vec3d& x, const LevelSetSampler& phi_static,
+                                 const openvdb::Int32Grid::ConstAccessor& closest) const
+{
+    // Only bare solid surface can refuse snow; snow that already lies there keeps more.
+    if (phi_static.value(x) > 0.5 * m_settings.voxel_size_m) return true;
+    const openvdb::Coord ijk = openvdb::Coord::round(m_phi_static->transform().worldToIndex(x));
+    const int32_t triangle = closest.getValue(ijk);
+    return triangle < 0 || size_t(triangle) >= m_receive.size() || m_receive[triangle] != 0;
+}
+
+TraceSettings SnowSimulation::trace_settings() const
+{
+    TraceSettings t;
+    t.angle_of_repose_deg = m_angle_of_repose;
+    t.flake.fall_speed_mps = m_settings.fall_speed_mps;
+    const double reach = m_half_width * m_settings.voxel_size_m + m_settings.package_radius_m;
+    const openvdb::CoordBBox active = active_bounds(*m_phi_dynamic);
+    openvdb::BBoxd bounds = m_static_bounds;
+    if (!active.empty()) {
+        bounds.expand(m_phi_dynamic->transform().indexToWorld(active.min()));
+        bounds.expand(m_phi_dynamic->transform().indexToWorld(active.max()));
+    }
+    t.domain_lo = openvdb::Vec3d(std::min(bounds.min()[0], m_patch.lo[0]) - reach,
+                                 std::min(bounds.min()[1], m_patch.lo[1]) - reach,
+                                 bounds.min()[2] - reach);
+    t.domain_hi = openvdb::Vec3d(std::max(bounds.max()[0], m_patch.hi[0]) + reach,
+                                 std::max(bounds.max()[1], m_patch.hi[1]) + reach,
+                                 m_patch.z + reach);
+    const double extent = (t.domain_hi - t.domain_lo).length();
+    t.steps_per_trace = static_cast<uint32_t>(std::min(1e6, 8.0 * extent / m_settings.voxel_size_m + 64));
+    t.max_steps = 16 * t.steps_per_trace;
+    return t;
+}
+
+FrameTimings SnowSimulation::simulate_frame()
+{
+    FrameTimings timings;
+    const SimulationSettings& s = m_settings;
+    // Emit above everything, snow included: snow can rise beyond the scene's bound (Fig. 9).
+    const openvdb::CoordBBox active = active_bounds(*m_phi_dynamic);
+    const double top = active.empty() ? m_static_bounds.max()[2]
+                                      : m_phi_dynamic->transform().indexToWorld(active.max())[2];
+    const double new_z = std::max(top, m_static_bounds.max()[2]) + s.package_radius_m + 2.0 * s.voxel_size_m;
+    place_patch(new_z);
+
+    const size_t count = packages_for_frame(m_frame);
+    std::vector<SnowPackage> emitted = emit_wind_packages(m_patch, m_next_id, count, s.package_radius_m, s.seed);
+    m_next_id += count;
+    m_accounting.packages_emitted += count;
+    for (auto& p : emitted) {
+        m_accounting.volume_emitted += p.volume_m3;
+        m_queue.push_back(p);
+    }
+
+    const TraceSettings trace = trace_settings();
+    const bool all_receive = std::all_of(m_receive.begin(), m_receive.end(), [](uint8_t r) { return r != 0; });
+    while (!m_queue.empty()) {
+        const size_t n = std::min<size_t>(m_queue.size(), size_t(s.propagation_buffer));
+        std::vector<SnowPackage> batch(m_queue.begin(), m_queue.begin() + n);
+        m_queue.erase(m_queue.begin(), m_queue.begin() + n);
+        std::vector<TraceResult> results(n);
+        const auto t0 = Clock::now();
+        tbb::parallel_for(tbb::blocked_range<size_t>(0, n, 1), [&](const tbb::blocked_range<size_t>& r) {
+            LevelSetSampler dynamic(*m_phi_dynamic), solid(*m_phi_static);
+            auto closest = m_scan.closest_triangle->getConstAccessor();
+            const ReceiveTest receive = [&](const openvdb::Vec3d& x) {
+                return all_receive || can_receive(x, solid, closest);
+            };
+            for (size_t i = r.begin(); i < r.end(); ++i)
+                results[i] = trace_package(batch[i], dynamic, *m_wind, receive, trace);
+        });
+        timings.trace_s += seconds_since(t0);
+        flush(batch, results, timings);
+    }
+    ++m_frame;
+    return timings;
+}
+
+void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceResult>& results,
+                           FrameTimings& timings)
+{
+    const SimulationSettings& s = m_settings;
+    const auto t0 = Clock::now();
+    openvdb::MaskGrid changed(false);
+    changed.setTransform(m_phi_dynamic->transform().copy());
+    std::vector<SnowPackage> requeue;
+    const double min_radius = s.min_package_radius_voxels * s.voxel_size_m;
+    LevelSetSampler solid(*m_phi_static);
+    auto closest = m_scan.closest_triangle->getConstAccessor();
+    // Carried out in sequence (paper 4.4): each propagation sees the ones before it.
+    for (size_t i = 0; i < batch.size(); ++i) {
+        SnowPackage& package = batch[i];
+        const TraceResult& result = results[i];
+        if (result.outcome == TraceOutcome::lost) {
+            m_accounting.volume_lost += package.volume_m3;
+            ++m_accounting.packages_lost;
+            continue;
+        }
+        if (result.outcome == TraceOutcome::in_flight) {
+            requeue.push_back(package);
+            continue;
+        }
+        const double r = package.radius();
+        const LevelSetSampler current(*m_phi_dynamic);
+        const openvdb::Vec3d x_s = current.closest_point(result.surface_point);
+        const openvdb::Vec3d n = current.normal(x_s);
+        const double theta = surface_angle_deg(n);
+        const double h = stable_height(theta, m_angle_of_repose, r);
+        DepositSite site;
+        if (h > 0.0 && n.lengthSqr() > 0.0 && can_receive(x_s, solid, closest))
+            site = find_deposit_site(current, x_s, n, r);
+        if (!site.accepted) {  // earlier propagations in this flush changed the surface here
+            package.kind = PackageKind::slide_package;
+            package.flake.position = x_s;
+            requeue.push_back(package);
+            continue;
+        }
+        const double deposited = std::min(shape_volume(h, r, s.alpha), package.volume_m3);
+        const Propagation propagation{site.center, n, r, h};
+        apply_propagation(*m_phi_dynamic, propagation, s.alpha, changed);
+        ++m_accounting.propagations;
+        m_accounting.volume_deposited += deposited;
+        const double remainder = package.volume_m3 - deposited;
+        SnowPackage rest = package;
+        rest.volume_m3 = remainder;
+        if (remainder > 0.0 && rest.radius() >= min_radius) {
+            rest.id = m_next_id++;
+            rest.kind = PackageKind::slide_package;
+            rest.flake.position = lowest_boundary_point(propagation);
+            rest.flake.velocity = openvdb::Vec3d(0.0);
+            rest.steps = 0;
+            requeue.push_back(rest);
+        } else {
+            m_accounting.volume_lost += remainder;
+            m_accounting.volume_unresolved += remainder;
+            ++m_accounting.packages_deposited;
+        }
+    }
+    timings.deposit_s += seconds_since(t0);
+
+    const auto t1 = Clock::now();
+    if (s.localized_renormalization) renormalize_local(*m_phi_dynamic, *m_phi_static, changed);
+    else renormalize_full(*m_phi_dynamic, *m_phi_static);
+    ++m_accounting.flushes;
+    timings.renormalize_s += seconds_since(t1);
+
+    const auto t2 = Clock::now();
+    if (!changed.tree().empty()) m_wind->update_solids(*m_phi_dynamic);
+    timings.wind_s += seconds_since(t2);
+
+    for (auto& p : requeue) m_queue.push_back(p);
+}
+
+void SnowSimulation::restore(openvdb::FloatGrid::Ptr phi_dynamic, std::vector<SnowPackage> packages,
+                             const Accounting& accounting, int frames_done, uint64_t next_id)
+{
+    phi_dynamic->setTransform(m_phi_static->transform().copy());
+    m_phi_dynamic = std::move(phi_dynamic);
+    m_phi_dynamic->setName("surface");
+    m_queue.assign(packages.begin(), packages.end());
+    m_accounting = accounting;
+    m_frame = frames_done;
+    m_next_id = next_id;
+}
+
+} // namespace snowpipe

@@ -1,0 +1,111 @@
+/// @file simulation.h
+/// @brief A shot's snow buildup: the dual level sets, the packages in flight and the accounting,
+/// advanced one frame (one snapshot of the buildup, paper 1) at a time.
+#pragma once
+
+#include "deposit.h"
+#include "levelset.h"
+#include "scan_convert.h"
+#include "transport.h"
+#include "wind.h"
+
+#include <deque>
+#include <vector>
+
+namespace snowpipe {
+
+struct SimulationSettings {
+    double voxel_size_m = 0.01;
+    double package_radius_m = 0.05;   ///< r_wp
+    double temperature_c = -5.0;
+    double alpha = 0.8;
+    double snowfall_depth_m = 0.25;   ///< fresh depth on open flat ground by the last frame
+    int propagation_buffer = 128;
+    uint64_t seed = 1;
+    int frame_count = 1;
+    double fall_speed_mps = 1.0;
+    bool localized_renormalization = true;
+    /// Remainders smaller than this radius cannot be resolved by the grid; counted as lost.
+    double min_package_radius_voxels = 1.0;
+    /// Half thickness given to open sheets, in voxels.
+    double sheet_half_thickness_voxels = 1.0;
+};
+
+/// Running totals; volumes in m^3, kept in double so emitted = deposited + in flight + lost holds.
+struct Accounting {
+    uint64_t packages_emitted = 0;
+    uint64_t packages_deposited = 0;  ///< packages whose whole volume ended in snow (or unresolved)
+    uint64_t packages_lost = 0;       ///< escaped the scene or got stuck
+    uint64_t propagations = 0;
+    uint64_t flushes = 0;
+    double volume_emitted = 0.0;
+    double volume_deposited = 0.0;
+    double volume_lost = 0.0;         ///< escaped + stuck + unresolved remainders
+    double volume_unresolved = 0.0;   ///< part of volume_lost: remainders below the grid's size
+};
+
+struct FrameTimings {
+    double trace_s = 0.0, deposit_s = 0.0, renormalize_s = 0.0, wind_s = 0.0;
+};
+
+class SnowSimulation {
+public:
+    /// @param points_m    scene vertices, metres, sim frame
+    /// @param triangles   vertex indices
+    /// @param receive     per triangle: may it keep snow (snowpipe:receive)
+    /// @param wind        the wind field (ConstantWind, or the fluid)
+    /// @throw std::invalid_argument on empty or inconsistent input
+    SnowSimulation(const SimulationSettings& settings, const std::vector<openvdb::Vec3d>& points_m,
+                   const std::vector<openvdb::Vec3I>& triangles, const std::vector<uint8_t>& receive,
+                   WindFieldPtr wind);
+
+    /// Emit this frame's share of the packages and trace them to completion.
+    FrameTimings simulate_frame();
+
+    int frames_done() const { return m_frame; }
+    const Accounting& accounting() const { return m_accounting; }
+    double volume_in_flight() const;
+    uint64_t packages_in_flight() const { return m_queue.size(); }
+    size_t packages_for_frame(int frame_index) const;
+    const EmissionPatch& emission_patch() const { return m_patch; }
+
+    const openvdb::FloatGrid& phi_static() const { return *m_phi_static; }
+    const openvdb::FloatGrid& phi_dynamic() const { return *m_phi_dynamic; }
+    openvdb::FloatGrid::Ptr phi_snow() const;
+    const ScanConversion& scan() const { return m_scan; }
+    const SimulationSettings& settings() const { return m_settings; }
+    double angle_of_repose_deg() const { return m_angle_of_repose; }
+    int half_width_voxels() const { return m_half_width; }
+
+    /// Replace the whole state (checkpoint restore); packages, accounting and the frame counter.
+    void restore(openvdb::FloatGrid::Ptr phi_dynamic, std::vector<SnowPackage> packages,
+                 const Accounting& accounting, int frames_done, uint64_t next_id);
+    std::vector<SnowPackage> packages() const { return {m_queue.begin(), m_queue.end()}; }
+    uint64_t next_package_id() const { return m_next_id; }
+
+private:
+    void flush(std::vector<SnowPackage>& batch, std::vector<TraceResult>& results, FrameTimings& t);
+    bool can_receive(const openvdb::Vec3d& x, const LevelSetSampler& phi_static,
+                     const openvdb::Int32Grid::ConstAccessor& closest) const;
+    TraceSettings trace_settings() const;
+    void place_patch(double z_emit);
+
+    SimulationSettings m_settings;
+    ScanConversion m_scan;
+    openvdb::FloatGrid::Ptr m_phi_static;
+    openvdb::FloatGrid::Ptr m_phi_dynamic;
+    std::vector<uint8_t> m_receive;
+    WindFieldPtr m_wind;
+    double m_angle_of_repose = 0.0;
+    int m_half_width = 0;
+    EmissionPatch m_footprint;  ///< scene footprint plus margin, at no particular height
+    EmissionPatch m_patch;
+    size_t m_total_packages = 0;
+    openvdb::BBoxd m_static_bounds;
+    std::deque<SnowPackage> m_queue;
+    Accounting m_accounting;
+    uint64_t m_next_id = 0;
+    int m_frame = 0;
+};
+
+} // namespace snowpipe

@@ -1,0 +1,5 @@
+import sys
+
+from snowpipe.cli import main
+
+sys.exit(main())
