@@ -76,7 +76,6 @@ def _toml_scalar(value: Any) -> str:
 @dataclass(frozen=True)
 class _Spec:
     unit: str = ""
-    doc: str = ""
 
     def coerce(self, value: Any) -> Any:
         raise NotImplementedError
@@ -535,6 +534,8 @@ def load_shot(path: Path | str, overrides: Sequence[str] = ()) -> ShotConfig:
 
     ``path`` is the shot folder or its shot.toml. Raises ConfigError (one line) on any problem.
     """
+    if isinstance(overrides, str):  # a lone "a.b=c" would otherwise be read letter by letter
+        raise TypeError("overrides must be a sequence of 'section.key=value' strings, not one string")
     toml_path = shot_file(path)
     if not toml_path.is_file():
         raise ConfigError(f"{toml_path}: shot config not found (give a shot folder or its {SHOT_FILE})")

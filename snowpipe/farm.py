@@ -21,7 +21,7 @@ import logging
 import os
 import shlex
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -52,11 +52,10 @@ class FarmJob:
     overrides: tuple[str, ...] = ()  # --set texts, passed on to sim and render
     snowpipe: str = "snowpipe"  # the executable the farm runs
     estimate: ResourceEstimate | None = None  # memory hint for the Sim step / layer
-    name: str = field(default="")
 
     @property
     def job_name(self) -> str:
-        return self.name or f"snowpipe_{self.cfg.shot.name}"
+        return f"snowpipe_{self.cfg.shot.name}"
 
 
 def frame_chunks(first: int, last: int, chunk: int) -> list[tuple[int, int]]:
