@@ -70,7 +70,7 @@ def volume_plot_svg(frames: list[dict[str, Any]]) -> str:
             continue
         path = " ".join(f"{sx(x):.1f},{sy(y):.1f}" for x, y in values)
         parts.append(f'<polyline class="series-{name}" fill="none" stroke="{color}" stroke-width="2" points="{path}"/>')
-        parts.append(f'<text x="{PLOT_PAD + width - 90}" y="{PLOT_PAD + 16 + 16 * i}" fill="{color}">{name}</text>')
+        parts.append(f'<text x="{PLOT_PAD + 8}" y="{PLOT_PAD + 16 + 16 * i}" fill="{color}">{name}</text>')
     parts.append("</svg>")
     return "\n".join(parts)
 
@@ -157,6 +157,7 @@ body { font-family: sans-serif; background: #1e1e1e; color: #ddd; margin: 1.5em;
 video, img { max-width: 512px; border: 1px solid #444; }
 figure { margin: 0; } figcaption { font-size: 0.85em; color: #aaa; }
 .plot { background: #fff; color: #000; } .plot text { font-size: 11px; }
+a { color: #8cf; } img.depth { width: 256px; image-rendering: pixelated; }
 table { border-collapse: collapse; } td { padding: 2px 12px 2px 0; }
 """
 
@@ -186,7 +187,7 @@ def _card_html(card: ShotCard) -> str:
     if card.plot_svg:
         parts.append(f"<figure>{card.plot_svg}<figcaption>snow volume against frame</figcaption></figure>")
     if card.media.get("depth"):
-        parts.append(f'<figure><img src="{html.escape(card.media["depth"])}" alt="top-view depth map">'
+        parts.append(f'<figure><img class="depth" src="{html.escape(card.media["depth"])}" alt="top-view depth map">'
                      "<figcaption>top-view depth, last frame</figcaption></figure>")
     parts.append("</div><table>")
     parts += [f"<tr><td>{html.escape(k)}</td><td>{v}</td></tr>" for k, v in card.numbers.items()]
