@@ -39,7 +39,7 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--sim-out", type=Path, default=None, metavar="DIR",
                         help="output folder the job publishes to (default out/<shot name>)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="shot.toml override, e.g. snow.temperature_c=-8; passed on to sim and render")
+                        help="shot.toml override, e.g. snow.temperature_c=-8; passed on to sim (render takes no --set)")
     parser.add_argument("--snowpipe", default="snowpipe", metavar="EXE",
                         help="the snowpipe executable on the farm (default: snowpipe on PATH)")
     args = parser.parse_args(argv)
