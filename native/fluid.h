@@ -1,4 +1,197 @@
 /// @file fluid.h
-/// @brief Stam stable-fluids wind solver (paper 4, [Sta99]). Filled in by the wind issue.
+/// @brief Stam stable-fluids wind solver on a regular MAC grid (paper 4, [Sta99]).
+///
+/// The fluid domain is a box of cubic cells covering the scene. Velocities live on cell faces
+/// (MAC staggering); pressure lives at cell centres. One step is: semi-Lagrangian advection
+/// (RK2 back-trace, trilinear; optionally MacCormack with min/max clamping), an explicit
+/// viscosity term, optional vorticity confinement, and a pressure projection solved with
+/// preconditioned conjugate gradients (multigrid V-cycle, MIC(0) or Jacobi preconditioner) to
+/// a relative residual. Cells whose centre lies inside phi_dynamic (phi < 0) are solid; the
+/// velocity on every face of a solid cell is zero.
+///
+/// Frames and units: the simulation frame (metres, right-handed, Z up, gravity along -Z), m/s,
+/// seconds. Cell (i, j, k) spans origin + h * [i, i+1] x [j, j+1] x [k, k+1]; flat cell arrays
+/// are C-ordered (x slowest, z fastest), the same order as a numpy (nx, ny, nz) array.
+///
+/// Threading: every parallel loop writes disjoint data and every reduction sums fixed-size
+/// chunks in a fixed order, so results do not depend on the number of threads or on
+/// grain_size (0 runs serially).
 #pragma once
+
 #include "wind.h"
+
+#include <array>
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+namespace snowpipe {
+
+enum class AdvectionScheme { semi_lagrangian, maccormack };
+enum class Preconditioner { multigrid, mic0, jacobi };
+
+/// What a domain face imposes.
+enum class BoundaryKind {
+    velocity, ///< Dirichlet velocity: 0 = no-slip wall, tangential = moving lid, normal = inflow
+    slip,     ///< free-slip wall: zero normal velocity, zero tangential gradient
+    outflow,  ///< open: pressure 0 outside, zero velocity gradient
+};
+
+/// Domain faces, in the order the solver stores them.
+enum class Face { x_min = 0, x_max, y_min, y_max, z_min, z_max };
+
+struct BoundaryCondition {
+    BoundaryKind kind = BoundaryKind::velocity;
+    openvdb::Vec3d velocity_mps{0.0}; ///< used by BoundaryKind::velocity, sim frame m/s
+};
+
+/// Numerical settings of a FluidSolver.
+struct FluidSettings {
+    double viscosity_m2ps = 1.5e-5;       ///< kinematic viscosity (air: 1.5e-5 m^2/s); explicit
+    AdvectionScheme advection = AdvectionScheme::semi_lagrangian;
+    double vorticity_epsilon = 0.0;       ///< vorticity confinement strength (0 disables)
+    double cfl = 1.0;                     ///< automatic dt = cfl * h / max speed (and the viscous limit)
+    Preconditioner preconditioner = Preconditioner::multigrid;
+    double pressure_tolerance = 1e-6;     ///< relative residual |b - Ap| / |b| of the pressure solve
+    int pressure_max_iterations = 1000;
+    int grain_size = 1;                   ///< rows per TBB task; 0 = serial
+};
+
+/// Running statistics of a solver (and of FluidWind re-solves).
+struct FluidStats {
+    uint64_t steps = 0;                    ///< time steps taken in total
+    uint64_t steady_steps = 0;             ///< steps taken by the last solve_steady()
+    uint64_t steady_solves = 0;            ///< solve_steady() calls
+    bool steady_converged = false;         ///< whether the last solve_steady() met its tolerance
+    double steady_change = 0.0;            ///< last relative change rate (see solve_steady)
+    uint64_t resolves = 0;                 ///< re-solves after a classification change (FluidWind)
+    int pressure_iterations = 0;           ///< CG iterations of the last pressure solve
+    double pressure_residual = 0.0;        ///< relative residual of the last pressure solve
+    bool pressure_converged = true;        ///< whether the last pressure solve met its tolerance
+    uint64_t pressure_iterations_total = 0;
+    double max_divergence = 0.0;           ///< max |div u| over fluid cells after the last projection, 1/s
+    double last_dt = 0.0;                  ///< seconds
+    uint64_t fluid_cells = 0;
+    uint64_t solid_cells = 0;
+};
+
+/// The velocity/pressure state and the stepping of one fluid domain.
+class FluidSolver {
+public:
+    /// @param origin_m     minimum corner of the domain, metres (sim frame)
+    /// @param cell_size_m  edge length h of the cubic cells, metres
+    /// @param dims         cell counts (nx, ny, nz), each >= 1; nz = 1 with slip z faces is 2D
+    /// @throw std::invalid_argument on a non-positive cell size or dimension
+    FluidSolver(const openvdb::Vec3d& origin_m, double cell_size_m,
+                const std::array<int, 3>& dims, const FluidSettings& settings = {});
+    ~FluidSolver();
+    FluidSolver(FluidSolver&&) noexcept;
+    FluidSolver& operator=(FluidSolver&&) noexcept;
+
+    const std::array<int, 3>& dims() const;
+    const openvdb::Vec3d& origin() const;
+    double cell_size() const;
+    /// Maximum corner of the domain: origin + h * dims, metres.
+    openvdb::Vec3d domain_max() const;
+    const FluidSettings& settings() const;
+    const FluidStats& stats() const;
+    FluidStats& stats();
+
+    /// Set the condition on one domain face (default: no-slip walls everywhere).
+    void set_boundary(Face face, const BoundaryCondition& bc);
+    const BoundaryCondition& boundary(Face face) const;
+
+    /// Replace the solid cells; @a mask holds nx*ny*nz bytes (non-zero = solid), C order.
+    /// Faces of solid cells become zero. @return the number of cells whose class changed.
+    /// @throw std::invalid_argument on a size mismatch
+    size_t set_solid_mask(const std::vector<uint8_t>& mask);
+    /// Solid where the cell centre has phi < 0 (BoxSampler in world space, sim frame metres).
+    /// @return the number of cells whose class changed
+    size_t classify_solids(const openvdb::FloatGrid& phi);
+    const std::vector<uint8_t>& solid_mask() const;
+
+    /// Set every free face to @a velocity_mps (fixed faces keep their boundary/solid value).
+    void fill_velocity(const openvdb::Vec3d& velocity_mps);
+
+    /// The automatic step: min(cfl * h / max speed, 0.9 * h^2 / (2 D nu)), seconds.
+    double max_stable_dt() const;
+    /// Advance one step of @a dt seconds (dt <= 0: max_stable_dt()). @return the dt used.
+    double step(double dt = 0.0);
+    /// Step with the automatic dt until the relative change rate
+    ///   |u(n+1) - u(n)|_2 / |u(n+1)|_2 * (L / U) / dt
+    /// (change per flow-through time L / U, L the largest domain extent, U the largest boundary
+    /// speed, or the current max speed when every boundary is at rest) stays below @a tolerance
+    /// for 3 consecutive steps, or @a max_steps steps were taken, or the interrupter fired.
+    /// @return whether it converged
+    bool solve_steady(double tolerance, uint64_t max_steps);
+    /// Project the current field onto divergence-free (one pressure solve, warm-started).
+    void project();
+
+    /// Optional cancellation check, polled once per step by solve_steady (true = stop).
+    void set_interrupter(std::function<bool()> interrupter);
+
+    /// Trilinear velocity at @a position_m (metres, sim frame), m/s; positions outside the
+    /// domain are clamped to its boundary. Thread-safe (read-only).
+    openvdb::Vec3d velocity(const openvdb::Vec3d& position_m) const;
+    /// Upper bound of |velocity()| over the domain, m/s (updated after each step).
+    double max_speed() const;
+    /// Cell-centred velocity (average of the two faces per axis), m/s.
+    openvdb::Vec3d cell_velocity(int i, int j, int k) const;
+    /// Pressure-like potential phi (u -= grad phi) at cell (i, j, k), m^2/s.
+    double potential(int i, int j, int k) const;
+
+private:
+    struct Impl;
+    std::unique_ptr<Impl> m_impl;
+};
+
+/// Construction parameters of FluidWind (paper 4: "a fluid domain ... fully contains the scene").
+struct FluidWindParams {
+    openvdb::Vec3d domain_min_m{0.0};   ///< metres, sim frame; its z is the ground (a no-slip wall)
+    openvdb::Vec3d domain_max_m{1.0};   ///< metres; rounded up to whole cells
+    int resolution = 64;                ///< cells over the largest horizontal extent; cells are cubic
+    openvdb::Vec3d wind_mps{0.0};       ///< global wind, m/s, sim frame
+    FluidSettings settings{};
+    double steady_tolerance = 1e-3;     ///< solve_steady tolerance at construction and on re-solve
+    uint64_t max_steady_steps = 2000;   ///< step cap of the initial steady solve
+    uint64_t resolve_max_steps = 500;   ///< step cap of each re-solve after update_solids
+};
+
+/// The "fluid" wind mode: a FluidSolver with the global wind at its inflow and side faces, open
+/// outflow faces (those the wind leaves through), a no-slip ground at domain_min.z, and the
+/// global wind outside the domain. Solved to steady state at construction.
+class FluidWind final : public WindField {
+public:
+    /// @param phi_dynamic  optional solid level set (sim frame metres; phi < 0 inside)
+    /// @throw std::invalid_argument on an empty domain or a resolution below 2
+    explicit FluidWind(const FluidWindParams& params,
+                       const openvdb::FloatGrid* phi_dynamic = nullptr);
+
+    openvdb::Vec3d velocity(const openvdb::Vec3d& position_m) const override;
+    double max_speed() const override;
+    double cell_size() const override;
+    /// Re-classify cells against @a phi_dynamic; re-solve (warm-started, up to
+    /// resolve_max_steps) when any changed. @return the number of changed cells
+    size_t update_solids(const openvdb::FloatGrid& phi_dynamic) override;
+
+    bool contains(const openvdb::Vec3d& position_m) const;
+    const FluidWindParams& params() const { return m_params; }
+    const FluidStats& stats() const { return m_solver.stats(); }
+    const FluidSolver& solver() const { return m_solver; }
+    FluidSolver& solver() { return m_solver; }
+
+private:
+    FluidWindParams m_params;
+    FluidSolver m_solver;
+};
+
+/// Domain face -> name ("x_min", ...), and the parsers used by the bindings.
+/// @throw std::invalid_argument on an unknown name
+Face parse_face(const std::string& name);
+BoundaryKind parse_boundary_kind(const std::string& name);
+AdvectionScheme parse_advection(const std::string& name);
+Preconditioner parse_preconditioner(const std::string& name);
+
+} // namespace snowpipe
