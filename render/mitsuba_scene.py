@@ -46,10 +46,16 @@ def _same_pose(a: CameraPose, b: CameraPose | None) -> bool:
 
 
 def _filled(mesh: TriMesh, anchor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mitsuba meshes need a triangle: an empty one becomes a zero-area one, never hit."""
+    """Mitsuba meshes need a triangle: an empty one becomes a speck that no ray finds.
+
+    The speck is non-degenerate (a zero-area one has no normal and makes Mitsuba warn) and
+    about a millionth of the anchor's distance from the origin across.
+    """
     if not mesh.is_empty:
         return mesh.points, mesh.faces
-    return np.repeat(anchor[None].astype(np.float32), 3, axis=0), np.array([[0, 1, 2]], np.uint32)
+    size = 1e-6 * max(1.0, float(np.abs(anchor).max()))
+    speck = anchor[None].astype(np.float32) + np.array([[0, 0, 0], [size, 0, 0], [0, size, 0]], np.float32)
+    return speck, np.array([[0, 1, 2]], np.uint32)
 
 
 class SceneRenderer:

@@ -1,0 +1,145 @@
+"""Seconds per turntable frame: the snowpipe render pipeline against a bare Mitsuba script.
+
+    .venv/bin/python bench/render.py [OUT_DIR] [--frames N] [--res 512] [--spp 64]
+
+OUT_DIR is a published shot (default out/fig10_bunny; ``--fixture`` uses a small built-in
+one). For each variant (llvm_ad_rgb and scalar_rgb) it renders N turntable frames through
+``render.pipeline.render_shot`` (into a scratch copy, so nothing is skipped or overwritten)
+and the same meshes through a minimal Mitsuba script that writes one EXR per frame. Frame 1
+of each run holds JIT compilation and scene loading, so the table reports the steady-state
+fastest of frames 2..N (other jobs on a
+shared machine only ever add time) and the pipeline-over-bare overhead ratio (target <= 1.3x).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from render import backend, camera, usdscene  # noqa: E402
+from render.pipeline import SNOW_ALBEDO, ShotGeometry, camera_for, FrameJob, render_shot  # noqa: E402
+from render.settings import RenderSettings  # noqa: E402
+
+TARGET_RATIO = 1.3
+
+
+def _scratch_copy(out_dir: Path, dest: Path) -> Path:
+    """The published USD only: no renders (they would be skipped), no VDBs (not needed)."""
+    shutil.copytree(out_dir, dest, ignore=shutil.ignore_patterns("render", "*.vdb", "depth"))
+    return dest
+
+
+def pipeline_seconds(out_dir: Path, settings: RenderSettings, frames: int, threads: int | None) -> list[float]:
+    info = usdscene.stage_info(usdscene.open_published(out_dir))
+    render_shot(out_dir, settings, {}, frames=(info.first_frame, info.first_frame + frames - 1),
+                turntable=frames, threads=threads)
+    sidecars = [out_dir / "render" / f"turntable.{info.first_frame + i:04d}.json" for i in range(frames)]
+    return [json.loads(p.read_text())["seconds"] for p in sidecars]
+
+
+def bare_seconds(out_dir: Path, settings: RenderSettings, frames: int, threads: int | None,
+                 scratch: Path) -> list[float]:
+    """What a TD would write by hand: meshes in, a sun and sky, orbit, mi.render, write EXR."""
+    mi, _ = backend.activate(settings.variant, threads)
+    stage = usdscene.open_published(out_dir)
+    info = usdscene.stage_info(stage)
+    geometry = ShotGeometry(stage, info)
+    bound = geometry.bound()
+    meshes = list(usdscene.gather_scene(stage, info.last_frame).values())
+    snow = usdscene.gather_snow(stage, info.last_frame, SNOW_ALBEDO)
+    scene: dict = {"type": "scene", "integrator": {"type": "path", "max_depth": 6},
+                   "sun": {"type": "directional", "irradiance": settings.sun_irradiance, "direction": [
+                       float(-v) for v in camera.direction(info.up_axis, settings.sun_elevation_deg,
+                                                           settings.sun_azimuth_deg)]},
+                   "sky": {"type": "constant", "radiance": settings.sky_radiance}}
+    for i, mesh in enumerate(meshes + ([] if snow.is_empty else [snow])):
+        props = mi.Properties()
+        props["bsdf"] = mi.load_dict({"type": "twosided", "material": {
+            "type": "diffuse", "reflectance": {"type": "rgb", "value": list(mesh.color)}}})
+        shape = mi.Mesh(f"m{i}", len(mesh.points), len(mesh.faces), props, mesh is snow, False)
+        params = mi.traverse(shape)
+        params["vertex_positions"] = type(params["vertex_positions"])(mesh.points.reshape(-1))
+        params["faces"] = type(params["faces"])(mesh.faces.reshape(-1))
+        params.update()
+        scene[f"m{i}"] = shape
+    w, h = settings.resolution
+    seconds = []
+    for index in range(frames):
+        started = time.perf_counter()
+        pose = camera_for(FrameJob("turntable", index, info.last_frame, camera.turntable_angle(index, frames)),
+                          settings, geometry, bound)
+        scene["sensor"] = {"type": "perspective", "fov": pose.fov_x_deg, "fov_axis": "x",
+                           "near_clip": pose.near, "far_clip": pose.far,
+                           "to_world": mi.ScalarTransform4f().look_at(
+                               origin=pose.origin.tolist(), target=pose.target.tolist(), up=pose.up.tolist()),
+                           "film": {"type": "hdrfilm", "width": w, "height": h},
+                           "sampler": {"type": "independent", "sample_count": settings.spp}}
+        if index == 0:
+            loaded = mi.load_dict(scene)
+        else:
+            params = mi.traverse(loaded)
+            params["sensor.to_world"] = scene["sensor"]["to_world"]
+            params.update()
+        image = mi.render(loaded, spp=settings.spp, seed=index)
+        mi.util.write_bitmap(str(scratch / f"bare.{index:04d}.exr"), image, write_async=False)
+        seconds.append(time.perf_counter() - started)
+    return seconds
+
+
+def _steady(seconds: list[float]) -> float:
+    # The fastest steady-state frame: on a shared machine, other jobs only ever add time.
+    return min(seconds[1:] if len(seconds) > 1 else seconds)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("out_dir", nargs="?", type=Path, default=REPO / "out" / "fig10_bunny")
+    parser.add_argument("--fixture", action="store_true", help="bench the small built-in shot instead")
+    parser.add_argument("--frames", type=int, default=3, help="turntable frames per run (>= 2)")
+    parser.add_argument("--res", type=int, default=512)
+    parser.add_argument("--spp", type=int, default=64)
+    parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--variants", nargs="+", default=["llvm_ad_rgb", "scalar_rgb"])
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="snowpipe-bench-") as tmp:
+        scratch = Path(tmp)
+        if args.fixture:
+            from render.testing import publish_fixture
+
+            source = publish_fixture(scratch / "fixture")
+        else:
+            source = args.out_dir
+        if not (source / usdscene.SHOT_LAYER).is_file():
+            print(f"bench/render.py: error: {source / usdscene.SHOT_LAYER} not found "
+                  "[hint: run 'snowpipe sim' for that shot, or pass --fixture]", file=sys.stderr)
+            return 2
+        rows = []
+        for variant in args.variants:
+            settings = RenderSettings(resolution=(args.res, args.res), spp=args.spp, variant=variant)
+            try:
+                ours = pipeline_seconds(_scratch_copy(source, scratch / f"run_{variant}"), settings,
+                                        args.frames, args.threads)
+                bare = bare_seconds(source, settings, args.frames, args.threads, scratch)
+            except backend.BackendError as exc:
+                rows.append((variant, float("nan"), float("nan"), float("nan"), f"skipped: {exc}"))
+                continue
+            ratio = _steady(ours) / _steady(bare)
+            verdict = "ok" if ratio <= TARGET_RATIO else f"over {TARGET_RATIO}x"
+            rows.append((variant, _steady(ours), _steady(bare), ratio, verdict))
+    print(f"turntable frames at {args.res}x{args.res}, {args.spp} spp, {args.frames} frames per run "
+          f"(fastest of frames 2..N), shot {source if not args.fixture else 'fixture'}")
+    print(f"{'variant':<14}{'pipeline s/frame':>18}{'bare s/frame':>14}{'overhead':>10}  note")
+    for variant, ours_s, bare_s, ratio, note in rows:
+        print(f"{variant:<14}{ours_s:>18.3f}{bare_s:>14.3f}{ratio:>9.2f}x  {note}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
