@@ -168,9 +168,9 @@ def _frame_metadata(job: FrameJob, settings: RenderSettings, metadata: Mapping[s
     return values
 
 
-def _progress(items: list[_T]) -> Iterable[_T]:
-    # Only on an interactive stderr: farm logs must not fill with carriage returns.
-    if not sys.stderr.isatty():
+def _progress(items: list[_T], enabled: bool | None) -> Iterable[_T]:
+    # Only on an interactive stderr by default: farm logs must not fill with carriage returns.
+    if not (sys.stderr.isatty() if enabled is None else enabled):
         return items
     from tqdm import tqdm
 
@@ -179,12 +179,13 @@ def _progress(items: list[_T]) -> Iterable[_T]:
 
 def render_shot(out_dir: Path, settings: RenderSettings, metadata: Mapping[str, Any] | None = None,
                 frames: tuple[int, int] | None = None, turntable: int | None = None,
-                threads: int | None = None) -> RenderResult:
+                threads: int | None = None, progress: bool | None = None) -> RenderResult:
     """Render ``out_dir``'s published shot into ``out_dir/render``.
 
     ``metadata`` (e.g. ``{"snowpipe:shot": ..., "snowpipe:temperature_c": ...}``) is written
     into every EXR header. ``frames`` picks frame numbers (see the module doc); ``turntable``
-    overrides ``settings.turntable_frames``; ``threads`` caps drjit's thread pool.
+    overrides ``settings.turntable_frames``; ``threads`` caps drjit's thread pool;
+    ``progress`` shows a tqdm bar over frames (default: when stderr is a terminal).
     """
     started = time.perf_counter()
     out_dir = Path(out_dir)
@@ -211,7 +212,7 @@ def render_shot(out_dir: Path, settings: RenderSettings, metadata: Mapping[str, 
              out_dir, len(selected), len(result.skipped), len(todo))
     _write_manifest(render_dir, settings, metadata, info)
     if todo:
-        result.variant = _render_jobs(todo, stage, info, settings, metadata, threads, render_dir, result)
+        result.variant = _render_jobs(todo, stage, info, settings, metadata, threads, render_dir, result, progress)
     if lo <= every[0] and hi >= every[1]:
         made = finish_shot(out_dir, force=bool(result.rendered))
         result.movies = [p for p in made if p.suffix == ".mp4"]
@@ -222,14 +223,14 @@ def render_shot(out_dir: Path, settings: RenderSettings, metadata: Mapping[str, 
 
 def _render_jobs(todo: list[tuple[FrameJob, str]], stage: Any, info: usdscene.StageInfo,
                  settings: RenderSettings, metadata: Mapping[str, Any], threads: int | None,
-                 render_dir: Path, result: RenderResult) -> str:
+                 render_dir: Path, result: RenderResult, progress: bool | None) -> str:
     from render.mitsuba_scene import SceneRenderer  # imports mitsuba: only when rendering
 
     renderer = SceneRenderer(settings, info.up_axis, threads)
     geometry = ShotGeometry(stage, info)
     bound = geometry.bound()
     meshes_at: dict[int, dict[str, usdscene.TriMesh]] = {}
-    for job, digest in _progress(todo):
+    for job, digest in _progress(todo, progress):
         frame_started = time.perf_counter()
         if job.sim_frame not in meshes_at:
             meshes_at = {job.sim_frame: geometry.meshes(job.sim_frame)}  # one frame's worth at a time

@@ -240,7 +240,7 @@ class _Walker:
         proto_idx = np.asarray(proto_indices, dtype=np.int64)
         if mask:
             proto_idx = proto_idx[np.asarray(mask, dtype=bool)]
-        inst = np.array([np.array(m) for m in matrices]) @ instancer_to_root  # (K,4,4)
+        inst = np.asarray(matrices, dtype=np.float64).reshape(-1, 4, 4) @ instancer_to_root  # (K,4,4)
         pieces: list[Piece] = []
         for index, target in enumerate(targets):
             chosen = inst[proto_idx == index]

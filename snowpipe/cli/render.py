@@ -88,14 +88,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     def body() -> int:
         from render.pipeline import render_shot
         from snowpipe.config import load_shot
-        from snowpipe.log import setup_logging
+        from snowpipe.log import progress_enabled, setup_logging
 
         setup_logging(args.verbose - args.quiet, args.log_json)
         cfg = load_shot(args.shot)
         out_dir = args.out or cfg.default_out_dir()
         settings = settings_from_config(cfg, args.res, args.spp, args.variant)
         result = _translate_render_errors(lambda: render_shot(
-            out_dir, settings, metadata_from_config(cfg), args.frames, args.turntable, args.threads))
+            out_dir, settings, metadata_from_config(cfg), args.frames, args.turntable, args.threads,
+            progress=progress_enabled()))
         log.info("render: %d rendered, %d up to date, variant %s, %.1fs -> %s",
                  len(result.rendered), len(result.skipped), result.variant or "-", result.seconds,
                  result.render_dir)
