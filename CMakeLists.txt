@@ -4,6 +4,11 @@ project(snowpipe_native LANGUAGES CXX)
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
 set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+# Keep our OpenVDB template instantiations private: exported copies of its static members would
+# interpose libopenvdb's own (Python loads the module with its dependencies in one local scope)
+# and openvdb::initialize() crashes.
+set(CMAKE_CXX_VISIBILITY_PRESET hidden)
+set(CMAKE_VISIBILITY_INLINES_HIDDEN ON)
 if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE Release)
 endif()
@@ -43,4 +48,7 @@ nanobind_add_module(_native STABLE_ABI NB_STATIC
   native/python/fluid_py.cpp
 )
 target_link_libraries(_native PRIVATE snowpipe_core)
+# Export only the module's entry point: our copies of OpenVDB's inline statics (GNU unique
+# symbols) would otherwise bind libopenvdb's references to them and openvdb::initialize() crashes.
+target_link_options(_native PRIVATE "-Wl,--version-script=${CMAKE_SOURCE_DIR}/native/python/exports.map")
 install(TARGETS _native LIBRARY DESTINATION snowpipe)

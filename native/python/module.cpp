@@ -1,6 +1,9 @@
 /// The private extension module behind the typed Python package (snowpipe._native).
 #include <nanobind/nanobind.h>
 #include <openvdb/openvdb.h>
+#include <tbb/global_control.h>
+
+#include <memory>
 
 namespace nb = nanobind;
 
@@ -14,4 +17,16 @@ NB_MODULE(_native, m) {
     bind_levelset(m);
     bind_simulation(m);
     bind_fluid(m);
+
+    // One process-wide cap; a farm slot's --threads must bound every TBB pool we start.
+    static std::unique_ptr<tbb::global_control> thread_cap;
+    m.def("set_thread_count", [](int threads) {
+        thread_cap.reset();
+        if (threads > 0)
+            thread_cap = std::make_unique<tbb::global_control>(
+                tbb::global_control::max_allowed_parallelism, static_cast<size_t>(threads));
+    }, nb::arg("threads"), "Cap TBB at this many threads (0 lifts the cap)");
+    m.def("thread_count", [] {
+        return tbb::global_control::active_value(tbb::global_control::max_allowed_parallelism);
+    });
 }

@@ -1,0 +1,288 @@
+"""Run a shot: ingest the scene, advance the native snow core frame by frame, publish each frame.
+
+This is the library behind ``snowpipe sim``; tests call :func:`run_simulation` directly.
+Frames are snapshots of the buildup (paper section 1): frame ``i`` of ``n`` has received
+``i/n`` of the shot's snowfall.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from snowpipe import __version__, units
+from snowpipe.config import ShotConfig
+from snowpipe.exceptions import OutputError, SnowpipeError
+from snowpipe.fsutil import atomic_path
+from snowpipe.ingest import SceneGeometry, load_scene
+from snowpipe.log import log_context, progress_enabled
+from snowpipe.publish import SnowMesh, StageInfo, assemble, publish_frame, vdb_path, write_stats
+from snowpipe.resources import voxel_size
+
+log = logging.getLogger(__name__)
+
+
+def native() -> Any:
+    """The compiled core; a clear error if the build step was skipped."""
+    try:
+        from snowpipe import _native
+    except ImportError as exc:  # pragma: no cover - only on a broken install
+        raise SnowpipeError(
+            f"the native core is not built ({exc}); run the README's install command"
+        ) from exc
+    return _native
+
+
+def set_threads(threads: int | None) -> int:
+    """Cap TBB (and so every native loop) at ``threads``; None = the CPU affinity count."""
+    from snowpipe.cli.common import default_threads
+
+    count = default_threads() if threads is None else max(1, int(threads))
+    native().set_thread_count(count)
+    return count
+
+
+def wind_velocity_sim(cfg: ShotConfig, geometry: SceneGeometry) -> np.ndarray:
+    """The shot's global wind (given in the stage's axes, m/s) in the sim frame."""
+    if cfg.wind.mode == "none":
+        return np.zeros(3)
+    return units.stage_rotation(geometry.up_axis) @ np.asarray(cfg.wind.velocity_mps, dtype=float)
+
+
+def make_wind_field(cfg: ShotConfig, geometry: SceneGeometry, voxel_size_m: float) -> Any:
+    """The wind-field object the core advects wind packages through (paper 4, 4.2)."""
+    u = wind_velocity_sim(cfg, geometry)
+    if cfg.wind.mode == "fluid":
+        from snowpipe.wind import make_fluid_wind  # the stable-fluids solver
+
+        return make_fluid_wind(cfg, geometry, u)
+    return native().ConstantWind(float(u[0]), float(u[1]), float(u[2]))
+
+
+def simulation_settings(cfg: ShotConfig, voxel_size_m: float) -> Any:
+    s = native().SimulationSettings()
+    s.voxel_size_m = voxel_size_m
+    s.package_radius_m = cfg.snow.package_radius_m
+    s.temperature_c = cfg.snow.temperature_c
+    s.alpha = cfg.snow.alpha
+    s.snowfall_depth_m = cfg.snow.snowfall_depth_m
+    s.propagation_buffer = cfg.snow.propagation_buffer
+    s.seed = cfg.snow.seed
+    first, last = cfg.shot.frames
+    s.frame_count = last - first + 1
+    s.fall_speed_mps = cfg.snow.fall_speed_mps
+    return s
+
+
+def build_simulation(cfg: ShotConfig, geometry: SceneGeometry, localized_renormalization: bool = True) -> Any:
+    """Scan-convert the scene and set up the dual level sets for ``cfg``."""
+    lo, hi = geometry.bounds()
+    dx = voxel_size(cfg, lo, hi)
+    settings = simulation_settings(cfg, dx)
+    settings.localized_renormalization = localized_renormalization
+    wind = make_wind_field(cfg, geometry, dx)
+    receive = np.ascontiguousarray(geometry.receive, dtype=np.uint8)
+    return native().SnowSimulation(
+        settings,
+        np.ascontiguousarray(geometry.points, dtype=np.float64),
+        np.ascontiguousarray(geometry.triangles, dtype=np.int32),
+        receive,
+        wind,
+    )
+
+
+def stage_info(cfg: ShotConfig, geometry: SceneGeometry) -> StageInfo:
+    first, last = cfg.shot.frames
+    return StageInfo(
+        shot_name=cfg.shot.name, scene_path=cfg.scene_path, up_axis=geometry.up_axis,
+        meters_per_unit=geometry.meters_per_unit, fps=cfg.shot.fps, start_frame=first, end_frame=last,
+    )
+
+
+def snow_mesh(snow_level_set: Any, geometry: SceneGeometry) -> SnowMesh:
+    """The snow surface (phi_snow = 0) as a mesh in the stage's units and axes."""
+    points, normals, triangles, quads = snow_level_set.mesh()
+    counts = np.concatenate([np.full(len(quads), 4, np.int32), np.full(len(triangles), 3, np.int32)])
+    indices = np.concatenate([quads.reshape(-1), triangles.reshape(-1)]).astype(np.int32)
+    stage_points = units.sim_to_stage(points, geometry.up_axis, geometry.meters_per_unit)
+    stage_normals = units.sim_to_stage_vectors(normals, geometry.up_axis)
+    return SnowMesh(
+        points=stage_points.astype(np.float32),
+        face_vertex_counts=counts,
+        face_vertex_indices=indices,
+        normals=stage_normals.astype(np.float32),
+    )
+
+
+def write_frame_vdb(out_dir: Path, frame: int, cfg: ShotConfig, geometry: SceneGeometry,
+                    snow: Any, surface: Any, voxel_size_m: float) -> Path:
+    """vdb/snow.NNNN.vdb with grids ``snow`` (phi_snow) and ``surface`` (phi_dynamic), in stage space."""
+    final = vdb_path(out_dir, frame)
+    sim_to_stage = np.linalg.inv(units.stage_to_sim_matrix(geometry.up_axis, geometry.meters_per_unit))
+    metadata = {
+        "snowpipe:shot": cfg.shot.name,
+        "snowpipe:frame": str(frame),
+        "snowpipe:version": __version__,
+        "snowpipe:temperature_c": repr(cfg.snow.temperature_c),
+        "snowpipe:package_radius_m": repr(cfg.snow.package_radius_m),
+        "snowpipe:voxel_size_m": repr(voxel_size_m),
+        "snowpipe:up_axis": geometry.up_axis,
+        "snowpipe:meters_per_unit": repr(geometry.meters_per_unit),
+    }
+    with atomic_path(final) as tmp:
+        native().write_vdb(str(tmp), [snow, surface], ["snow", "surface"], metadata,
+                           np.ascontiguousarray(sim_to_stage), 1.0 / geometry.meters_per_unit)
+    return final
+
+
+def prepare_out_dir(out_dir: Path) -> Path:
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OutputError(f"{out_dir}: the output path exists and is a file, not a folder")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        probe = out_dir / ".snowpipe-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise OutputError(f"{out_dir}: the output folder cannot be written ({exc.strerror})") from None
+    return out_dir
+
+
+@dataclass
+class SimulationResult:
+    out_dir: Path
+    frames_published: list[int] = field(default_factory=list)
+    stats: dict[str, Any] = field(default_factory=dict)
+    simulation: Any = None  #: the native SnowSimulation, for tests that inspect the grids
+
+    @property
+    def shot_layer(self) -> Path:
+        return self.out_dir / "shot_snow.usda"
+
+
+def frame_record(frame: int, sim: Any, snow: Any, timings: dict[str, float]) -> dict[str, Any]:
+    a = sim.accounting()
+    return {
+        "frame": frame,
+        "packages": {
+            "emitted": a["packages_emitted"],
+            "in_flight": a["packages_in_flight"],
+            "deposited": a["packages_deposited"],
+            "lost": a["packages_lost"],
+            "propagations": a["propagations"],
+        },
+        "volume_m3": {
+            "emitted": a["volume_emitted"],
+            "deposited": a["volume_deposited"],
+            "in_flight": a["volume_in_flight"],
+            "lost": a["volume_lost"],
+            "lost_unresolved": a["volume_unresolved"],
+            "measured": snow.volume(),
+        },
+        "active_voxels": {"snow": snow.active_voxel_count},
+        "flushes": a["flushes"],
+        "wall_time_s": dict(timings),
+    }
+
+
+def run_simulation(
+    cfg: ShotConfig,
+    out_dir: Path | None = None,
+    frames: tuple[int, int] | None = None,
+    threads: int | None = None,
+    on_frame: Callable[[int, dict[str, Any]], None] | None = None,
+) -> SimulationResult:
+    """Simulate ``cfg`` and publish frames ``frames`` (default: the shot's range) under ``out_dir``.
+
+    The simulation is sequential, so frames before ``frames[0]`` are simulated too; only the
+    requested range is published. Raises SnowpipeError subclasses for bad input.
+    """
+    first, last = cfg.shot.frames
+    publish_from, publish_to = frames if frames is not None else (first, last)
+    if publish_from < first or publish_to > last or publish_to < publish_from:
+        raise SnowpipeError(f"--frames {publish_from}-{publish_to} is outside the shot's frames {first}-{last}")
+    out_dir = prepare_out_dir(Path(out_dir) if out_dir is not None else cfg.default_out_dir())
+    set_threads(threads)
+
+    with log_context(phase="ingest"):
+        t0 = time.perf_counter()
+        geometry = load_scene(cfg.scene_path)
+        log.info("scene %s: %d triangles, up %s, %g m/unit", cfg.scene_path, len(geometry.triangles),
+                 geometry.up_axis, geometry.meters_per_unit)
+        ingest_s = time.perf_counter() - t0
+    with log_context(phase="scan"):
+        t0 = time.perf_counter()
+        sim = build_simulation(cfg, geometry)
+        scan_s = time.perf_counter() - t0
+        lo, hi = geometry.bounds()
+        dx = voxel_size(cfg, lo, hi)
+        log.info("voxel %.4g m, band %d voxels, theta_AOR %.3f deg, %d volume / %d sheet components (%.2fs)",
+                 dx, sim.half_width_voxels, sim.angle_of_repose_deg, sim.volume_components,
+                 sim.sheet_components, scan_s)
+
+    info = stage_info(cfg, geometry)
+    result = SimulationResult(out_dir=out_dir, simulation=sim)
+    records: list[dict[str, Any]] = []
+    stats: dict[str, Any] = {
+        "shot": cfg.shot.name,
+        "snowpipe_version": __version__,
+        "settings": cfg.to_dict(),
+        "voxel_size_m": dx,
+        "angle_of_repose_deg": sim.angle_of_repose_deg,
+        "narrow_band_half_width_voxels": sim.half_width_voxels,
+        "setup_time_s": {"ingest": ingest_s, "scan_convert": scan_s},
+        "frames": records,
+    }
+    bar = _progress(publish_to - first + 1)
+    for frame in range(first, publish_to + 1):
+        with log_context(frame=frame, phase="simulate"):
+            t0 = time.perf_counter()
+            timings = sim.simulate_frame()
+            snow = sim.phi_snow()
+            timings["total"] = time.perf_counter() - t0
+        if frame >= publish_from:
+            with log_context(frame=frame, phase="publish"):
+                t0 = time.perf_counter()
+                write_frame_vdb(out_dir, frame, cfg, geometry, snow, sim.phi_dynamic, dx)
+                publish_frame(out_dir, frame, info, snow_mesh(snow, geometry))
+                result.frames_published.append(frame)
+                timings["publish"] = time.perf_counter() - t0
+        record = frame_record(frame, sim, snow, timings)
+        records.append(record)
+        a = record["packages"]
+        log.info("frame %d: %d emitted, %d deposited, %d lost, %d in flight; snow %.4g m3 (%.2fs)",
+                 frame, a["emitted"], a["deposited"], a["lost"], a["in_flight"],
+                 record["volume_m3"]["measured"], timings["total"])
+        if on_frame is not None:
+            on_frame(frame, record)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(packages=a["emitted"], lost=a["lost"])
+    if bar is not None:
+        bar.close()
+    with log_context(phase="assemble"):
+        stats["sim_time_s"] = sum(r["wall_time_s"]["total"] for r in records)
+        write_stats(out_dir, stats)
+        assemble(out_dir, info, _published_frames(out_dir, first, last))
+    result.stats = stats
+    return result
+
+
+def _published_frames(out_dir: Path, first: int, last: int) -> list[int]:
+    from snowpipe.publish import frame_layer_path
+
+    return [f for f in range(first, last + 1) if frame_layer_path(out_dir, f).exists()]
+
+
+def _progress(total: int) -> Any:
+    if not progress_enabled():
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="frame", desc="sim", leave=False)
+
