@@ -109,25 +109,27 @@ struct FaceField {
 /// Trilinear sample of component field @a f at @a q, given in the field's own index space
 /// (sample (i, j, k) sits at q = (i, j, k)); clamped to the ghost layer. Optionally returns the
 /// min/max of the eight stencil values (MacCormack clamping).
-inline double sample_field(const FaceField& f, const Vec3d& q, double* lo = nullptr, double* hi = nullptr)
+__attribute__((always_inline)) inline double sample_field(const FaceField& f, const Vec3d& q,
+                                                          double* lo = nullptr, double* hi = nullptr)
 {
-    int i0[3];
+    size_t base = 0;
     double t[3];
     for (int d = 0; d < 3; ++d) {
-        const double x = std::min(std::max(q[d], -1.0), double(f.m[d]));
-        int i = int(std::floor(x));
-        i = std::min(std::max(i, -1), f.m[d] - 1);
-        i0[d] = i;
-        t[d] = x - double(i);
+        // x + 1 >= 0 after clamping, so truncation is floor.
+        const double x1 = std::min(std::max(q[d] + 1.0, 0.0), double(f.m[d] + 1));
+        int i = std::min(int(x1), f.m[d]);  // padded index of the lower sample, 0..m
+        t[d] = x1 - double(i);
+        base += size_t(i) * f.s[d];
     }
-    const size_t base = f.idx(i0[0], i0[1], i0[2]);
     const double* p = f.v.data() + base;
     const size_t s0 = f.s[0], s1 = f.s[1];
     const double c000 = p[0], c001 = p[1], c010 = p[s1], c011 = p[s1 + 1];
     const double c100 = p[s0], c101 = p[s0 + 1], c110 = p[s0 + s1], c111 = p[s0 + s1 + 1];
     if (lo) {
-        *lo = std::min({c000, c001, c010, c011, c100, c101, c110, c111});
-        *hi = std::max({c000, c001, c010, c011, c100, c101, c110, c111});
+        *lo = std::min(std::min(std::min(c000, c001), std::min(c010, c011)),
+                       std::min(std::min(c100, c101), std::min(c110, c111)));
+        *hi = std::max(std::max(std::max(c000, c001), std::max(c010, c011)),
+                       std::max(std::max(c100, c101), std::max(c110, c111)));
     }
     const double c00 = c000 + (c001 - c000) * t[2];
     const double c01 = c010 + (c011 - c010) * t[2];
@@ -952,7 +954,11 @@ struct FluidSolver::Impl {
         for (size_t c = 0; c < N; ++c) r[c] = L.fluid[c] ? b[c] - q[c] : 0.0;
         double rnorm = std::sqrt(dot(r, r));
         const double tol = set.pressure_tolerance;
-        if (rnorm <= tol * bnorm) {
+        // Absolute floor: a residual at round-off level of h * |u| per cell is converged even when
+        // b itself is round-off (an already divergence-free field).
+        const double floor = 1e-13 * h * std::max(max_speed, 1e-300) * std::sqrt(double(stats.fluid_cells));
+        const double target = std::max(tol * bnorm, floor);
+        if (rnorm <= target) {
             stats.pressure_residual = rnorm / bnorm;
             return;
         }
@@ -974,7 +980,7 @@ struct FluidSolver::Impl {
             });
             ++it;
             rnorm = std::sqrt(dot(r, r));
-            if (rnorm <= tol * bnorm) break;
+            if (rnorm <= target) break;
             precondition(r, z);
             const double rz_new = dot(r, z);
             const double beta = rz_new / rz;
@@ -987,7 +993,7 @@ struct FluidSolver::Impl {
         stats.pressure_iterations = it;
         stats.pressure_iterations_total += uint64_t(it);
         stats.pressure_residual = rnorm / bnorm;
-        stats.pressure_converged = rnorm <= tol * bnorm;
+        stats.pressure_converged = rnorm <= target;
     }
 
     // ---- driver -----------------------------------------------------------------------------
@@ -1263,7 +1269,8 @@ FluidSolver make_wind_solver(const FluidWindParams& p)
         s.set_boundary(Face(2 * d), leaves_min ? open : wind);
         s.set_boundary(Face(2 * d + 1), leaves_max ? open : wind);
     }
-    s.set_boundary(Face::z_min, BoundaryCondition{BoundaryKind::velocity, Vec3d(0.0)});  // the ground
+    // The ground: a wall, no-slip unless asked otherwise.
+    s.set_boundary(Face::z_min, BoundaryCondition{p.ground_slip ? BoundaryKind::slip : BoundaryKind::velocity, Vec3d(0.0)});
     return s;
 }
 

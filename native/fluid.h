@@ -157,11 +157,16 @@ struct FluidWindParams {
     double steady_tolerance = 1e-3;     ///< solve_steady tolerance at construction and on re-solve
     uint64_t max_steady_steps = 2000;   ///< step cap of the initial steady solve
     uint64_t resolve_max_steps = 500;   ///< step cap of each re-solve after update_solids
+    bool ground_slip = false;           ///< ground (z_min) wall: false = no-slip, true = free-slip
 };
 
 /// The "fluid" wind mode: a FluidSolver with the global wind at its inflow and side faces, open
-/// outflow faces (those the wind leaves through), a no-slip ground at domain_min.z, and the
+/// outflow faces (those the wind leaves through), a wall at the ground (domain_min.z), and the
 /// global wind outside the domain. Solved to steady state at construction.
+///
+/// There is no turbulence model: at air viscosity the wake of a bluff body is long and unsteady
+/// (solve_steady then stops at its step cap, see stats().steady_converged). A larger viscosity
+/// (an eddy viscosity, e.g. 0.01-0.1 m^2/s for metre-sized obstacles) gives a steady wake.
 class FluidWind final : public WindField {
 public:
     /// @param phi_dynamic  optional solid level set (sim frame metres; phi < 0 inside)

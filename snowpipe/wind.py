@@ -1,0 +1,304 @@
+"""Wind for snow transport: ``wind.mode = "fluid"`` (paper 4, [Sta99]) and flake motion (4.2).
+
+Typed wrappers over ``snowpipe._native``: they check inputs (raising ``ConfigError`` that names the
+offending key) and convert arrays, so the native classes only ever see well-formed data.
+
+Frames and units: the simulation frame (metres, right-handed, Z up, gravity along -Z), m/s,
+seconds. Points cross as ``(N, 3)`` float32 arrays.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Literal, Sequence, TypedDict
+
+import numpy as np
+
+from snowpipe.exceptions import ConfigError
+
+Advection = Literal["semi_lagrangian", "maccormack"]
+PreconditionerName = Literal["multigrid", "mic0", "jacobi"]
+FaceName = Literal["x_min", "x_max", "y_min", "y_max", "z_min", "z_max"]
+BoundaryKindName = Literal["velocity", "wall", "inflow", "slip", "outflow"]
+
+ADVECTION_SCHEMES = ("semi_lagrangian", "maccormack")
+PRECONDITIONERS = ("multigrid", "mic0", "jacobi")
+FACES = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
+BOUNDARY_KINDS = ("velocity", "wall", "inflow", "slip", "outflow")
+
+AIR_VISCOSITY_M2PS = 1.5e-5
+GRAVITY_MPS2 = 9.81
+
+
+class FluidStats(TypedDict):
+    """Counters of a fluid solve (``FluidSolver.stats()`` / ``FluidWind.stats()``)."""
+
+    steps: int
+    steady_steps: int
+    steady_solves: int
+    steady_converged: bool
+    steady_change: float
+    resolves: int
+    pressure_iterations: int
+    pressure_residual: float
+    pressure_converged: bool
+    pressure_iterations_total: int
+    max_divergence: float
+    last_dt: float
+    fluid_cells: int
+    solid_cells: int
+
+
+def _native() -> Any:
+    from snowpipe import _native as native
+
+    return native
+
+
+def _vec3(value: Sequence[float], key: str) -> tuple[float, float, float]:
+    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{key} must be three finite numbers, got {value!r}")
+    return (float(arr[0]), float(arr[1]), float(arr[2]))
+
+
+def _choice(value: str, allowed: Sequence[str], key: str) -> str:
+    if value not in allowed:
+        raise ConfigError(f"{key} must be one of {', '.join(allowed)}, got {value!r}")
+    return value
+
+
+def _positive(value: float, key: str, *, allow_zero: bool = False) -> float:
+    v = float(value)
+    if not math.isfinite(v) or v < 0.0 or (v == 0.0 and not allow_zero):
+        raise ConfigError(f"{key} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
+    return v
+
+
+def _points(points: Any) -> np.ndarray:
+    p = np.ascontiguousarray(np.asarray(points, dtype=np.float32).reshape(-1, 3))
+    return p
+
+
+def _dense_phi(phi: Any, key: str) -> np.ndarray:
+    arr = np.ascontiguousarray(np.asarray(phi, dtype=np.float32))
+    if arr.ndim != 3 or min(arr.shape) < 1:
+        raise ConfigError(f"{key} must be a 3D array of signed distances, got shape {arr.shape}")
+    return arr
+
+
+def _settings(viscosity: float, advection: str, vorticity_epsilon: float, cfl: float,
+              preconditioner: str, pressure_tolerance: float, pressure_max_iterations: int,
+              grain_size: int) -> dict[str, Any]:
+    return {
+        "viscosity": _positive(viscosity, "wind.viscosity_m2ps", allow_zero=True),
+        "advection": _choice(advection, ADVECTION_SCHEMES, "wind.advection"),
+        "vorticity_epsilon": _positive(vorticity_epsilon, "wind.vorticity_epsilon", allow_zero=True),
+        "cfl": _positive(cfl, "wind.cfl"),
+        "preconditioner": _choice(preconditioner, PRECONDITIONERS, "wind.preconditioner"),
+        "pressure_tolerance": _positive(pressure_tolerance, "wind.pressure_tolerance"),
+        "pressure_max_iterations": int(pressure_max_iterations),
+        "grain_size": int(grain_size),
+    }
+
+
+class FluidSolver:
+    """A Stam stable-fluids solver on a MAC grid of cubic cells (``native/fluid.h``).
+
+    ``origin``: minimum corner, metres; ``cell_size``: metres; ``dims``: cells per axis. Every face
+    starts as a no-slip wall; ``set_boundary`` changes them. ``nz = 1`` with slip z faces is 2D.
+    """
+
+    def __init__(self, origin: Sequence[float], cell_size: float, dims: Sequence[int], *,
+                 viscosity: float = AIR_VISCOSITY_M2PS, advection: Advection = "semi_lagrangian",
+                 vorticity_epsilon: float = 0.0, cfl: float = 1.0,
+                 preconditioner: PreconditionerName = "multigrid", pressure_tolerance: float = 1e-6,
+                 pressure_max_iterations: int = 1000, grain_size: int = 1) -> None:
+        d = tuple(int(x) for x in dims)
+        if len(d) != 3 or min(d) < 1:
+            raise ConfigError(f"dims must be three integers >= 1, got {dims!r}")
+        self._s = _native().FluidSolver(
+            _vec3(origin, "origin"), _positive(cell_size, "cell_size"), d,
+            **_settings(viscosity, advection, vorticity_epsilon, cfl, preconditioner,
+                        pressure_tolerance, pressure_max_iterations, grain_size))
+
+    @property
+    def dims(self) -> tuple[int, int, int]:
+        return tuple(self._s.dims)  # type: ignore[return-value]
+
+    @property
+    def cell_size(self) -> float:
+        return float(self._s.cell_size)
+
+    @property
+    def origin(self) -> tuple[float, float, float]:
+        return tuple(self._s.origin)  # type: ignore[return-value]
+
+    @property
+    def domain_max(self) -> tuple[float, float, float]:
+        return tuple(self._s.domain_max)  # type: ignore[return-value]
+
+    @property
+    def max_speed(self) -> float:
+        return float(self._s.max_speed)
+
+    def set_boundary(self, face: FaceName, kind: BoundaryKindName,
+                     velocity: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
+        """``velocity`` (Dirichlet; zero = no-slip wall, tangential = moving lid, normal = inflow),
+        ``slip`` or ``outflow`` on one face; ``velocity`` in m/s."""
+        self._s.set_boundary(_choice(face, FACES, "face"), _choice(kind, BOUNDARY_KINDS, "kind"),
+                             _vec3(velocity, "velocity"))
+
+    def set_solid_mask(self, mask: Any) -> int:
+        """Solid cells from a bool ``(nx, ny, nz)`` array; returns how many cells changed class."""
+        m = np.ascontiguousarray(np.asarray(mask, dtype=bool))
+        if m.shape != self.dims:
+            raise ConfigError(f"solid mask must have shape {self.dims}, got {m.shape}")
+        return int(self._s.set_solid_mask(m))
+
+    def set_solid_boxes(self, boxes: Any) -> int:
+        """Solid where a cell centre lies in any ``(xmin, ymin, zmin, xmax, ymax, zmax)`` box (metres)."""
+        b = np.ascontiguousarray(np.asarray(boxes, dtype=np.float64).reshape(-1, 6))
+        return int(self._s.set_solid_boxes(b))
+
+    def classify_solids(self, phi: Any, phi_origin: Sequence[float], phi_voxel_size: float) -> int:
+        """Solid where phi < 0 at the cell centre; ``phi`` is dense, voxel (i, j, k) at
+        ``phi_origin + phi_voxel_size * (i, j, k)``. Returns how many cells changed class."""
+        return int(self._s.classify_solids(_dense_phi(phi, "phi"), _vec3(phi_origin, "phi_origin"),
+                                           _positive(phi_voxel_size, "phi_voxel_size")))
+
+    def solid_mask(self) -> np.ndarray:
+        return self._s.solid_mask()
+
+    def fill_velocity(self, velocity: Sequence[float]) -> None:
+        self._s.fill_velocity(_vec3(velocity, "velocity"))
+
+    def max_stable_dt(self) -> float:
+        return float(self._s.max_stable_dt())
+
+    def step(self, dt: float = 0.0) -> float:
+        """One step of ``dt`` seconds (0: the automatic CFL/viscous step); returns the dt used."""
+        return float(self._s.step(float(dt)))
+
+    def solve_steady(self, tolerance: float = 1e-4, max_steps: int = 10000) -> bool:
+        """Step until the relative change per flow-through time is below ``tolerance``."""
+        return bool(self._s.solve_steady(_positive(tolerance, "tolerance"), int(max_steps)))
+
+    def project(self) -> None:
+        self._s.project()
+
+    def velocity_grid(self) -> np.ndarray:
+        """Cell-centred velocity, ``(nx, ny, nz, 3)`` float32, m/s."""
+        return self._s.velocity_grid()
+
+    def sample(self, points: Any) -> np.ndarray:
+        """Trilinear velocity (m/s) at ``(N, 3)`` points (metres), clamped to the domain."""
+        return self._s.sample(_points(points))
+
+    def stats(self) -> FluidStats:
+        return self._s.stats()
+
+
+class FluidWind:
+    """``wind.mode = "fluid"``: the steady wind over the scene, solved at construction.
+
+    The inflow and side faces carry the global ``wind`` (m/s), the faces it leaves through are open,
+    the ground (``domain_min`` z) is a wall, and outside the domain the wind is the global wind.
+    ``resolution`` (``wind.fluid_resolution``) cells span the largest horizontal extent.
+    """
+
+    def __init__(self, domain_min: Sequence[float], domain_max: Sequence[float], wind: Sequence[float],
+                 *, resolution: int = 64, viscosity: float = AIR_VISCOSITY_M2PS,
+                 advection: Advection = "semi_lagrangian", vorticity_epsilon: float = 0.0,
+                 cfl: float = 1.0, preconditioner: PreconditionerName = "multigrid",
+                 pressure_tolerance: float = 1e-6, pressure_max_iterations: int = 1000,
+                 grain_size: int = 1, steady_tolerance: float = 1e-3, max_steady_steps: int = 2000,
+                 resolve_max_steps: int = 500, ground_slip: bool = False, phi: Any = None,
+                 phi_origin: Sequence[float] = (0.0, 0.0, 0.0), phi_voxel_size: float = 1.0) -> None:
+        lo = _vec3(domain_min, "domain_min")
+        hi = _vec3(domain_max, "domain_max")
+        if any(h <= l for l, h in zip(lo, hi)):
+            raise ConfigError(f"domain_max {hi} must exceed domain_min {lo} on every axis")
+        if int(resolution) != resolution or int(resolution) < 2:
+            raise ConfigError(f"wind.fluid_resolution must be an integer >= 2, got {resolution!r}")
+        dense = None if phi is None else _dense_phi(phi, "phi")
+        self._w = _native().FluidWind(
+            lo, hi, _vec3(wind, "wind.velocity_mps"), resolution=int(resolution),
+            **_settings(viscosity, advection, vorticity_epsilon, cfl, preconditioner,
+                        pressure_tolerance, pressure_max_iterations, grain_size),
+            steady_tolerance=_positive(steady_tolerance, "wind.steady_tolerance"),
+            max_steady_steps=int(max_steady_steps), resolve_max_steps=int(resolve_max_steps),
+            ground_slip=bool(ground_slip), phi=dense, phi_origin=_vec3(phi_origin, "phi_origin"),
+            phi_voxel_size=_positive(phi_voxel_size, "phi_voxel_size"))
+
+    @property
+    def native(self) -> Any:
+        """The ``snowpipe._native.FluidWind`` behind this wrapper."""
+        return self._w
+
+    @property
+    def dims(self) -> tuple[int, int, int]:
+        return tuple(self._w.dims)  # type: ignore[return-value]
+
+    @property
+    def cell_size(self) -> float:
+        return float(self._w.cell_size)
+
+    @property
+    def origin(self) -> tuple[float, float, float]:
+        return tuple(self._w.origin)  # type: ignore[return-value]
+
+    @property
+    def domain_max(self) -> tuple[float, float, float]:
+        return tuple(self._w.domain_max)  # type: ignore[return-value]
+
+    @property
+    def max_speed(self) -> float:
+        return float(self._w.max_speed)
+
+    def update_solids(self, phi: Any, phi_origin: Sequence[float], phi_voxel_size: float) -> int:
+        """Re-classify against a dense phi_dynamic; re-solves when any cell changed class.
+        Returns the number of changed cells."""
+        return int(self._w.update_solids(_dense_phi(phi, "phi"), _vec3(phi_origin, "phi_origin"),
+                                         _positive(phi_voxel_size, "phi_voxel_size")))
+
+    def sample(self, points: Any) -> np.ndarray:
+        """Wind (m/s) at ``(N, 3)`` points (metres); the global wind outside the domain."""
+        return self._w.sample(_points(points))
+
+    def velocity_grid(self) -> np.ndarray:
+        return self._w.velocity_grid()
+
+    def solid_mask(self) -> np.ndarray:
+        return self._w.solid_mask()
+
+    def stats(self) -> FluidStats:
+        return self._w.stats()
+
+
+def still_air_fall_speed(t: Any, fall_speed: float = 1.0, gravity: float = GRAVITY_MPS2) -> Any:
+    """Analytic fall speed (m/s, positive down) of a flake released from rest in still air under
+    quadratic drag with terminal speed ``fall_speed``: ``v_t tanh(g t / v_t)``."""
+    return fall_speed * np.tanh(gravity * np.asarray(t, dtype=np.float64) / fall_speed)
+
+
+def flake_trajectory(fall_speed: float, wind_velocity: Sequence[float], dt: float, steps: int,
+                     seed: int = 0, flutter: float = 0.0) -> np.ndarray:
+    """Euler-step one flake from rest at the origin through a uniform wind.
+
+    ``fall_speed``: ``snow.fall_speed_mps``; ``flutter``: lift-circle radius in metres (0 = off).
+    Returns ``(steps + 1, 2, 3)`` float64: ``[:, 0]`` positions (m), ``[:, 1]`` velocities (m/s).
+    """
+    n = int(steps)
+    if n < 0:
+        raise ConfigError(f"steps must be >= 0, got {steps!r}")
+    return _native().flake_trajectory(_positive(fall_speed, "snow.fall_speed_mps"),
+                                      _vec3(wind_velocity, "wind_velocity"), _positive(dt, "dt"), n,
+                                      int(seed), _positive(flutter, "flutter", allow_zero=True))
+
+
+def flake_max_dt(fall_speed: float, wind_velocity: Sequence[float], *, cell_size: float = math.inf,
+                 max_distance: float = math.inf, flutter: float = 0.0, cfl: float = 1.0) -> float:
+    """The native ``flake_max_dt`` for a uniform wind with the given cell size (seconds)."""
+    return float(_native().flake_max_dt(_positive(fall_speed, "snow.fall_speed_mps"),
+                                        _vec3(wind_velocity, "wind_velocity"), float(cell_size),
+                                        float(max_distance), float(flutter), float(cfl)))

@@ -1,0 +1,246 @@
+"""wind.mode = "fluid": the stable-fluids solver (paper 4, [Sta99]) against external references.
+
+The lid-driven cavity is checked against Ghia, Ghia & Shin (1982), shared/reference/
+ghia1982_cavity_re100.csv; the surface-mounted cube and the re-classification against their
+qualitative flow features. Sizes are kept small enough for a 2-core machine.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from snowpipe import _native
+from snowpipe import wind
+from snowpipe.exceptions import ConfigError
+
+_REPO = Path(__file__).resolve().parents[1]
+# shared/ sits inside the checkout or beside it (CI clones next to a copy of shared/).
+REFERENCE = next((p for p in (_REPO / "shared", _REPO.parent / "shared")
+                  if (p / "reference" / "ghia1982_cavity_re100.csv").exists()),
+                 _REPO.parent / "shared") / "reference" / "ghia1982_cavity_re100.csv"
+
+
+def _ghia() -> np.ndarray:
+    return np.genfromtxt(REFERENCE, delimiter=",", names=True, skip_header=5)
+
+
+def _cavity(n: int, advection: str = "semi_lagrangian") -> _native.FluidSolver:
+    """Re = 100 lid-driven cavity in the unit square (x right, y up), 2D: n x n x 1, slip z faces."""
+    h = 1.0 / n
+    s = _native.FluidSolver((0.0, 0.0, 0.0), h, (n, n, 1), viscosity=0.01, advection=advection)
+    for face in ("x_min", "x_max", "y_min"):
+        s.set_boundary(face, "velocity")
+    s.set_boundary("y_max", "velocity", (1.0, 0.0, 0.0))  # the lid, u = 1
+    s.set_boundary("z_min", "slip")
+    s.set_boundary("z_max", "slip")
+    assert s.solve_steady(1e-4, 40000), s.stats()
+    return s
+
+
+def _ghia_rms(s: _native.FluidSolver) -> tuple[float, float]:
+    ref = _ghia()
+    z = 0.5 * s.cell_size
+    pu = np.stack([np.full_like(ref["y"], 0.5), ref["y"], np.full_like(ref["y"], z)], 1)
+    pv = np.stack([ref["x"], np.full_like(ref["x"], 0.5), np.full_like(ref["x"], z)], 1)
+    u = s.sample(pu.astype(np.float32))[:, 0]
+    v = s.sample(pv.astype(np.float32))[:, 1]
+    return float(np.sqrt(np.mean((u - ref["u"]) ** 2))), float(np.sqrt(np.mean((v - ref["v"]) ** 2)))
+
+
+@pytest.fixture(scope="module")
+def cavities() -> dict[tuple[int, str], _native.FluidSolver]:
+    return {}
+
+
+def _cached(cavities: dict, n: int, advection: str = "semi_lagrangian") -> _native.FluidSolver:
+    if (n, advection) not in cavities:
+        cavities[(n, advection)] = _cavity(n, advection)
+    return cavities[(n, advection)]
+
+
+def test01_cavity_re100_matches_ghia_at_64(cavities):
+    s = _cached(cavities, 64)
+    eu, ev = _ghia_rms(s)
+    assert eu < 0.03 and ev < 0.03, (eu, ev)
+    st = s.stats()
+    assert st["steady_converged"] and st["steady_steps"] > 100
+    assert st["max_divergence"] < 1e-4
+
+
+def test02_cavity_error_drops_with_refinement(cavities):
+    e32 = _ghia_rms(_cached(cavities, 32))
+    e64 = _ghia_rms(_cached(cavities, 64))
+    assert e64[0] < e32[0] and e64[1] < e32[1], (e32, e64)
+
+
+def test03_cavity_maccormack_matches_ghia_at_64(cavities):
+    eu, ev = _ghia_rms(_cached(cavities, 64, "maccormack"))
+    assert eu < 0.03 and ev < 0.03, (eu, ev)
+
+
+def _obstacle_solver(preconditioner: str, grain_size: int = 1, n: int = 24) -> _native.FluidSolver:
+    h = 1.0 / n
+    s = _native.FluidSolver((0.0, 0.0, 0.0), h, (n, n // 2, n // 2), preconditioner=preconditioner,
+                            grain_size=grain_size)
+    s.set_boundary("x_min", "velocity", (2.0, 0.0, 0.0))
+    s.set_boundary("x_max", "outflow")
+    for face in ("y_min", "y_max", "z_max"):
+        s.set_boundary(face, "velocity", (2.0, 0.0, 0.0))
+    s.set_solid_boxes(np.array([[0.3, 0.15, 0.0, 0.45, 0.3, 0.2], [0.6, 0.0, 0.0, 0.7, 0.5, 0.1]]))
+    s.fill_velocity((2.0, 0.3, -0.2))
+    return s
+
+
+@pytest.mark.parametrize("preconditioner", ["multigrid", "mic0", "jacobi"])
+def test04_pressure_projection_converges(preconditioner):
+    s = _obstacle_solver(preconditioner)
+    s.project()
+    st = s.stats()
+    assert st["pressure_converged"], st
+    assert st["pressure_residual"] < 1e-6
+    assert 0 < st["pressure_iterations"] < 1000
+    # |div u| * h / U: the discrete divergence is gone to round-off of the solve tolerance.
+    assert st["max_divergence"] * s.cell_size / 2.0 < 1e-5, st
+
+
+def test05_multigrid_needs_fewer_iterations_than_jacobi():
+    iters = {}
+    for p in ("multigrid", "jacobi"):
+        s = _obstacle_solver(p)
+        s.project()
+        iters[p] = s.stats()["pressure_iterations"]
+    assert iters["multigrid"] * 4 < iters["jacobi"], iters
+
+
+def test06_results_do_not_depend_on_threading():
+    grids = []
+    for grain in (0, 1):
+        s = _obstacle_solver("multigrid", grain_size=grain)
+        for _ in range(5):
+            s.step()
+        grids.append(s.velocity_grid())
+    assert np.array_equal(grids[0], grids[1])
+
+
+def test07_uniform_flow_is_preserved():
+    s = _native.FluidSolver((0.0, 0.0, 0.0), 0.1, (16, 8, 8))
+    s.set_boundary("x_min", "velocity", (3.0, 0.0, 0.0))
+    s.set_boundary("x_max", "outflow")
+    for face in ("y_min", "y_max", "z_min", "z_max"):
+        s.set_boundary(face, "slip")
+    s.fill_velocity((3.0, 0.0, 0.0))
+    assert s.solve_steady(1e-6, 200)
+    g = s.velocity_grid()
+    assert np.allclose(g[..., 0], 3.0, atol=1e-5) and np.allclose(g[..., 1:], 0.0, atol=1e-5)
+
+
+def _box_phi(lo_box, hi_box, origin, voxel, shape):
+    """Signed distance (metres) of an axis-aligned box on a dense grid."""
+    idx = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), -1)
+    p = np.asarray(origin) + voxel * idx
+    c = (np.asarray(lo_box) + np.asarray(hi_box)) / 2
+    e = (np.asarray(hi_box) - np.asarray(lo_box)) / 2
+    q = np.abs(p - c) - e
+    return (np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(-1), 0.0)).astype(np.float32)
+
+
+PHI_ORIGIN = (-0.5, -0.5, -0.5)
+PHI_VOXEL = 0.05
+PHI_SHAPE = (261, 141, 101)  # covers [-0.5, 12.5] x [-0.5, 6.5] x [-0.5, 4.5]
+CUBE = ((3.0, 2.5, -1.0), (4.0, 3.5, 1.0))  # a 1 m cube on the ground (z = 0), centred at y = 3
+
+
+@pytest.fixture(scope="module")
+def cube_wind() -> _native.FluidWind:
+    """Flow past a surface-mounted cube, Re_H = U H / nu = 5 * 1 / 0.05 = 100 (steady, laminar)."""
+    phi = _box_phi(*CUBE, PHI_ORIGIN, PHI_VOXEL, PHI_SHAPE)
+    return _native.FluidWind((0.0, 0.0, 0.0), (12.0, 6.0, 4.0), (5.0, 0.0, 0.0), resolution=48,
+                             viscosity=0.05, phi=phi, phi_origin=PHI_ORIGIN, phi_voxel_size=PHI_VOXEL)
+
+
+def test08_cube_is_classified_and_flow_is_steady(cube_wind):
+    st = cube_wind.stats()
+    assert st["solid_cells"] == 4 * 4 * 4  # h = 0.25 m: the cube is 4 cells wide
+    assert st["steady_converged"], st
+    assert 0 < st["steady_steps"] < 2000
+
+
+def test09_cube_wake_reverses_and_reattaches(cube_wind):
+    h = cube_wind.cell_size
+    xs = np.arange(4.0 + h / 2, 11.0, h / 2)
+    pts = np.stack([xs, np.full_like(xs, 3.0), np.full_like(xs, h / 2)], 1)
+    u = cube_wind.sample(pts)[:, 0]
+    # Reversed flow near the ground just behind the cube.
+    assert u[(xs > 4.2) & (xs < 4.8)].max() < -0.1, u[:8]
+    # Reattachment (u back to > 0 at the ground) within a few cube heights of the rear face.
+    x_r = xs[np.argmax(u > 0.0)]
+    assert np.any(u > 0.0) and x_r - 4.0 < 3.0, x_r
+
+
+def test10_cube_stagnation_in_front(cube_wind):
+    z = 0.5
+    xs = np.array([0.5, 1.5, 2.25, 2.625, 2.875])
+    pts = np.stack([xs, np.full_like(xs, 3.0), np.full_like(xs, z)], 1)
+    u = cube_wind.sample(pts)[:, 0]
+    assert u[0] > 0.9 * 5.0  # far upstream: the free stream
+    assert np.all(np.diff(u) < 0.0), u  # decelerates toward the front face
+    assert u[-1] < 0.3 * 5.0, u  # half a cell in front: near stagnation
+
+
+def test11_outside_domain_is_the_global_wind(cube_wind):
+    pts = np.array([[-1.0, 3.0, 1.0], [20.0, 3.0, 1.0], [6.0, 3.0, 9.0]], np.float32)
+    assert np.allclose(cube_wind.sample(pts), [[5.0, 0.0, 0.0]] * 3)
+    # and the solver's bound covers what it returns anywhere
+    g = cube_wind.velocity_grid()
+    assert np.linalg.norm(g, axis=-1).max() <= cube_wind.max_speed + 1e-6
+
+
+def test12_new_snow_reclassifies_and_resolves():
+    dmin, dmax = (0.0, 0.0, 0.0), (6.0, 3.0, 2.0)
+    base = _box_phi((2.0, 1.0, -1.0), (2.5, 2.0, 0.5), PHI_ORIGIN, PHI_VOXEL, (141, 81, 61))
+    w = _native.FluidWind(dmin, dmax, (4.0, 0.0, 0.0), resolution=24, viscosity=0.05, phi=base,
+                          phi_origin=PHI_ORIGIN, phi_voxel_size=PHI_VOXEL)
+    st0 = w.stats()
+    assert st0["resolves"] == 0 and st0["solid_cells"] > 0
+    # Unchanged phi: nothing changes, no re-solve.
+    assert w.update_solids(base, PHI_ORIGIN, PHI_VOXEL) == 0
+    assert w.stats()["resolves"] == 0
+    # Snow fills a drift of cells behind the block (union = min of the distances).
+    snow = _box_phi((2.5, 1.0, -1.0), (3.5, 2.0, 0.25), PHI_ORIGIN, PHI_VOXEL, (141, 81, 61))
+    probe = np.array([[3.125, 1.375, 0.125]], np.float32)  # a cell centre inside the new snow
+    assert np.linalg.norm(w.sample(probe)) > 0.0
+    changed = w.update_solids(np.minimum(base, snow), PHI_ORIGIN, PHI_VOXEL)
+    st1 = w.stats()
+    assert changed == 4 * 4 * 1  # h = 0.25: 1 m x 1 m x 0.25 m of new solid cells
+    assert st1["resolves"] == 1
+    assert st1["solid_cells"] == st0["solid_cells"] + changed
+    assert st1["steady_solves"] == st0["steady_solves"] + 1 and st1["steps"] > st0["steps"]
+    assert w.solid_mask().sum() == st1["solid_cells"]
+    assert np.allclose(w.sample(probe), 0.0)  # the snow cell's faces are walls now
+
+
+def test13_wrappers_check_inputs():
+    with pytest.raises(ConfigError, match="wind.fluid_resolution"):
+        wind.FluidWind((0, 0, 0), (1, 1, 1), (1, 0, 0), resolution=1)
+    with pytest.raises(ConfigError, match="domain_max"):
+        wind.FluidWind((0, 0, 0), (1, 0, 1), (1, 0, 0))
+    with pytest.raises(ConfigError, match="wind.advection"):
+        wind.FluidSolver((0, 0, 0), 0.1, (4, 4, 4), advection="bfecc")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="face"):
+        wind.FluidSolver((0, 0, 0), 0.1, (4, 4, 4)).set_boundary("top", "slip")  # type: ignore[arg-type]
+    with pytest.raises(ValueError):
+        _native.FluidSolver((0, 0, 0), -1.0, (4, 4, 4))
+
+
+def test14_wrapper_fluid_wind_round_trip():
+    # A free-slip ground and no obstacles: the uniform wind is the exact steady state.
+    w = wind.FluidWind((0, 0, 0), (4, 2, 2), (2.0, 1.0, 0.0), resolution=8, viscosity=0.05,
+                       ground_slip=True)
+    assert w.dims == (8, 4, 4) and w.cell_size == pytest.approx(0.5)
+    v = w.sample([[2.0, 1.0, 1.5], [-5.0, 0.0, 0.0]])
+    assert v.shape == (2, 3) and v.dtype == np.float32
+    assert np.allclose(v[1], (2.0, 1.0, 0.0))
+    assert np.allclose(v[0], (2.0, 1.0, 0.0), atol=1e-4)
+    assert w.stats()["steady_converged"]
