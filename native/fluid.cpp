@@ -447,7 +447,11 @@ struct FluidSolver::Impl {
         solid.assign(cell_count(), 0);
         for (int c = 0; c < 3; ++c) {
             const int a = n[0] + (c == 0), b = n[1] + (c == 1), d = n[2] + (c == 2);
-            for (auto* f : {&vel[c], &adv[c], &scratch[c], &lo[c], &hi[c]}) f->resize(a, b, d);
+            for (auto* f : {&vel[c], &adv[c], &scratch[c]}) f->resize(a, b, d);
+            if (set.advection == AdvectionScheme::maccormack) {  // stencil bounds for the clamp
+                lo[c].resize(a, b, d);
+                hi[c].resize(a, b, d);
+            }
             fixed[c].assign(vel[c].v.size(), 1);
         }
         dirty = true;

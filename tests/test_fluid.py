@@ -244,3 +244,20 @@ def test14_wrapper_fluid_wind_round_trip():
     assert np.allclose(v[1], (2.0, 1.0, 0.0))
     assert np.allclose(v[0], (2.0, 1.0, 0.0), atol=1e-4)
     assert w.stats()["steady_converged"]
+
+
+def test15_vorticity_confinement_stays_divergence_free():
+    plain = _obstacle_solver("multigrid")
+    s = _native.FluidSolver((0.0, 0.0, 0.0), 1.0 / 24, (24, 12, 12), vorticity_epsilon=2.0)
+    s.set_boundary("x_min", "velocity", (2.0, 0.0, 0.0))
+    s.set_boundary("x_max", "outflow")
+    for face in ("y_min", "y_max", "z_max"):
+        s.set_boundary(face, "velocity", (2.0, 0.0, 0.0))
+    s.set_solid_boxes(np.array([[0.3, 0.15, 0.0, 0.45, 0.3, 0.2], [0.6, 0.0, 0.0, 0.7, 0.5, 0.1]]))
+    s.fill_velocity((2.0, 0.3, -0.2))
+    for solver in (plain, s):
+        for _ in range(20):
+            solver.step()
+    g, g0 = s.velocity_grid(), plain.velocity_grid()
+    assert np.all(np.isfinite(g)) and not np.allclose(g, g0)
+    assert s.stats()["max_divergence"] * s.cell_size / 2.0 < 1e-5
