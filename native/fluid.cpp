@@ -448,7 +448,7 @@ struct FluidSolver::Impl {
         for (int c = 0; c < 3; ++c) {
             const int a = n[0] + (c == 0), b = n[1] + (c == 1), d = n[2] + (c == 2);
             for (auto* f : {&vel[c], &adv[c], &scratch[c]}) f->resize(a, b, d);
-            if (set.advection == AdvectionScheme::maccormack) {  // stencil bounds for the clamp
+            if (set.advection != AdvectionScheme::semi_lagrangian) {  // stencil bounds for the clamp
                 lo[c].resize(a, b, d);
                 hi[c].resize(a, b, d);
             }
@@ -690,53 +690,72 @@ struct FluidSolver::Impl {
 
     // ---- one step ---------------------------------------------------------------------------
 
+    /// Calls f(id, x) for every free face of component c, x its position in cell units.
+    template <class F>
+    void for_free_faces(int c, const F& f) const
+    {
+        const FaceField& g = vel[c];
+        const std::vector<uint8_t>& fx = fixed[c];
+        parallel_range(g.m[0], grain(), [&](int i0, int i1) {
+            for (int i = i0; i < i1; ++i)
+                for (int j = 0; j < g.m[1]; ++j)
+                    for (int k = 0; k < g.m[2]; ++k) {
+                        const size_t id = g.idx(i, j, k);
+                        if (fx[id]) continue;
+                        f(id, Vec3d(i + comp_offset(c, 0), j + comp_offset(c, 1), k + comp_offset(c, 2)));
+                    }
+        });
+    }
+
+    static Vec3d to_comp(int c, const Vec3d& x)
+    {
+        return Vec3d(x[0] - comp_offset(c, 0), x[1] - comp_offset(c, 1), x[2] - comp_offset(c, 2));
+    }
+
+    /// adv = A(vel): semi-Lagrangian (RK2 back-trace, trilinear), optionally corrected by
+    /// MacCormack or BFECC; both fall back to the semi-Lagrangian value where the corrected one
+    /// leaves the range of the eight samples the back-trace landed among (Selle et al. 2008).
     void advect(double dt)
     {
         fill_all_ghosts(vel);
         const double dtc = dt / h;
-        const bool mac = set.advection == AdvectionScheme::maccormack;
+        const AdvectionScheme scheme = set.advection;
+        const bool corrected = scheme != AdvectionScheme::semi_lagrangian;
         for (int c = 0; c < 3; ++c) {
             const FaceField& src = vel[c];
             FaceField& dst = adv[c];
-            const std::vector<uint8_t>& fx = fixed[c];
-            parallel_range(src.m[0], grain(), [&](int i0, int i1) {
-                for (int i = i0; i < i1; ++i)
-                    for (int j = 0; j < src.m[1]; ++j)
-                        for (int k = 0; k < src.m[2]; ++k) {
-                            const size_t id = src.idx(i, j, k);
-                            if (fx[id]) { dst.v[id] = src.v[id]; continue; }
-                            const Vec3d x(i + comp_offset(c, 0), j + comp_offset(c, 1), k + comp_offset(c, 2));
-                            const Vec3d xb = trace(x, -dtc);
-                            const Vec3d q(xb[0] - comp_offset(c, 0), xb[1] - comp_offset(c, 1), xb[2] - comp_offset(c, 2));
-                            if (mac) dst.v[id] = sample_field(src, q, &lo[c].v[id], &hi[c].v[id]);
-                            else dst.v[id] = sample_field(src, q);
-                        }
+            dst.v = src.v;  // fixed faces keep their values
+            for_free_faces(c, [&](size_t id, const Vec3d& x) {
+                const Vec3d q = to_comp(c, trace(x, -dtc));
+                dst.v[id] = corrected ? sample_field(src, q, &lo[c].v[id], &hi[c].v[id]) : sample_field(src, q);
             });
         }
-        if (!mac) return;
-        // MacCormack: trace the forward result back, correct by half the round-trip error,
-        // and fall back to the semi-Lagrangian value where the result leaves the stencil range.
+        if (!corrected) return;
         fill_all_ghosts(adv);
         for (int c = 0; c < 3; ++c) {
             const FaceField& src = vel[c];
-            const FaceField& fwd = adv[c];
-            FaceField& out = scratch[c];
-            const std::vector<uint8_t>& fx = fixed[c];
-            parallel_range(src.m[0], grain(), [&](int i0, int i1) {
-                for (int i = i0; i < i1; ++i)
-                    for (int j = 0; j < src.m[1]; ++j)
-                        for (int k = 0; k < src.m[2]; ++k) {
-                            const size_t id = src.idx(i, j, k);
-                            if (fx[id]) { out.v[id] = fwd.v[id]; continue; }
-                            const Vec3d x(i + comp_offset(c, 0), j + comp_offset(c, 1), k + comp_offset(c, 2));
-                            const Vec3d xf = trace(x, dtc);
-                            const Vec3d q(xf[0] - comp_offset(c, 0), xf[1] - comp_offset(c, 1), xf[2] - comp_offset(c, 2));
-                            const double back = sample_field(fwd, q);
-                            const double v = fwd.v[id] + 0.5 * (src.v[id] - back);
-                            out.v[id] = (v < lo[c].v[id] || v > hi[c].v[id]) ? fwd.v[id] : v;
-                        }
+            FaceField& fwd = adv[c];
+            FaceField& tmp = scratch[c];
+            tmp.v = (scheme == AdvectionScheme::maccormack) ? fwd.v : src.v;
+            // Trace the forward result back to time n: the round-trip error is 2x the error.
+            for_free_faces(c, [&](size_t id, const Vec3d& x) {
+                const double back = sample_field(fwd, to_comp(c, trace(x, dtc)));
+                if (scheme == AdvectionScheme::maccormack) {
+                    const double v = fwd.v[id] + 0.5 * (src.v[id] - back);
+                    tmp.v[id] = (v < lo[c].v[id] || v > hi[c].v[id]) ? fwd.v[id] : v;
+                } else {
+                    tmp.v[id] = src.v[id] + 0.5 * (src.v[id] - back);  // BFECC: error-compensated source
+                }
             });
-            std::swap(adv[c].v, out.v);
+            if (scheme == AdvectionScheme::maccormack) {
+                std::swap(fwd.v, tmp.v);
+                continue;
+            }
+            fill_ghosts(tmp, c);
+            for_free_faces(c, [&](size_t id, const Vec3d& x) {
+                const double v = sample_field(tmp, to_comp(c, trace(x, -dtc)));
+                if (v >= lo[c].v[id] && v <= hi[c].v[id]) fwd.v[id] = v;
+            });
         }
     }
 
@@ -1286,7 +1305,11 @@ FluidWind::FluidWind(const FluidWindParams& params, const openvdb::FloatGrid* ph
     if (phi_dynamic) m_solver.classify_solids(*phi_dynamic);
     m_solver.fill_velocity(params.wind_mps);
     m_solver.project();
-    m_solver.solve_steady(params.steady_tolerance, params.max_steady_steps);
+    if (phi_dynamic) {
+        m_solver.solve_steady(params.steady_tolerance, params.max_steady_steps);
+    } else {
+        m_initial_solve_pending = true;  // the first update_solids() brings the scene and solves
+    }
 }
 
 bool FluidWind::contains(const openvdb::Vec3d& p) const
@@ -1308,7 +1331,11 @@ double FluidWind::cell_size() const { return m_solver.cell_size(); }
 size_t FluidWind::update_solids(const openvdb::FloatGrid& phi_dynamic)
 {
     const size_t changed = m_solver.classify_solids(phi_dynamic);
-    if (changed) {
+    if (m_initial_solve_pending) {
+        m_initial_solve_pending = false;
+        m_solver.project();
+        m_solver.solve_steady(m_params.steady_tolerance, m_params.max_steady_steps);
+    } else if (changed) {
         m_solver.stats().resolves += 1;
         m_solver.project();
         m_solver.solve_steady(m_params.steady_tolerance, m_params.resolve_max_steps);
@@ -1339,7 +1366,8 @@ AdvectionScheme parse_advection(const std::string& s)
 {
     if (s == "semi_lagrangian") return AdvectionScheme::semi_lagrangian;
     if (s == "maccormack") return AdvectionScheme::maccormack;
-    throw std::invalid_argument("unknown advection scheme '" + s + "' [hint: semi_lagrangian, maccormack]");
+    if (s == "bfecc") return AdvectionScheme::bfecc;
+    throw std::invalid_argument("unknown advection scheme '" + s + "' [hint: semi_lagrangian, maccormack, bfecc]");
 }
 
 Preconditioner parse_preconditioner(const std::string& s)

@@ -3,7 +3,7 @@
 ///
 /// The fluid domain is a box of cubic cells covering the scene. Velocities live on cell faces
 /// (MAC staggering); pressure lives at cell centres. One step is: semi-Lagrangian advection
-/// (RK2 back-trace, trilinear; optionally MacCormack with min/max clamping), an explicit
+/// (RK2 back-trace, trilinear; optionally MacCormack or BFECC with min/max clamping), an explicit
 /// viscosity term, optional vorticity confinement, and a pressure projection solved with
 /// preconditioned conjugate gradients (multigrid V-cycle, MIC(0) or Jacobi preconditioner) to
 /// a relative residual. Cells whose centre lies inside phi_dynamic (phi < 0) are solid; the
@@ -29,7 +29,7 @@
 
 namespace snowpipe {
 
-enum class AdvectionScheme { semi_lagrangian, maccormack };
+enum class AdvectionScheme { semi_lagrangian, maccormack, bfecc };
 enum class Preconditioner { multigrid, mic0, jacobi };
 
 /// What a domain face imposes.
@@ -169,7 +169,10 @@ struct FluidWindParams {
 /// (an eddy viscosity, e.g. 0.01-0.1 m^2/s for metre-sized obstacles) gives a steady wake.
 class FluidWind final : public WindField {
 public:
-    /// @param phi_dynamic  optional solid level set (sim frame metres; phi < 0 inside)
+    /// @param phi_dynamic  optional solid level set (sim frame metres; phi < 0 inside). Without
+    ///                     it the field starts as the (projected) global wind and the first
+    ///                     update_solids() call classifies the scene and runs the initial steady
+    ///                     solve (max_steady_steps); later calls re-solve (resolve_max_steps).
     /// @throw std::invalid_argument on an empty domain or a resolution below 2
     explicit FluidWind(const FluidWindParams& params,
                        const openvdb::FloatGrid* phi_dynamic = nullptr);
@@ -178,10 +181,13 @@ public:
     double max_speed() const override;
     double cell_size() const override;
     /// Re-classify cells against @a phi_dynamic; re-solve (warm-started, up to
-    /// resolve_max_steps) when any changed. @return the number of changed cells
+    /// resolve_max_steps; counted in stats().resolves) when any changed. The first call after a
+    /// construction without phi runs the initial steady solve instead. @return changed cells
     size_t update_solids(const openvdb::FloatGrid& phi_dynamic) override;
 
     bool contains(const openvdb::Vec3d& position_m) const;
+    /// Whether the initial steady solve still waits for the first update_solids().
+    bool initial_solve_pending() const { return m_initial_solve_pending; }
     const FluidWindParams& params() const { return m_params; }
     const FluidStats& stats() const { return m_solver.stats(); }
     const FluidSolver& solver() const { return m_solver; }
@@ -190,6 +196,7 @@ public:
 private:
     FluidWindParams m_params;
     FluidSolver m_solver;
+    bool m_initial_solve_pending = false;
 };
 
 /// Domain face -> name ("x_min", ...), and the parsers used by the bindings.

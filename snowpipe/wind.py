@@ -15,12 +15,12 @@ import numpy as np
 
 from snowpipe.exceptions import ConfigError
 
-Advection = Literal["semi_lagrangian", "maccormack"]
+Advection = Literal["semi_lagrangian", "maccormack", "bfecc"]
 PreconditionerName = Literal["multigrid", "mic0", "jacobi"]
 FaceName = Literal["x_min", "x_max", "y_min", "y_max", "z_min", "z_max"]
 BoundaryKindName = Literal["velocity", "wall", "inflow", "slip", "outflow"]
 
-ADVECTION_SCHEMES = ("semi_lagrangian", "maccormack")
+ADVECTION_SCHEMES = ("semi_lagrangian", "maccormack", "bfecc")
 PRECONDITIONERS = ("multigrid", "mic0", "jacobi")
 FACES = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
 BOUNDARY_KINDS = ("velocity", "wall", "inflow", "slip", "outflow")
@@ -255,6 +255,11 @@ class FluidWind:
     def max_speed(self) -> float:
         return float(self._w.max_speed)
 
+    @property
+    def initial_solve_pending(self) -> bool:
+        """True until the first ``update_solids`` when built without ``phi``."""
+        return bool(self._w.initial_solve_pending)
+
     def update_solids(self, phi: Any, phi_origin: Sequence[float], phi_voxel_size: float) -> int:
         """Re-classify against a dense phi_dynamic; re-solves when any cell changed class.
         Returns the number of changed cells."""
@@ -273,6 +278,48 @@ class FluidWind:
 
     def stats(self) -> FluidStats:
         return self._w.stats()
+
+
+#: Horizontal margin of the fluid domain around the scene, as a fraction of its largest
+#: horizontal extent (each side); the top margin is the larger of that and half the scene height.
+DOMAIN_MARGIN = 0.25
+
+
+def fluid_domain(scene_min: Sequence[float], scene_max: Sequence[float],
+                 margin: float = DOMAIN_MARGIN) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The fluid domain (min, max corners, sim metres) that fully contains a scene (paper 4).
+
+    The bottom is the scene's lowest point (the ground wall); the sides and top get a margin so
+    inflow, outflow and the wake are not squeezed against the scene.
+    """
+    lo = np.asarray(_vec3(scene_min, "scene_min"))
+    hi = np.asarray(_vec3(scene_max, "scene_max"))
+    ext = np.maximum(hi - lo, 0.0)
+    horizontal = max(float(ext[0]), float(ext[1]), float(ext[2]), 1e-3)
+    m = float(margin) * horizontal
+    top = max(m, 0.5 * float(ext[2]))
+    dmin = (float(lo[0] - m), float(lo[1] - m), float(lo[2]))
+    dmax = (float(hi[0] + m), float(hi[1] + m), float(hi[2] + top))
+    return dmin, dmax
+
+
+def make_fluid_wind(cfg: Any, geometry: Any, wind_sim: Sequence[float]) -> Any:
+    """``wind.mode = "fluid"`` for a shot: the native ``FluidWind`` (a ``WindField``) over the scene.
+
+    ``cfg``: the ShotConfig (its ``wind`` section); ``geometry``: the SceneGeometry (sim frame);
+    ``wind_sim``: the global wind in the sim frame, m/s. The scene's solids come with the first
+    ``update_solids(phi_dynamic)`` the simulation makes, which also runs the initial steady solve.
+    """
+    w = cfg.wind
+    lo, hi = geometry.bounds()
+    dmin, dmax = fluid_domain(lo, hi)
+    resolution = int(w.fluid_resolution)
+    if resolution < 2:
+        raise ConfigError(f"wind.fluid_resolution must be an integer >= 2, got {resolution!r}")
+    return _native().FluidWind(
+        dmin, dmax, _vec3(wind_sim, "wind.velocity_mps"), resolution=resolution,
+        **_settings(w.viscosity_m2ps, w.advection, w.vorticity_confinement, 1.0, "multigrid", 1e-6,
+                    1000, 1))
 
 
 def still_air_fall_speed(t: Any, fall_speed: float = 1.0, gravity: float = GRAVITY_MPS2) -> Any:

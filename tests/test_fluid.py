@@ -227,7 +227,7 @@ def test13_wrappers_check_inputs():
     with pytest.raises(ConfigError, match="domain_max"):
         wind.FluidWind((0, 0, 0), (1, 0, 1), (1, 0, 0))
     with pytest.raises(ConfigError, match="wind.advection"):
-        wind.FluidSolver((0, 0, 0), 0.1, (4, 4, 4), advection="bfecc")  # type: ignore[arg-type]
+        wind.FluidSolver((0, 0, 0), 0.1, (4, 4, 4), advection="upwind")  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="face"):
         wind.FluidSolver((0, 0, 0), 0.1, (4, 4, 4)).set_boundary("top", "slip")  # type: ignore[arg-type]
     with pytest.raises(ValueError):
@@ -243,7 +243,7 @@ def test14_wrapper_fluid_wind_round_trip():
     assert v.shape == (2, 3) and v.dtype == np.float32
     assert np.allclose(v[1], (2.0, 1.0, 0.0))
     assert np.allclose(v[0], (2.0, 1.0, 0.0), atol=1e-4)
-    assert w.stats()["steady_converged"]
+    assert w.initial_solve_pending  # no phi yet: the projected global wind until update_solids
 
 
 def test15_vorticity_confinement_stays_divergence_free():
@@ -261,3 +261,32 @@ def test15_vorticity_confinement_stays_divergence_free():
     g, g0 = s.velocity_grid(), plain.velocity_grid()
     assert np.all(np.isfinite(g)) and not np.allclose(g, g0)
     assert s.stats()["max_divergence"] * s.cell_size / 2.0 < 1e-5
+
+
+def test16_without_phi_the_first_update_solids_solves():
+    phi = _box_phi((2.0, 1.0, -1.0), (2.5, 2.0, 0.5), PHI_ORIGIN, PHI_VOXEL, (141, 81, 61))
+    w = wind.FluidWind((0.0, 0.0, 0.0), (6.0, 3.0, 2.0), (4.0, 0.0, 0.0), resolution=24, viscosity=0.05)
+    assert w.initial_solve_pending and w.stats()["steady_solves"] == 0
+    assert w.update_solids(phi, PHI_ORIGIN, PHI_VOXEL) > 0
+    st = w.stats()
+    assert not w.initial_solve_pending
+    assert st["steady_solves"] == 1 and st["resolves"] == 0 and st["steady_converged"]
+    assert isinstance(w.native, _native.WindField)
+
+
+def test17_bfecc_runs_and_stays_divergence_free():
+    s = _native.FluidSolver((0.0, 0.0, 0.0), 1.0 / 24, (24, 12, 12), advection="bfecc")
+    s.set_boundary("x_min", "velocity", (2.0, 0.0, 0.0))
+    s.set_boundary("x_max", "outflow")
+    s.set_solid_boxes(np.array([[0.3, 0.15, 0.0, 0.45, 0.3, 0.2]]))
+    s.fill_velocity((2.0, 0.0, 0.0))
+    for _ in range(20):
+        s.step()
+    assert np.all(np.isfinite(s.velocity_grid()))
+    assert s.stats()["max_divergence"] * s.cell_size / 2.0 < 1e-5
+
+
+def test18_fluid_domain_contains_the_scene():
+    lo, hi = wind.fluid_domain((0.0, 0.0, 0.0), (10.0, 4.0, 3.0))
+    assert lo == (-2.5, -2.5, 0.0)  # the ground stays at the scene's bottom
+    assert hi[0] == 12.5 and hi[1] == 6.5 and hi[2] == 5.5

@@ -249,7 +249,18 @@ void bind_fluid(nb::module_& m)
         .def("potential", &FluidSolver::potential, "i"_a, "j"_a, "k"_a)
         .def("stats", [](const FluidSolver& s) { return stats_dict(s.stats()); });
 
-    nb::class_<FluidWind>(m, "FluidWind", "wind.mode = 'fluid': the steady wind of a FluidSolver over the scene.")
+    // FluidWind is a WindField, so SnowSimulation (simulation_py.cpp, bound first by module.cpp)
+    // takes it as its wind. A standalone build without those bindings registers a minimal base.
+    if (!nb::type<snowpipe::WindField>().is_valid()) {
+        nb::class_<snowpipe::WindField>(m, "WindField", "Air velocity field in the sim frame (m/s)")
+            .def("velocity", [](const snowpipe::WindField& w, double x, double y, double z) {
+                const Vec3d v = w.velocity(Vec3d(x, y, z));
+                return std::array<double, 3>{v[0], v[1], v[2]};
+            }, "x"_a, "y"_a, "z"_a)
+            .def_prop_ro("max_speed", &snowpipe::WindField::max_speed);
+    }
+    nb::class_<FluidWind, snowpipe::WindField>(m, "FluidWind",
+                                               "wind.mode = 'fluid': the steady wind of a FluidSolver over the scene.")
         .def("__init__",
              [](FluidWind* self, std::array<double, 3> domain_min, std::array<double, 3> domain_max,
                 std::array<double, 3> wind, int resolution, double viscosity, const std::string& advection,
@@ -296,6 +307,7 @@ void bind_fluid(nb::module_& m)
         .def("stats", [](const FluidWind& w) { return stats_dict(w.stats()); })
         .def_prop_ro("max_speed", &FluidWind::max_speed)
         .def_prop_ro("cell_size", &FluidWind::cell_size)
+        .def_prop_ro("initial_solve_pending", &FluidWind::initial_solve_pending)
         .def_prop_ro("dims", [](const FluidWind& w) { return w.solver().dims(); })
         .def_prop_ro("origin", [](const FluidWind& w) {
             const Vec3d o = w.solver().origin();
