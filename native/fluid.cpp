@@ -1109,6 +1109,35 @@ struct FluidSolver::Impl {
         return stats.steady_converged;
     }
 
+    uint64_t average(uint64_t steps)
+    {
+        ensure_built();
+        std::array<std::vector<double>, 3> sum;
+        for (int c = 0; c < 3; ++c) sum[c].assign(vel[c].v.size(), 0.0);
+        uint64_t taken = 0;
+        for (; taken < steps; ++taken) {
+            if (interrupter && interrupter()) break;
+            step(0.0);
+            for (int c = 0; c < 3; ++c) {
+                std::vector<double>& a = sum[c];
+                const std::vector<double>& v = vel[c].v;
+                parallel_range(int((a.size() + kReduceChunk - 1) / kReduceChunk), grain(), [&](int c0, int c1) {
+                    for (size_t i = size_t(c0) * kReduceChunk; i < std::min(a.size(), size_t(c1) * kReduceChunk); ++i)
+                        a[i] += v[i];
+                });
+            }
+        }
+        if (taken > 0) {
+            const double inv = 1.0 / double(taken);
+            for (int c = 0; c < 3; ++c)
+                for (size_t i = 0; i < sum[c].size(); ++i) vel[c].v[i] = sum[c][i] * inv;
+            enforce_fixed(vel);
+            refresh();
+        }
+        stats.averaged_steps = taken;
+        return taken;
+    }
+
     size_t set_mask(const std::vector<uint8_t>& mask)
     {
         if (mask.size() != cell_count())
@@ -1227,6 +1256,8 @@ bool FluidSolver::solve_steady(double tolerance, uint64_t max_steps)
     return m_impl->solve_steady(tolerance, max_steps);
 }
 
+uint64_t FluidSolver::average(uint64_t steps) { return m_impl->average(steps); }
+
 void FluidSolver::project()
 {
     Impl& I = *m_impl;
@@ -1306,10 +1337,19 @@ FluidWind::FluidWind(const FluidWindParams& params, const openvdb::FloatGrid* ph
     m_solver.fill_velocity(params.wind_mps);
     m_solver.project();
     if (phi_dynamic) {
-        m_solver.solve_steady(params.steady_tolerance, params.max_steady_steps);
+        solve(params.max_steady_steps);
     } else {
         m_initial_solve_pending = true;  // the first update_solids() brings the scene and solves
     }
+}
+
+bool FluidWind::solve(uint64_t max_steps)
+{
+    m_solver.stats().averaged_steps = 0;
+    if (m_solver.solve_steady(m_params.steady_tolerance, max_steps)) return true;
+    // No steady state (an unsteady wake): use the mean flow over a window instead of a snapshot.
+    m_solver.average(m_params.average_steps);
+    return false;
 }
 
 bool FluidWind::contains(const openvdb::Vec3d& p) const
@@ -1334,11 +1374,11 @@ size_t FluidWind::update_solids(const openvdb::FloatGrid& phi_dynamic)
     if (m_initial_solve_pending) {
         m_initial_solve_pending = false;
         m_solver.project();
-        m_solver.solve_steady(m_params.steady_tolerance, m_params.max_steady_steps);
+        solve(m_params.max_steady_steps);
     } else if (changed) {
         m_solver.stats().resolves += 1;
         m_solver.project();
-        m_solver.solve_steady(m_params.steady_tolerance, m_params.resolve_max_steps);
+        solve(m_params.resolve_max_steps);
     }
     return changed;
 }

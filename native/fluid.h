@@ -67,6 +67,7 @@ struct FluidStats {
     bool steady_converged = false;         ///< whether the last solve_steady() met its tolerance
     double steady_change = 0.0;            ///< last relative change rate (see solve_steady)
     uint64_t resolves = 0;                 ///< re-solves after a classification change (FluidWind)
+    uint64_t averaged_steps = 0;           ///< steps in the last average() (0: the last solve converged)
     int pressure_iterations = 0;           ///< CG iterations of the last pressure solve
     double pressure_residual = 0.0;        ///< relative residual of the last pressure solve
     bool pressure_converged = true;        ///< whether the last pressure solve met its tolerance
@@ -126,6 +127,10 @@ public:
     /// for 3 consecutive steps, or @a max_steps steps were taken, or the interrupter fired.
     /// @return whether it converged
     bool solve_steady(double tolerance, uint64_t max_steps);
+    /// Step @a steps times with the automatic dt and replace the field by the time average of
+    /// those steps (the mean flow of an unsteady wake; still divergence-free, as each step is).
+    /// @return the number of steps averaged (fewer when the interrupter fired)
+    uint64_t average(uint64_t steps);
     /// Project the current field onto divergence-free (one pressure solve, warm-started).
     void project();
 
@@ -155,8 +160,9 @@ struct FluidWindParams {
     openvdb::Vec3d wind_mps{0.0};       ///< global wind, m/s, sim frame
     FluidSettings settings{};
     double steady_tolerance = 1e-3;     ///< solve_steady tolerance at construction and on re-solve
-    uint64_t max_steady_steps = 2000;   ///< step cap of the initial steady solve
-    uint64_t resolve_max_steps = 500;   ///< step cap of each re-solve after update_solids
+    uint64_t max_steady_steps = 1000;   ///< step cap of the initial steady solve
+    uint64_t resolve_max_steps = 150;   ///< step cap of each re-solve after update_solids
+    uint64_t average_steps = 200;       ///< when a solve does not converge: steps of the mean flow
     bool ground_slip = false;           ///< ground (z_min) wall: false = no-slip, true = free-slip
 };
 
@@ -164,9 +170,10 @@ struct FluidWindParams {
 /// outflow faces (those the wind leaves through), a wall at the ground (domain_min.z), and the
 /// global wind outside the domain. Solved to steady state at construction.
 ///
-/// There is no turbulence model: at air viscosity the wake of a bluff body is long and unsteady
-/// (solve_steady then stops at its step cap, see stats().steady_converged). A larger viscosity
-/// (an eddy viscosity, e.g. 0.01-0.1 m^2/s for metre-sized obstacles) gives a steady wake.
+/// There is no turbulence model: at air viscosity the wake of a bluff body is long and unsteady,
+/// so solve_steady stops at its step cap (stats().steady_converged is false) and the field
+/// becomes the mean over average_steps further steps. A larger viscosity (an eddy viscosity,
+/// e.g. 0.01-0.1 m^2/s for metre-sized obstacles) gives a steady wake.
 class FluidWind final : public WindField {
 public:
     /// @param phi_dynamic  optional solid level set (sim frame metres; phi < 0 inside). Without
@@ -194,6 +201,8 @@ public:
     FluidSolver& solver() { return m_solver; }
 
 private:
+    bool solve(uint64_t max_steps);
+
     FluidWindParams m_params;
     FluidSolver m_solver;
     bool m_initial_solve_pending = false;

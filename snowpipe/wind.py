@@ -38,6 +38,7 @@ class FluidStats(TypedDict):
     steady_converged: bool
     steady_change: float
     resolves: int
+    averaged_steps: int
     pressure_iterations: int
     pressure_residual: float
     pressure_converged: bool
@@ -186,6 +187,10 @@ class FluidSolver:
     def project(self) -> None:
         self._s.project()
 
+    def average(self, steps: int) -> int:
+        """Step ``steps`` times and keep the time-mean field (an unsteady flow's mean flow)."""
+        return int(self._s.average(int(steps)))
+
     def velocity_grid(self) -> np.ndarray:
         """Cell-centred velocity, ``(nx, ny, nz, 3)`` float32, m/s."""
         return self._s.velocity_grid()
@@ -199,7 +204,9 @@ class FluidSolver:
 
 
 class FluidWind:
-    """``wind.mode = "fluid"``: the steady wind over the scene, solved at construction.
+    """``wind.mode = "fluid"``: the steady wind over the scene, solved at construction (with
+    ``phi``) or at the first ``update_solids``. A solve that does not converge within its step
+    cap (an unsteady wake) keeps the mean flow over ``average_steps`` further steps.
 
     The inflow and side faces carry the global ``wind`` (m/s), the faces it leaves through are open,
     the ground (``domain_min`` z) is a wall, and outside the domain the wind is the global wind.
@@ -211,8 +218,9 @@ class FluidWind:
                  advection: Advection = "semi_lagrangian", vorticity_epsilon: float = 0.0,
                  cfl: float = 1.0, preconditioner: PreconditionerName = "multigrid",
                  pressure_tolerance: float = 1e-6, pressure_max_iterations: int = 1000,
-                 grain_size: int = 1, steady_tolerance: float = 1e-3, max_steady_steps: int = 2000,
-                 resolve_max_steps: int = 500, ground_slip: bool = False, phi: Any = None,
+                 grain_size: int = 1, steady_tolerance: float = 1e-3, max_steady_steps: int = 1000,
+                 resolve_max_steps: int = 150, average_steps: int = 200, ground_slip: bool = False,
+                 phi: Any = None,
                  phi_origin: Sequence[float] = (0.0, 0.0, 0.0), phi_voxel_size: float = 1.0) -> None:
         lo = _vec3(domain_min, "domain_min")
         hi = _vec3(domain_max, "domain_max")
@@ -227,7 +235,7 @@ class FluidWind:
                         pressure_tolerance, pressure_max_iterations, grain_size),
             steady_tolerance=_positive(steady_tolerance, "wind.steady_tolerance"),
             max_steady_steps=int(max_steady_steps), resolve_max_steps=int(resolve_max_steps),
-            ground_slip=bool(ground_slip), phi=dense, phi_origin=_vec3(phi_origin, "phi_origin"),
+            average_steps=int(average_steps), ground_slip=bool(ground_slip), phi=dense, phi_origin=_vec3(phi_origin, "phi_origin"),
             phi_voxel_size=_positive(phi_voxel_size, "phi_voxel_size"))
 
     @property

@@ -290,3 +290,26 @@ def test18_fluid_domain_contains_the_scene():
     lo, hi = wind.fluid_domain((0.0, 0.0, 0.0), (10.0, 4.0, 3.0))
     assert lo == (-2.5, -2.5, 0.0)  # the ground stays at the scene's bottom
     assert hi[0] == 12.5 and hi[1] == 6.5 and hi[2] == 5.5
+
+
+def test19_average_is_the_time_mean():
+    a, b = _obstacle_solver("multigrid"), _obstacle_solver("multigrid")
+    a.step()
+    assert b.average(1) == 1
+    assert np.array_equal(a.velocity_grid(), b.velocity_grid())
+    fields = []
+    for _ in range(3):
+        a.step()
+        fields.append(a.velocity_grid().astype(np.float64))
+    b.average(3)
+    assert np.allclose(b.velocity_grid(), np.mean(fields, axis=0), atol=1e-5)
+    assert b.stats()["averaged_steps"] == 3
+
+
+def test20_unconverged_solve_keeps_the_mean_flow():
+    phi = _box_phi((2.0, 1.0, -1.0), (2.5, 2.0, 0.5), PHI_ORIGIN, PHI_VOXEL, (141, 81, 61))
+    w = wind.FluidWind((0.0, 0.0, 0.0), (6.0, 3.0, 2.0), (4.0, 0.0, 0.0), resolution=24,
+                       max_steady_steps=5, average_steps=7, phi=phi, phi_origin=PHI_ORIGIN,
+                       phi_voxel_size=PHI_VOXEL)
+    st = w.stats()
+    assert not st["steady_converged"] and st["averaged_steps"] == 7 and st["steps"] == 12

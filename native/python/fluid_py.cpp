@@ -49,6 +49,7 @@ nb::dict stats_dict(const snowpipe::FluidStats& s)
     d["steady_converged"] = s.steady_converged;
     d["steady_change"] = s.steady_change;
     d["resolves"] = s.resolves;
+    d["averaged_steps"] = s.averaged_steps;
     d["pressure_iterations"] = s.pressure_iterations;
     d["pressure_residual"] = s.pressure_residual;
     d["pressure_converged"] = s.pressure_converged;
@@ -242,6 +243,8 @@ void bind_fluid(nb::module_& m)
         .def("solve_steady", &FluidSolver::solve_steady, "tolerance"_a = 1e-4, "max_steps"_a = 10000,
              nb::call_guard<nb::gil_scoped_release>())
         .def("project", &FluidSolver::project, nb::call_guard<nb::gil_scoped_release>())
+        .def("average", &FluidSolver::average, "steps"_a, nb::call_guard<nb::gil_scoped_release>(),
+             "Step `steps` times and keep the time-mean field; returns the steps averaged.")
         .def("velocity_grid", &velocity_grid, "Cell-centred velocity, (nx, ny, nz, 3) float32, m/s.")
         .def("sample", [](const FluidSolver& s, const Points& pts) {
                  return sample_points(pts, [&](const Vec3d& p) { return s.velocity(p); });
@@ -266,7 +269,7 @@ void bind_fluid(nb::module_& m)
                 std::array<double, 3> wind, int resolution, double viscosity, const std::string& advection,
                 double vorticity_epsilon, double cfl, const std::string& preconditioner, double pressure_tolerance,
                 int pressure_max_iterations, int grain_size, double steady_tolerance, uint64_t max_steady_steps,
-                uint64_t resolve_max_steps, bool ground_slip, std::optional<Dense> phi,
+                uint64_t resolve_max_steps, uint64_t average_steps, bool ground_slip, std::optional<Dense> phi,
                 std::array<double, 3> phi_origin, double phi_voxel_size) {
                  snowpipe::FluidWindParams p;
                  p.domain_min_m = vec(domain_min);
@@ -278,6 +281,7 @@ void bind_fluid(nb::module_& m)
                  p.steady_tolerance = steady_tolerance;
                  p.max_steady_steps = max_steady_steps;
                  p.resolve_max_steps = resolve_max_steps;
+                 p.average_steps = average_steps;
                  p.ground_slip = ground_slip;
                  openvdb::FloatGrid::Ptr grid;
                  if (phi) grid = dense_to_grid(*phi, phi_origin, phi_voxel_size);
@@ -287,8 +291,8 @@ void bind_fluid(nb::module_& m)
              "domain_min"_a, "domain_max"_a, "wind"_a, "resolution"_a = 64, "viscosity"_a = 1.5e-5,
              "advection"_a = "semi_lagrangian", "vorticity_epsilon"_a = 0.0, "cfl"_a = 1.0,
              "preconditioner"_a = "multigrid", "pressure_tolerance"_a = 1e-6, "pressure_max_iterations"_a = 1000,
-             "grain_size"_a = 1, "steady_tolerance"_a = 1e-3, "max_steady_steps"_a = 2000,
-             "resolve_max_steps"_a = 500, "ground_slip"_a = false, "phi"_a = nb::none(),
+             "grain_size"_a = 1, "steady_tolerance"_a = 1e-3, "max_steady_steps"_a = 1000,
+             "resolve_max_steps"_a = 150, "average_steps"_a = 200, "ground_slip"_a = false, "phi"_a = nb::none(),
              "phi_origin"_a = std::array<double, 3>{0.0, 0.0, 0.0}, "phi_voxel_size"_a = 1.0)
         .def("update_solids",
              [](FluidWind& w, const Dense& phi, std::array<double, 3> origin, double voxel_size) {
