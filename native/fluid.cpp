@@ -653,6 +653,33 @@ struct FluidSolver::Impl {
                      std::min(std::max(x[2], 0.0), double(n[2])));
     }
 
+    /// vel at face id of component c (equal to sample_velocity there, without the trilinear cost):
+    /// its own sample, and the mean of the four nearest samples of each other component.
+    Vec3d face_velocity(int c, const Vec3d& x) const
+    {
+        const int ijk[3] = {int(x[0]), int(x[1]), int(x[2])};  // x = face index + 0.5 off-axis
+        Vec3d u;
+        for (int d = 0; d < 3; ++d) {
+            const FaceField& f = vel[d];
+            if (d == c) { u[d] = f.at(ijk[0], ijk[1], ijk[2]); continue; }
+            int a[3] = {ijk[0], ijk[1], ijk[2]};
+            a[c] -= 1;  // the c-axis: samples i_c - 1 and i_c; the d-axis: i_d and i_d + 1
+            const size_t sc = f.s[size_t(c)], sd = f.s[size_t(d)];
+            const double* p = f.v.data() + f.idx(a[0], a[1], a[2]);
+            u[d] = 0.25 * (p[0] + p[sc] + p[sd] + p[sc + sd]);
+        }
+        return u;
+    }
+
+    /// RK2 trace from face x (cell units) of component c over dt_cells through the old field.
+    Vec3d trace_face(int c, const Vec3d& x, double dt_cells) const
+    {
+        const Vec3d u1 = face_velocity(c, x);
+        const Vec3d xm = clamp_to_domain(x + u1 * (0.5 * dt_cells));
+        const Vec3d u2 = sample_velocity(vel, xm);
+        return clamp_to_domain(x + u2 * dt_cells);
+    }
+
     /// RK2 trace from x (cell units) over dt * sign through the old field.
     Vec3d trace(const Vec3d& x, double dt_cells) const
     {
@@ -726,7 +753,7 @@ struct FluidSolver::Impl {
             FaceField& dst = adv[c];
             dst.v = src.v;  // fixed faces keep their values
             for_free_faces(c, [&](size_t id, const Vec3d& x) {
-                const Vec3d q = to_comp(c, trace(x, -dtc));
+                const Vec3d q = to_comp(c, trace_face(c, x, -dtc));
                 dst.v[id] = corrected ? sample_field(src, q, &lo[c].v[id], &hi[c].v[id]) : sample_field(src, q);
             });
         }
@@ -739,7 +766,7 @@ struct FluidSolver::Impl {
             tmp.v = (scheme == AdvectionScheme::maccormack) ? fwd.v : src.v;
             // Trace the forward result back to time n: the round-trip error is 2x the error.
             for_free_faces(c, [&](size_t id, const Vec3d& x) {
-                const double back = sample_field(fwd, to_comp(c, trace(x, dtc)));
+                const double back = sample_field(fwd, to_comp(c, trace_face(c, x, dtc)));
                 if (scheme == AdvectionScheme::maccormack) {
                     const double v = fwd.v[id] + 0.5 * (src.v[id] - back);
                     tmp.v[id] = (v < lo[c].v[id] || v > hi[c].v[id]) ? fwd.v[id] : v;
@@ -753,7 +780,7 @@ struct FluidSolver::Impl {
             }
             fill_ghosts(tmp, c);
             for_free_faces(c, [&](size_t id, const Vec3d& x) {
-                const double v = sample_field(tmp, to_comp(c, trace(x, -dtc)));
+                const double v = sample_field(tmp, to_comp(c, trace_face(c, x, -dtc)));
                 if (v >= lo[c].v[id] && v <= hi[c].v[id]) fwd.v[id] = v;
             });
         }
