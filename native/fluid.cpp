@@ -1364,18 +1364,18 @@ FluidWind::FluidWind(const FluidWindParams& params, const openvdb::FloatGrid* ph
     m_solver.fill_velocity(params.wind_mps);
     m_solver.project();
     if (phi_dynamic) {
-        solve(params.max_steady_steps);
+        solve(params.max_steady_steps, params.average_steps);
     } else {
         m_initial_solve_pending = true;  // the first update_solids() brings the scene and solves
     }
 }
 
-bool FluidWind::solve(uint64_t max_steps)
+bool FluidWind::solve(uint64_t max_steps, uint64_t average_steps)
 {
     m_solver.stats().averaged_steps = 0;
     if (m_solver.solve_steady(m_params.steady_tolerance, max_steps)) return true;
     // No steady state (an unsteady wake): use the mean flow over a window instead of a snapshot.
-    m_solver.average(m_params.average_steps);
+    m_solver.average(average_steps);
     return false;
 }
 
@@ -1401,11 +1401,11 @@ size_t FluidWind::update_solids(const openvdb::FloatGrid& phi_dynamic)
     if (m_initial_solve_pending) {
         m_initial_solve_pending = false;
         m_solver.project();
-        solve(m_params.max_steady_steps);
+        solve(m_params.max_steady_steps, m_params.average_steps);
     } else if (changed) {
         m_solver.stats().resolves += 1;
         m_solver.project();
-        solve(m_params.resolve_max_steps);
+        solve(m_params.resolve_max_steps, m_params.resolve_average_steps);
     }
     return changed;
 }

@@ -162,7 +162,8 @@ struct FluidWindParams {
     double steady_tolerance = 1e-3;     ///< solve_steady tolerance at construction and on re-solve
     uint64_t max_steady_steps = 1000;   ///< step cap of the initial steady solve
     uint64_t resolve_max_steps = 150;   ///< step cap of each re-solve after update_solids
-    uint64_t average_steps = 200;       ///< when a solve does not converge: steps of the mean flow
+    uint64_t average_steps = 200;       ///< initial solve not converged: steps of the mean flow
+    uint64_t resolve_average_steps = 50;///< a re-solve not converged: steps of the mean flow
     bool ground_slip = false;           ///< ground (z_min) wall: false = no-slip, true = free-slip
 };
 
@@ -201,7 +202,7 @@ public:
     FluidSolver& solver() { return m_solver; }
 
 private:
-    bool solve(uint64_t max_steps);
+    bool solve(uint64_t max_steps, uint64_t average_steps);
 
     FluidWindParams m_params;
     FluidSolver m_solver;

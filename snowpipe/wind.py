@@ -206,7 +206,8 @@ class FluidSolver:
 class FluidWind:
     """``wind.mode = "fluid"``: the steady wind over the scene, solved at construction (with
     ``phi``) or at the first ``update_solids``. A solve that does not converge within its step
-    cap (an unsteady wake) keeps the mean flow over ``average_steps`` further steps.
+    cap (an unsteady wake) keeps the mean flow over ``average_steps`` further steps
+    (``resolve_average_steps`` after a re-solve).
 
     The inflow and side faces carry the global ``wind`` (m/s), the faces it leaves through are open,
     the ground (``domain_min`` z) is a wall, and outside the domain the wind is the global wind.
@@ -219,7 +220,8 @@ class FluidWind:
                  cfl: float = 1.0, preconditioner: PreconditionerName = "multigrid",
                  pressure_tolerance: float = 1e-6, pressure_max_iterations: int = 1000,
                  grain_size: int = 1, steady_tolerance: float = 1e-3, max_steady_steps: int = 1000,
-                 resolve_max_steps: int = 150, average_steps: int = 200, ground_slip: bool = False,
+                 resolve_max_steps: int = 150, average_steps: int = 200,
+                 resolve_average_steps: int = 50, ground_slip: bool = False,
                  phi: Any = None,
                  phi_origin: Sequence[float] = (0.0, 0.0, 0.0), phi_voxel_size: float = 1.0) -> None:
         lo = _vec3(domain_min, "domain_min")
@@ -235,7 +237,8 @@ class FluidWind:
                         pressure_tolerance, pressure_max_iterations, grain_size),
             steady_tolerance=_positive(steady_tolerance, "wind.steady_tolerance"),
             max_steady_steps=int(max_steady_steps), resolve_max_steps=int(resolve_max_steps),
-            average_steps=int(average_steps), ground_slip=bool(ground_slip), phi=dense, phi_origin=_vec3(phi_origin, "phi_origin"),
+            average_steps=int(average_steps), resolve_average_steps=int(resolve_average_steps),
+            ground_slip=bool(ground_slip), phi=dense, phi_origin=_vec3(phi_origin, "phi_origin"),
             phi_voxel_size=_positive(phi_voxel_size, "phi_voxel_size"))
 
     @property

@@ -269,7 +269,8 @@ void bind_fluid(nb::module_& m)
                 std::array<double, 3> wind, int resolution, double viscosity, const std::string& advection,
                 double vorticity_epsilon, double cfl, const std::string& preconditioner, double pressure_tolerance,
                 int pressure_max_iterations, int grain_size, double steady_tolerance, uint64_t max_steady_steps,
-                uint64_t resolve_max_steps, uint64_t average_steps, bool ground_slip, std::optional<Dense> phi,
+                uint64_t resolve_max_steps, uint64_t average_steps, uint64_t resolve_average_steps,
+                bool ground_slip, std::optional<Dense> phi,
                 std::array<double, 3> phi_origin, double phi_voxel_size) {
                  snowpipe::FluidWindParams p;
                  p.domain_min_m = vec(domain_min);
@@ -282,6 +283,7 @@ void bind_fluid(nb::module_& m)
                  p.max_steady_steps = max_steady_steps;
                  p.resolve_max_steps = resolve_max_steps;
                  p.average_steps = average_steps;
+                 p.resolve_average_steps = resolve_average_steps;
                  p.ground_slip = ground_slip;
                  openvdb::FloatGrid::Ptr grid;
                  if (phi) grid = dense_to_grid(*phi, phi_origin, phi_voxel_size);
@@ -292,7 +294,8 @@ void bind_fluid(nb::module_& m)
              "advection"_a = "semi_lagrangian", "vorticity_epsilon"_a = 0.0, "cfl"_a = 1.0,
              "preconditioner"_a = "multigrid", "pressure_tolerance"_a = 1e-6, "pressure_max_iterations"_a = 1000,
              "grain_size"_a = 1, "steady_tolerance"_a = 1e-3, "max_steady_steps"_a = 1000,
-             "resolve_max_steps"_a = 150, "average_steps"_a = 200, "ground_slip"_a = false, "phi"_a = nb::none(),
+             "resolve_max_steps"_a = 150, "average_steps"_a = 200, "resolve_average_steps"_a = 50,
+             "ground_slip"_a = false, "phi"_a = nb::none(),
              "phi_origin"_a = std::array<double, 3>{0.0, 0.0, 0.0}, "phi_voxel_size"_a = 1.0)
         .def("update_solids",
              [](FluidWind& w, const Dense& phi, std::array<double, 3> origin, double voxel_size) {
