@@ -14,6 +14,7 @@ namespace snowpipe {
 namespace {
 constexpr int kBoundarySamples = 16;     // points on the boundary circle of the domain
 constexpr int kMaxInwardIterations = 16; // d_max iterations before giving up on a site
+constexpr int kNormalizeIterations = 2;  // Eikonal iterations per flush (tracker default: 3)
 
 void tangent_basis(const openvdb::Vec3d& n, openvdb::Vec3d& u, openvdb::Vec3d& v)
 {
@@ -96,20 +97,24 @@ DepositSite find_deposit_site(const LevelSetSampler& phi_dynamic, const openvdb:
     return site;
 }
 
-openvdb::Vec3d lowest_boundary_point(const Propagation& p)
+openvdb::Vec3d lowest_boundary_point(const Propagation& p, double level_angle_rad)
 {
     openvdb::Vec3d u, v;
     tangent_basis(p.normal, u, v);
     // The lowest point of the circle lies along the downhill tangent direction.
     openvdb::Vec3d downhill = openvdb::Vec3d(0, 0, -1) + p.normal[2] * p.normal;
-    if (downhill.length() < 1e-9) downhill = u;
+    if (downhill.length() < 1e-3) downhill = std::cos(level_angle_rad) * u + std::sin(level_angle_rad) * v;
     downhill.normalize();
     return p.center + p.radius * downhill;
 }
 
-void apply_propagation(openvdb::FloatGrid& phi_dynamic, const Propagation& p, double alpha,
-                       openvdb::MaskGrid& changed)
+double apply_propagation(openvdb::FloatGrid& phi_dynamic, const Propagation& p, double alpha,
+                         openvdb::MaskGrid& changed)
 {
+    // Inside fraction of a voxel from its signed distance: a linear ramp one voxel wide.
+    const double inv_dx = 1.0 / phi_dynamic.voxelSize()[0];
+    const auto inside = [inv_dx](double phi) { return openvdb::math::Clamp(0.5 - phi * inv_dx, 0.0, 1.0); };
+    double gained = 0.0;
     const float band = phi_dynamic.background();
     const double dx = phi_dynamic.voxelSize()[0];
     const double reach = p.radius + band;
@@ -133,35 +138,34 @@ void apply_propagation(openvdb::FloatGrid& phi_dynamic, const Propagation& p, do
                 const double slope = shape_function_slope(d, p.height, p.radius, alpha);
                 const double top = (z - shape_function(d, p.height, p.radius, alpha)) /
                                    std::sqrt(1.0 + slope * slope);
-                const float shape = static_cast<float>(std::max(top, dist - p.radius));
-                if (shape < acc.getValue(ijk)) {
-                    acc.setValue(ijk, std::max(shape, -band));
+                // Bounded below one voxel under the tangent plane: the surface there is inside
+                // already (d_max <= 0), and an unbounded lower half-ball would poke out of thin
+                // solids (a one-quad ground plane) and hang snow underneath them.
+                const double below = -z - dx;
+                const float shape = static_cast<float>(std::max({top, dist - p.radius, below}));
+                const float old_value = acc.getValue(ijk);
+                if (shape < old_value) {
+                    const float new_value = std::max(shape, -band);
+                    gained += inside(new_value) - inside(old_value);
+                    acc.setValue(ijk, new_value);
                     mask.setValueOn(ijk);
                 }
             }
         }
     }
+    return gained * dx * dx * dx;
 }
 
 namespace {
-void restore_solid_bound(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static,
-                         const openvdb::MaskGrid* region)
+void restore_solid_bound(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static)
 {
-    // Renormalization may push phi_D above phi_S by a fraction of a voxel; phi_D <= phi_S holds
-    // by construction (paper 4), so clamp it back.
     openvdb::tree::LeafManager<openvdb::FloatTree> leaves(phi_dynamic.tree());
     const float band = phi_dynamic.background();
     tbb::parallel_for(leaves.leafRange(), [&](const auto& range) {
         auto solid = phi_static.getConstAccessor();
-        std::unique_ptr<openvdb::MaskGrid::ConstAccessor> mask;
-        if (region) mask.reset(new openvdb::MaskGrid::ConstAccessor(region->getConstAccessor()));
-        for (auto leaf = range.begin(); leaf; ++leaf) {
-            if (mask && !mask->probeConstLeaf(leaf->origin())) continue;
-            for (auto it = leaf->beginValueOn(); it; ++it) {
-                const float bound = solid.getValue(it.getCoord());
-                it.setValue(openvdb::math::Clamp(std::min(*it, bound), -band, band));
-            }
-        }
+        for (auto leaf = range.begin(); leaf; ++leaf)
+            for (auto it = leaf->beginValueOn(); it; ++it)
+                it.setValue(openvdb::math::Clamp(std::min(*it, solid.getValue(it.getCoord())), -band, band));
     });
 }
 } // namespace
@@ -170,21 +174,54 @@ void renormalize_local(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid
                        const openvdb::MaskGrid& changed)
 {
     if (changed.tree().empty()) return;
+    constexpr int kStencil = 3;  // the WENO5 stencil reads three voxels around each updated one
+    // The union min(phi, phi_shape) is already a distance field away from the crease where the
+    // shape meets the old surface, so the changed voxels plus one layer are what needs fixing.
     openvdb::MaskGrid region(changed);
-    // The WENO stencil reads three voxels around each updated one.
-    openvdb::tools::dilateActiveValues(region.tree(), 3, openvdb::tools::NN_FACE_EDGE_VERTEX,
+    openvdb::tools::dilateActiveValues(region.tree(), 1, openvdb::tools::NN_FACE_EDGE_VERTEX,
                                        openvdb::tools::IGNORE_TILES);
     region.tree().topologyIntersection(phi_dynamic.tree());
-    openvdb::tools::LevelSetTracker<openvdb::FloatGrid> tracker(phi_dynamic);
+    // LevelSetTracker visits every leaf of the grid it is given, so hand it a grid made of just
+    // the leaves around the change: the cost then follows the flush, not the whole band.
+    openvdb::MaskGrid support(region);
+    openvdb::tools::dilateActiveValues(support.tree(), kStencil, openvdb::tools::NN_FACE_EDGE_VERTEX,
+                                       openvdb::tools::IGNORE_TILES);
+    openvdb::FloatGrid::Ptr local = openvdb::FloatGrid::create(phi_dynamic.background());
+    local->setTransform(phi_dynamic.transform().copy());
+    local->setGridClass(openvdb::GRID_LEVEL_SET);
+    {
+        auto source = phi_dynamic.getConstAccessor();
+        auto target = local->getAccessor();
+        for (auto leaf = support.tree().cbeginLeaf(); leaf; ++leaf) {
+            const openvdb::FloatTree::LeafNodeType* from = source.probeConstLeaf(leaf->origin());
+            if (from) target.addLeaf(new openvdb::FloatTree::LeafNodeType(*from));
+            else target.addTile(1, leaf->origin(), source.getValue(leaf->origin()), false);
+        }
+    }
+    openvdb::tools::LevelSetTracker<openvdb::FloatGrid> tracker(*local);
+    tracker.setNormCount(kNormalizeIterations);
     tracker.normalize(&region.tree());
-    restore_solid_bound(phi_dynamic, phi_static, &region);
+    {
+        auto target = phi_dynamic.getAccessor();
+        auto solid = phi_static.getConstAccessor();
+        const auto from = local->getConstAccessor();
+        const float band = phi_dynamic.background();
+        for (auto it = region.tree().cbeginValueOn(); it; ++it) {
+            const openvdb::Coord ijk = it.getCoord();
+            if (!target.isValueOn(ijk)) continue;
+            // Renormalization may push phi_D above phi_S by a fraction of a voxel; phi_D <= phi_S
+            // holds by construction (paper 4), so clamp it back.
+            const float value = std::min(from.getValue(ijk), solid.getValue(ijk));
+            target.setValue(ijk, openvdb::math::Clamp(value, -band, band));
+        }
+    }
 }
 
 void renormalize_full(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static)
 {
     openvdb::tools::LevelSetTracker<openvdb::FloatGrid> tracker(phi_dynamic);
     tracker.normalize();
-    restore_solid_bound(phi_dynamic, phi_static, nullptr);
+    restore_solid_bound(phi_dynamic, phi_static);
 }
 
 } // namespace snowpipe

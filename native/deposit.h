@@ -53,12 +53,17 @@ DepositSite find_deposit_site(const LevelSetSampler& phi_dynamic, const openvdb:
                               const openvdb::Vec3d& n, double r);
 
 /// The lowest point of the boundary circle of a propagation (where a remainder package starts).
-openvdb::Vec3d lowest_boundary_point(const Propagation& p);
+/// On level ground every boundary point is lowest; @a level_angle_rad then picks one, so that
+/// a seeded random angle spreads remainders evenly instead of marching them in one direction.
+openvdb::Vec3d lowest_boundary_point(const Propagation& p, double level_angle_rad);
 
 /// Union the shape-function solid of @a p into @a phi_dynamic (phi = min(phi, phi_shape)) inside
 /// the propagation domain (sphere of radius r around x_i, grown by the narrow band so the band
 /// follows the new surface). Voxels whose value changed are added to @a changed.
-void apply_propagation(openvdb::FloatGrid& phi_dynamic, const Propagation& p, double alpha,
+/// @return the volume (m^3) the grid gained, from the voxels' inside fractions. It is less than
+/// V_s where the tangent plane already lies inside the surface (paper 4.5), and the caller keeps
+/// the difference in the package so that no snow is created or destroyed.
+double apply_propagation(openvdb::FloatGrid& phi_dynamic, const Propagation& p, double alpha,
                        openvdb::MaskGrid& changed);
 
 /// Renormalize phi_dynamic only where @a changed (dilated by the stencil width) says the last

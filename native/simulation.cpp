@@ -41,6 +41,8 @@ SnowSimulation::SnowSimulation(const SimulationSettings& settings,
     m_phi_dynamic = m_phi_static->deepCopy();
     m_phi_static->setName("phi_static");
     m_phi_dynamic->setName("surface");
+    // The wind must see the scene before the first package is emitted.
+    m_wind->update_solids(*m_phi_dynamic);
 
     for (const auto& p : points_m) m_static_bounds.expand(p);
     const openvdb::Vec3d lo = m_static_bounds.min(), hi = m_static_bounds.max();
@@ -88,8 +90,15 @@ double SnowSimulation::volume_in_flight() const
 
 openvdb::FloatGrid::Ptr SnowSimulation::phi_snow() const
 {
-    // Slivers thinner than a quarter voxel are renormalization noise, not snow.
-    return snow_level_set(*m_phi_dynamic, *m_phi_static, 0.25 * m_settings.voxel_size_m);
+    // Slivers thinner than a twentieth of a voxel are renormalization noise, not snow.
+    return snow_level_set(*m_phi_dynamic, *m_phi_static, 0.05 * m_settings.voxel_size_m);
+}
+
+double SnowSimulation::snow_volume() const
+{
+    // phi_D <= phi_S, so the snow (phi_D minus phi_S) has exactly the difference of their volumes.
+    if (m_static_volume < 0.0) m_static_volume = level_set_volume(*m_phi_static);
+    return level_set_volume(*m_phi_dynamic) - m_static_volume;
 }
 
 bool SnowSimulation::can_receive(const openvdb::Vec3d& x, const LevelSetSampler& phi_static,
@@ -178,16 +187,18 @@ void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceRes
     openvdb::MaskGrid changed(false);
     changed.setTransform(m_phi_dynamic->transform().copy());
     std::vector<SnowPackage> requeue;
-    const double min_radius = s.min_package_radius_voxels * s.voxel_size_m;
+    std::vector<openvdb::Vec3d> applied;  // centres of this flush's propagations so far
+    const double min_radius = std::max(s.min_package_radius_fraction * s.package_radius_m, 0.5 * s.voxel_size_m);
     LevelSetSampler solid(*m_phi_static);
     auto closest = m_scan.closest_triangle->getConstAccessor();
     // Carried out in sequence (paper 4.4): each propagation sees the ones before it.
     for (size_t i = 0; i < batch.size(); ++i) {
         SnowPackage& package = batch[i];
         const TraceResult& result = results[i];
-        if (result.outcome == TraceOutcome::lost) {
+        if (result.outcome == TraceOutcome::lost || result.outcome == TraceOutcome::stuck) {
             m_accounting.volume_lost += package.volume_m3;
             ++m_accounting.packages_lost;
+            if (result.outcome == TraceOutcome::stuck) ++m_accounting.packages_stuck;
             continue;
         }
         if (result.outcome == TraceOutcome::in_flight) {
@@ -195,23 +206,36 @@ void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceRes
             continue;
         }
         const double r = package.radius();
-        const LevelSetSampler current(*m_phi_dynamic);
-        const openvdb::Vec3d x_s = current.closest_point(result.surface_point);
-        const openvdb::Vec3d n = current.normal(x_s);
-        const double theta = surface_angle_deg(n);
-        const double h = stable_height(theta, m_angle_of_repose, r);
-        DepositSite site;
-        if (h > 0.0 && n.lengthSqr() > 0.0 && can_receive(x_s, solid, closest))
-            site = find_deposit_site(current, x_s, n, r);
-        if (!site.accepted) {  // earlier propagations in this flush changed the surface here
+        // Propagations are carried out in sequence (paper 4.4). The trace saw phi_dynamic as it
+        // was before this flush; re-examine the site only where an earlier propagation of this
+        // flush may have changed the surface around it.
+        const double reach = r + s.package_radius_m + m_phi_dynamic->background();
+        const bool touched = std::any_of(applied.begin(), applied.end(), [&](const openvdb::Vec3d& c) {
+            return (c - result.surface_point).length() < reach;
+        });
+        openvdb::Vec3d x_s = result.surface_point, n = result.normal;
+        DepositSite site{true, result.deposit_center, 0.0};
+        if (touched) {
+            const LevelSetSampler current(*m_phi_dynamic);
+            x_s = current.closest_point(result.surface_point);
+            n = current.normal(x_s);
+            site = DepositSite{};
+            if (n.lengthSqr() > 0.0 && surface_angle_deg(n) >= m_angle_of_repose &&
+                can_receive(x_s, solid, closest))
+                site = find_deposit_site(current, x_s, n, r);
+        }
+        const double h = stable_height(surface_angle_deg(n), m_angle_of_repose, r);
+        if (!site.accepted || h <= 0.0) {
             package.kind = PackageKind::slide_package;
             package.flake.position = x_s;
+            package.must_move = 1;
             requeue.push_back(package);
             continue;
         }
-        const double deposited = std::min(shape_volume(h, r, s.alpha), package.volume_m3);
+        applied.push_back(site.center);
         const Propagation propagation{site.center, n, r, h};
-        apply_propagation(*m_phi_dynamic, propagation, s.alpha, changed);
+        const double deposited = openvdb::math::Clamp(
+            apply_propagation(*m_phi_dynamic, propagation, s.alpha, changed), 0.0, package.volume_m3);
         ++m_accounting.propagations;
         m_accounting.volume_deposited += deposited;
         const double remainder = package.volume_m3 - deposited;
@@ -220,9 +244,10 @@ void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceRes
         if (remainder > 0.0 && rest.radius() >= min_radius) {
             rest.id = m_next_id++;
             rest.kind = PackageKind::slide_package;
-            rest.flake.position = lowest_boundary_point(propagation);
+            rest.flake.position = lowest_boundary_point(propagation, 2.0 * M_PI * uniform01(rest.rng_state));
             rest.flake.velocity = openvdb::Vec3d(0.0);
             rest.steps = 0;
+            rest.must_move = 0;
             requeue.push_back(rest);
         } else {
             m_accounting.volume_lost += remainder;
@@ -251,6 +276,7 @@ void SnowSimulation::restore(openvdb::FloatGrid::Ptr phi_dynamic, std::vector<Sn
     phi_dynamic->setTransform(m_phi_static->transform().copy());
     m_phi_dynamic = std::move(phi_dynamic);
     m_phi_dynamic->setName("surface");
+    m_wind->update_solids(*m_phi_dynamic);
     m_queue.assign(packages.begin(), packages.end());
     m_accounting = accounting;
     m_frame = frames_done;

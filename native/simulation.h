@@ -25,10 +25,12 @@ struct SimulationSettings {
     int frame_count = 1;
     double fall_speed_mps = 1.0;
     bool localized_renormalization = true;
-    /// Remainders smaller than this radius cannot be resolved by the grid; counted as lost.
-    double min_package_radius_voxels = 1.0;
-    /// Half thickness given to open sheets, in voxels.
-    double sheet_half_thickness_voxels = 1.0;
+    /// A remainder is "significant" (paper 4.4) when its radius is at least this fraction of r_wp
+    /// and at least half a voxel; smaller ones cannot be resolved and are counted as lost.
+    double min_package_radius_fraction = 0.25;
+    /// Half thickness given to open sheets, in voxels: thick enough that central differences
+    /// of phi never straddle both faces of the sheet.
+    double sheet_half_thickness_voxels = 1.5;
 };
 
 /// Running totals; volumes in m^3, kept in double so emitted = deposited + in flight + lost holds.
@@ -36,6 +38,7 @@ struct Accounting {
     uint64_t packages_emitted = 0;
     uint64_t packages_deposited = 0;  ///< packages whose whole volume ended in snow (or unresolved)
     uint64_t packages_lost = 0;       ///< escaped the scene or got stuck
+    uint64_t packages_stuck = 0;      ///< part of packages_lost: used up their steps
     uint64_t propagations = 0;
     uint64_t flushes = 0;
     double volume_emitted = 0.0;
@@ -72,6 +75,8 @@ public:
     const openvdb::FloatGrid& phi_static() const { return *m_phi_static; }
     const openvdb::FloatGrid& phi_dynamic() const { return *m_phi_dynamic; }
     openvdb::FloatGrid::Ptr phi_snow() const;
+    /// Measured snow volume, m^3: volume(phi_dynamic) - volume(phi_static) (LevelSetMeasure).
+    double snow_volume() const;
     const ScanConversion& scan() const { return m_scan; }
     const SimulationSettings& settings() const { return m_settings; }
     double angle_of_repose_deg() const { return m_angle_of_repose; }
@@ -106,6 +111,7 @@ private:
     Accounting m_accounting;
     uint64_t m_next_id = 0;
     int m_frame = 0;
+    mutable double m_static_volume = -1.0;
 };
 
 } // namespace snowpipe

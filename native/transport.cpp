@@ -80,8 +80,10 @@ TraceResult trace_package(SnowPackage& package, const LevelSetSampler& phi_dynam
     const double r = package.radius();
     openvdb::Vec3d& x = package.flake.position;
     for (uint32_t local = 0; local < settings.steps_per_trace; ++local, ++package.steps) {
-        if (package.steps >= settings.max_steps || outside(x, settings))
-            return {TraceOutcome::lost, x};
+        if (package.steps >= settings.max_steps)
+            return {TraceOutcome::stuck, x, openvdb::Vec3d(0.0), openvdb::Vec3d(0.0)};
+        if (outside(x, settings))
+            return {TraceOutcome::lost, x, openvdb::Vec3d(0.0), openvdb::Vec3d(0.0)};
         if (package.kind == PackageKind::wind_package) {
             const double phi = phi_dynamic.value(x);
             if (phi <= r) {  // collision (paper 4.3); inside counts too, it tunnelled
@@ -110,8 +112,14 @@ TraceResult trace_package(SnowPackage& package, const LevelSetSampler& phi_dynam
             package.flake.velocity = openvdb::Vec3d(0.0);
             continue;
         }
-        if (surface_angle_deg(n) >= settings.angle_of_repose_deg && can_receive(x)) {
-            if (find_deposit_site(phi_dynamic, x, n, r).accepted) return {TraceOutcome::stable, x};
+        if (package.must_move) {
+            package.must_move = 0;
+        } else if (surface_angle_deg(n) >= settings.angle_of_repose_deg && can_receive(x)) {
+            const DepositSite site = find_deposit_site(phi_dynamic, x, n, r);
+            if (site.accepted) {
+                ++package.steps;
+                return {TraceOutcome::stable, x, n, site.center};
+            }
         }
         // Move along gravity projected on the tangent plane; on flat ground where the site was
         // rejected (near an edge) or may not keep snow, wander in a seeded random direction.
@@ -124,7 +132,7 @@ TraceResult trace_package(SnowPackage& package, const LevelSetSampler& phi_dynam
         tangent.normalize();
         x = phi_dynamic.closest_point(x + dx * tangent);
     }
-    return {TraceOutcome::in_flight, x};
+    return {TraceOutcome::in_flight, x, openvdb::Vec3d(0.0), openvdb::Vec3d(0.0)};
 }
 
 } // namespace snowpipe

@@ -26,6 +26,7 @@ struct SnowPackage {
     FlakeState flake;             ///< position (metres) and velocity (m/s)
     uint64_t rng_state = 0;       ///< per-package stream (splitmix64), so order never matters
     uint32_t steps = 0;           ///< steps taken so far; bounded by TraceSettings::max_steps
+    uint8_t must_move = 0;        ///< its last stable point was taken by another deposit: move on
     double radius() const;        ///< sphere radius for volume_m3
 };
 
@@ -56,11 +57,14 @@ struct TraceSettings {
     uint32_t steps_per_trace = 4000;     ///< steps per trace call before it returns in flight
 };
 
-enum class TraceOutcome : uint8_t { stable = 0, lost = 1, in_flight = 2 };
+/// lost: left the domain, so it can hit nothing; stuck: used up its steps without settling.
+enum class TraceOutcome : uint8_t { stable = 0, lost = 1, in_flight = 2, stuck = 3 };
 
 struct TraceResult {
     TraceOutcome outcome = TraceOutcome::in_flight;
     openvdb::Vec3d surface_point{0.0};   ///< x_s, for a stable outcome
+    openvdb::Vec3d normal{0.0};          ///< unit normal at x_s
+    openvdb::Vec3d deposit_center{0.0};  ///< x_i, accepted against the traced phi_dynamic
 };
 
 /// Whether surface point x_s may keep snow (art direction: snowpipe:receive = false blocks it).

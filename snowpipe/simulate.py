@@ -182,7 +182,7 @@ def frame_record(frame: int, sim: Any, snow: Any, timings: dict[str, float]) -> 
             "in_flight": a["volume_in_flight"],
             "lost": a["volume_lost"],
             "lost_unresolved": a["volume_unresolved"],
-            "measured": snow.volume(),
+            "measured": sim.snow_volume(),
         },
         "active_voxels": {"snow": snow.active_voxel_count},
         "flushes": a["flushes"],

@@ -23,6 +23,7 @@ nb::dict accounting_dict(const SnowSimulation& sim)
     d["packages_emitted"] = a.packages_emitted;
     d["packages_deposited"] = a.packages_deposited;
     d["packages_lost"] = a.packages_lost;
+    d["packages_stuck"] = a.packages_stuck;
     d["packages_in_flight"] = sim.packages_in_flight();
     d["propagations"] = a.propagations;
     d["flushes"] = a.flushes;
@@ -34,7 +35,7 @@ nb::dict accounting_dict(const SnowSimulation& sim)
     return d;
 }
 
-// Packages as plain arrays for checkpoints: ints (id, kind, steps, rng) and doubles
+// Packages as plain arrays for checkpoints: ints (id, kind | must_move << 8, steps, rng) and doubles
 // (volume, position, velocity, flutter phase, flutter frequency, time).
 nb::tuple packages_arrays(const SnowSimulation& sim)
 {
@@ -42,7 +43,7 @@ nb::tuple packages_arrays(const SnowSimulation& sim)
     std::vector<uint64_t> ints;
     std::vector<double> reals;
     for (const auto& p : packages) {
-        ints.insert(ints.end(), {p.id, uint64_t(p.kind), uint64_t(p.steps), p.rng_state});
+        ints.insert(ints.end(), {p.id, uint64_t(p.kind) | (uint64_t(p.must_move) << 8), uint64_t(p.steps), p.rng_state});
         reals.insert(reals.end(), {p.volume_m3, p.flake.position[0], p.flake.position[1], p.flake.position[2],
                                    p.flake.velocity[0], p.flake.velocity[1], p.flake.velocity[2],
                                    p.flake.flutter_phase, p.flake.flutter_frequency, p.flake.time});
@@ -60,7 +61,8 @@ std::vector<SnowPackage> packages_from_arrays(
     for (size_t i = 0; i < out.size(); ++i) {
         SnowPackage& p = out[i];
         p.id = ints(i, 0);
-        p.kind = static_cast<PackageKind>(ints(i, 1));
+        p.kind = static_cast<PackageKind>(ints(i, 1) & 0xff);
+        p.must_move = static_cast<uint8_t>(ints(i, 1) >> 8);
         p.steps = static_cast<uint32_t>(ints(i, 2));
         p.rng_state = ints(i, 3);
         p.volume_m3 = reals(i, 0);
@@ -100,7 +102,7 @@ void bind_simulation(nb::module_& m)
         .def_rw("frame_count", &SimulationSettings::frame_count)
         .def_rw("fall_speed_mps", &SimulationSettings::fall_speed_mps)
         .def_rw("localized_renormalization", &SimulationSettings::localized_renormalization)
-        .def_rw("min_package_radius_voxels", &SimulationSettings::min_package_radius_voxels)
+        .def_rw("min_package_radius_fraction", &SimulationSettings::min_package_radius_fraction)
         .def_rw("sheet_half_thickness_voxels", &SimulationSettings::sheet_half_thickness_voxels);
 
     nb::class_<SnowSimulation>(m, "SnowSimulation", "Dual level sets + snow packages for one shot")
@@ -147,6 +149,8 @@ void bind_simulation(nb::module_& m)
             nb::gil_scoped_release release;
             return std::shared_ptr<openvdb::FloatGrid>(s.phi_snow());
         })
+        .def("snow_volume", [](const SnowSimulation& s) { nb::gil_scoped_release r; return s.snow_volume(); },
+             "Measured snow volume, m^3: volume(phi_dynamic) - volume(phi_static)")
         .def("packages", &packages_arrays)
         .def_prop_ro("next_package_id", &SnowSimulation::next_package_id)
         .def("restore", [](SnowSimulation& sim, std::shared_ptr<openvdb::FloatGrid> phi_dynamic,
@@ -157,6 +161,7 @@ void bind_simulation(nb::module_& m)
             a.packages_emitted = nb::cast<uint64_t>(accounting["packages_emitted"]);
             a.packages_deposited = nb::cast<uint64_t>(accounting["packages_deposited"]);
             a.packages_lost = nb::cast<uint64_t>(accounting["packages_lost"]);
+            a.packages_stuck = nb::cast<uint64_t>(accounting["packages_stuck"]);
             a.propagations = nb::cast<uint64_t>(accounting["propagations"]);
             a.flushes = nb::cast<uint64_t>(accounting["flushes"]);
             a.volume_emitted = nb::cast<double>(accounting["volume_emitted"]);
