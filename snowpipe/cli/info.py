@@ -1,0 +1,80 @@
+"""``snowpipe info SHOT``: the scene summary (prims, triangles, bound, units) and the estimate
+of voxels, packages and memory the simulation will need."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any, Sequence
+
+from snowpipe.cli import run_guarded
+from snowpipe.cli.common import make_parser
+
+
+def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = make_parser("info", __doc__.splitlines()[0])
+    parser.add_argument("shot", metavar="SHOT", help="shot folder or its shot.toml")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a shot.toml key (repeatable)")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of text")
+    return parser.parse_args(argv)
+
+
+def shot_info(cfg: Any) -> dict[str, Any]:
+    """Scene summary plus the resource estimate; the library call behind ``snowpipe info``."""
+    from snowpipe.ingest import scene_summary
+    from snowpipe.resources import estimate
+    from snowpipe.deposit_math import angle_of_repose
+
+    summary = scene_summary(cfg.scene_path)
+    lo, hi = summary["bounds_m"]["min"], summary["bounds_m"]["max"]
+    est = estimate(cfg, lo, hi, summary["surface_area_m2"])
+    return {
+        "shot": cfg.shot.name,
+        "scene": summary,
+        "frames": list(cfg.shot.frames),
+        "angle_of_repose_deg": angle_of_repose(cfg.snow.temperature_c),
+        "estimate": {
+            "voxel_size_m": est.voxel_size_m,
+            "active_voxels": est.active_voxels,
+            "packages": est.packages,
+            "memory_mib": est.memory_mib,
+        },
+    }
+
+
+def _text(info: dict[str, Any]) -> str:
+    s, e = info["scene"], info["estimate"]
+    lo, hi = s["bounds_m"]["min"], s["bounds_m"]["max"]
+    lines = [
+        f"shot        {info['shot']}  frames {info['frames'][0]}-{info['frames'][1]}",
+        f"scene       {s['source']}",
+        f"units       upAxis {s['up_axis']}, metersPerUnit {s['meters_per_unit']:g}",
+        f"prims       {s['prims']} collected " + ", ".join(f"{k} {v}" for k, v in sorted(s["prims_by_type"].items())),
+        f"triangles   {s['triangles']:,} ({s['non_receiving_triangles']:,} not receiving snow)",
+        "bound (m)   " + " .. ".join("(" + ", ".join(f"{c:.3f}" for c in v) + ")" for v in (lo, hi)) + "  [sim frame, Z up]",
+        f"skipped     " + (", ".join(f"{k} {v}" for k, v in sorted(s["skipped"].items())) or "none"),
+        f"repose      {info['angle_of_repose_deg']:.3f} deg",
+        f"voxel       {e['voxel_size_m']:.4g} m",
+        f"estimate    {e['active_voxels']:,} active voxels, {e['packages']:,} packages, {e['memory_mib']:,} MiB peak",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parsed_args(sys.argv[1:] if argv is None else argv)
+
+    def body() -> int:
+        from snowpipe.config import load_shot
+        from snowpipe.log import setup_logging
+
+        setup_logging(args.verbose - args.quiet, args.log_json)
+        info = shot_info(load_shot(args.shot, args.overrides))
+        print(json.dumps(info, indent=2, default=str) if args.json else _text(info))
+        return 0
+
+    return run_guarded(body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
