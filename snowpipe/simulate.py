@@ -6,7 +6,9 @@ Frames are snapshots of the buildup (paper section 1): frame ``i`` of ``n`` has 
 """
 from __future__ import annotations
 
+import json
 import logging
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,14 +16,16 @@ from typing import Any, Callable
 
 import numpy as np
 
-from snowpipe import __version__, units
-from snowpipe.config import ShotConfig
-from snowpipe.exceptions import OutputError, SnowpipeError
+from snowpipe import __version__, checkpoint, units
+from snowpipe.config import ShotConfig, config_hash
+from snowpipe.exceptions import CheckpointError, Interrupted, OutputError, ResourceError, SnowpipeError
 from snowpipe.fsutil import atomic_path
 from snowpipe.ingest import SceneGeometry, load_scene
 from snowpipe.log import log_context, progress_enabled
-from snowpipe.publish import SnowMesh, StageInfo, assemble, publish_frame, vdb_path, write_stats
-from snowpipe.resources import voxel_size
+from snowpipe.publish import (STATS_NAME, SnowMesh, StageInfo, assemble, publish_frame, shot_layer_path, vdb_path,
+                              write_stats)
+from snowpipe.resources import estimate, voxel_size
+from snowpipe.signals import kill_point
 
 log = logging.getLogger(__name__)
 
@@ -196,38 +200,96 @@ def run_simulation(
     frames: tuple[int, int] | None = None,
     threads: int | None = None,
     on_frame: Callable[[int, dict[str, Any]], None] | None = None,
+    *,
+    restart: bool = False,
+    max_memory_bytes: int | None = None,
+    stop: Any = None,
 ) -> SimulationResult:
     """Simulate ``cfg`` and publish frames ``frames`` (default: the shot's range) under ``out_dir``.
 
     The simulation is sequential, so frames before ``frames[0]`` are simulated too; only the
-    requested range is published. Raises SnowpipeError subclasses for bad input.
+    requested range is published. After every frame a checkpoint is written under
+    ``OUT/checkpoint`` (``snowpipe.checkpoint``); a later call with the same settings and scene
+    resumes after the last complete frame, and does nothing when the range is published
+    already. ``restart`` discards the checkpoint first. ``max_memory_bytes`` refuses a shot whose
+    estimate (``snowpipe.resources.estimate``) exceeds it; the estimate must also fit the
+    machine's available memory. ``stop`` (``snowpipe.signals.StopFlag``) is checked after each
+    frame's checkpoint: when set, the run ends with ``Interrupted``.
+
+    Raises SnowpipeError subclasses for bad input: CheckpointError for a corrupt checkpoint or
+    one written for other settings, ResourceError for the memory guard.
     """
     first, last = cfg.shot.frames
     publish_from, publish_to = frames if frames is not None else (first, last)
     if publish_from < first or publish_to > last or publish_to < publish_from:
         raise SnowpipeError(f"--frames {publish_from}-{publish_to} is outside the shot's frames {first}-{last}")
     out_dir = prepare_out_dir(Path(out_dir) if out_dir is not None else cfg.default_out_dir())
+    if restart:
+        checkpoint.discard(out_dir)
+        log.info("--restart: discarded any checkpoint under %s", checkpoint.checkpoint_dir(out_dir))
+    ckpt = checkpoint.load(out_dir)
+    if ckpt is not None:
+        _check_settings(cfg, ckpt, out_dir)
     set_threads(threads)
 
     with log_context(phase="ingest"):
         t0 = time.perf_counter()
         geometry = load_scene(cfg.scene_path)
+        lo, hi = geometry.bounds()
+        check_memory(cfg, geometry, max_memory_bytes)
         log.info("scene %s: %d triangles, up %s, %g m/unit", cfg.scene_path, len(geometry.triangles),
                  geometry.up_axis, geometry.meters_per_unit)
+        fingerprint = shot_hash(cfg)
         ingest_s = time.perf_counter() - t0
+    if ckpt is not None and ckpt.config_hash != fingerprint:
+        raise CheckpointError(
+            f"{checkpoint.manifest_path(out_dir)}: the checkpoint was written for another version of "
+            f"the scene {cfg.scene_path} (or a layer it uses) or of snowpipe; rerun with --restart to "
+            f"discard it, or use another --out")
+    info = stage_info(cfg, geometry)
+    result = SimulationResult(out_dir=out_dir)
+    if ckpt is not None:
+        ckpt.published = [f for f in ckpt.published if _frame_files_exist(out_dir, f)]
+        if ckpt.finished(publish_from, publish_to) and shot_layer_path(out_dir).is_file():
+            log.info("frames %d-%d are already published in %s with these settings: nothing to do",
+                     publish_from, publish_to, out_dir)
+            result.stats = _read_stats(out_dir)
+            return result
+
     with log_context(phase="scan"):
         t0 = time.perf_counter()
         sim = build_simulation(cfg, geometry)
         scan_s = time.perf_counter() - t0
-        lo, hi = geometry.bounds()
         dx = voxel_size(cfg, lo, hi)
         log.info("voxel %.4g m, band %d voxels, theta_AOR %.3f deg, %d volume / %d sheet components (%.2fs)",
                  dx, sim.half_width_voxels, sim.angle_of_repose_deg, sim.volume_components,
                  sim.sheet_components, scan_s)
+    result.simulation = sim
 
-    info = stage_info(cfg, geometry)
-    result = SimulationResult(out_dir=out_dir, simulation=sim)
+    needed = [f for f in range(publish_from, publish_to + 1) if ckpt is None or f not in ckpt.published]
     records: list[dict[str, Any]] = []
+    published: set[int] = set(ckpt.published) if ckpt is not None else set()
+    start = first
+    if ckpt is not None and (not needed or needed[0] > ckpt.last_frame_done):
+        with log_context(phase="resume"):
+            checkpoint.restore(sim, ckpt, out_dir, native())
+            records = list(ckpt.records)
+            start = ckpt.last_frame_done + 1
+            if ckpt.frames_done:
+                log.info("resuming after frame %d from %s", ckpt.last_frame_done, checkpoint.checkpoint_dir(out_dir))
+                if cfg.wind.mode == "fluid":
+                    log.warning("wind.mode = fluid: the checkpoint holds no fluid state; the resumed "
+                                "wind restarts from the restored surface, so frames after %d can differ "
+                                "from an uninterrupted run", ckpt.last_frame_done)
+    elif ckpt is not None:
+        log.info("frame %d is not published and lies before the checkpoint (frame %d): simulating "
+                 "from frame %d", needed[0], ckpt.last_frame_done, first)
+    state = checkpoint.Checkpoint(
+        config_hash=fingerprint, settings=_hashed_settings(cfg), frames=[first, last], frames_done=0,
+        next_package_id=0, voxel_size_m=float(dx), accounting={}, records=records,
+        published=sorted(published), assembled=list(ckpt.assembled) if ckpt is not None else [],
+        version=__version__,
+    )
     stats: dict[str, Any] = {
         "shot": cfg.shot.name,
         "snowpipe_version": __version__,
@@ -238,10 +300,11 @@ def run_simulation(
         "setup_time_s": {"ingest": ingest_s, "scan_convert": scan_s},
         "frames": records,
     }
-    bar = _progress(publish_to - first + 1)
-    for frame in range(first, publish_to + 1):
+    bar = _progress(publish_to - start + 1)
+    for frame in range(start, publish_to + 1):
         with log_context(frame=frame, phase="simulate"):
             t0 = time.perf_counter()
+            kill_point("trace", frame)
             timings = sim.simulate_frame()
             snow = sim.phi_snow()
             timings["total"] = time.perf_counter() - t0
@@ -249,28 +312,144 @@ def run_simulation(
             with log_context(frame=frame, phase="publish"):
                 t0 = time.perf_counter()
                 write_frame_vdb(out_dir, frame, cfg, geometry, snow, sim.phi_dynamic, dx)
+                kill_point("publish", frame)
                 publish_frame(out_dir, frame, info, snow_mesh(snow, geometry))
                 result.frames_published.append(frame)
+                published.add(frame)
                 timings["publish"] = time.perf_counter() - t0
         record = frame_record(frame, sim, snow, timings)
         records.append(record)
-        a = record["packages"]
-        log.info("frame %d: %d emitted, %d deposited, %d lost, %d in flight; snow %.4g m3 (%.2fs)",
-                 frame, a["emitted"], a["deposited"], a["lost"], a["in_flight"],
-                 record["volume_m3"]["measured"], timings["total"])
+        with log_context(frame=frame, phase="checkpoint"):
+            state.frames_done = sim.frames_done
+            state.next_package_id = int(sim.next_package_id)
+            state.accounting = dict(sim.accounting())
+            state.records = records
+            state.published = sorted(published)
+            checkpoint.save(out_dir, state, sim, native())
+        with log_context(frame=frame, phase="simulate"):
+            a = record["packages"]
+            log.info("frame %d: %d emitted, %d deposited, %d lost, %d in flight; snow %.4g m3 (%.2fs)",
+                     frame, a["emitted"], a["deposited"], a["lost"], a["in_flight"],
+                     record["volume_m3"]["measured"], timings["total"])
         if on_frame is not None:
             on_frame(frame, record)
         if bar is not None:
             bar.update(1)
             bar.set_postfix(packages=a["emitted"], lost=a["lost"])
+        if stop and frame < publish_to:
+            if bar is not None:
+                bar.close()
+            raise Interrupted(f"{stop.signal_name}: stopped after frame {frame}; the checkpoint in "
+                              f"{checkpoint.checkpoint_dir(out_dir)} is complete, rerun the same command to resume")
     if bar is not None:
         bar.close()
     with log_context(phase="assemble"):
+        kill_point("assemble", publish_to)
         stats["sim_time_s"] = sum(r["wall_time_s"]["total"] for r in records)
         write_stats(out_dir, stats)
-        assemble(out_dir, info, _published_frames(out_dir, first, last))
+        assembled = _published_frames(out_dir, first, last)
+        assemble(out_dir, info, assembled)
+        state.assembled = assembled
+        checkpoint.write_manifest(out_dir, state)
     result.stats = stats
     return result
+
+
+def shot_hash(cfg: ShotConfig) -> str:
+    """The checkpoint key: settings (config_hash), the shot's whole frame range, the scene
+    fingerprint (scene file and the layers it uses) and the snowpipe version.
+
+    The last frame is included because the per-frame snowfall is the shot's total over its frame
+    count (``SimulationSettings.frame_count``): extending a shot changes every frame.
+    """
+    first, last = cfg.shot.frames
+    extra = f"frames={first}-{last}\0snowpipe={__version__}\0".encode() + checkpoint.scene_fingerprint(cfg.scene_path)
+    return config_hash(cfg, extra=extra)
+
+
+def _hashed_settings(cfg: ShotConfig) -> dict[str, Any]:
+    """The settings a checkpoint depends on, as plain values (what config_hash covers + frames)."""
+    plain = cfg.to_dict()
+    return {
+        "shot": {"frames": list(cfg.shot.frames), "fps": cfg.shot.fps},
+        "snow": plain["snow"],
+        "grid": {"resolution": cfg.grid.resolution, "voxel_size_m": cfg.grid.voxel_size_m},
+        "wind": plain["wind"],
+    }
+
+
+def _check_settings(cfg: ShotConfig, ckpt: checkpoint.Checkpoint, out_dir: Path) -> None:
+    changed = checkpoint.changed_setting(ckpt.settings, json.loads(json.dumps(_hashed_settings(cfg))))
+    if changed is not None:
+        raise CheckpointError(
+            f"{checkpoint.manifest_path(out_dir)}: the checkpoint was written with other settings: "
+            f"{changed}; rerun with --restart to discard it and simulate from frame {cfg.shot.frames[0]}, "
+            f"or use another --out")
+
+
+def parse_memory_size(text: str) -> int:
+    """'8G', '512M', '1.5GiB', '100000' (bytes) -> bytes; K/M/G/T are powers of 1024.
+
+    @throw ValueError naming the text and the accepted forms.
+    """
+    match = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([KMGT]?)(i?B)?\s*", str(text), re.IGNORECASE)
+    if not match:
+        raise ValueError(f"--max-memory {text!r} is not a size; use a number with K, M, G or T (e.g. 8G, 512M)")
+    value = float(match.group(1)) * 1024 ** "BKMGT".index((match.group(2) or "B").upper())
+    if value < 1:
+        raise ValueError(f"--max-memory {text!r} must be at least 1 byte")
+    return int(value)
+
+
+def available_memory_bytes() -> int | None:
+    """MemAvailable from /proc/meminfo, bytes; None where there is no /proc/meminfo."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def check_memory(cfg: ShotConfig, geometry: SceneGeometry, max_memory_bytes: int | None) -> None:
+    """Refuse (ResourceError) a shot whose memory estimate exceeds the limit or MemAvailable."""
+    lo, hi = geometry.bounds()
+    est = estimate(cfg, lo, hi, geometry.surface_area())
+    limits = []
+    if max_memory_bytes is not None:
+        limits.append((max_memory_bytes, f"--max-memory {_mib(max_memory_bytes)}"))
+    available = available_memory_bytes()
+    if available is not None:
+        limits.append((available, f"the machine's available memory ({_mib(available)}, /proc/meminfo MemAvailable)"))
+    for limit, what in limits:
+        if est.memory_bytes > limit:
+            grid = (f"grid.voxel_size_m={cfg.grid.voxel_size_m:g}" if cfg.grid.voxel_size_m is not None
+                    else f"grid.resolution={cfg.grid.resolution}")
+            raise ResourceError(
+                f"{cfg.path}: estimated memory {_mib(est.memory_bytes)} "
+                f"({est.active_voxels} voxels at {est.voxel_size_m:.4g} m, {est.packages} packages) exceeds {what}; "
+                f"lower {grid} (or raise grid.voxel_size_m) or raise snow.package_radius_m="
+                f"{cfg.snow.package_radius_m:g}")
+    log.debug("memory estimate %s fits %s", _mib(est.memory_bytes), [w for _, w in limits])
+
+
+def _mib(n: int) -> str:
+    return f"{n / 1024**3:.2f} GiB" if n >= 1024**3 else f"{n / 1024**2:.1f} MiB"
+
+
+def _frame_files_exist(out_dir: Path, frame: int) -> bool:
+    from snowpipe.publish import frame_layer_path
+
+    return vdb_path(out_dir, frame).is_file() and frame_layer_path(out_dir, frame).is_file()
+
+
+def _read_stats(out_dir: Path) -> dict[str, Any]:
+    try:
+        return json.loads((out_dir / STATS_NAME).read_text())
+    except (OSError, ValueError):
+        return {}
 
 
 def _published_frames(out_dir: Path, first: int, last: int) -> list[int]:

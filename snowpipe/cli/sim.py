@@ -1,4 +1,11 @@
-"""``snowpipe sim SHOT``: simulate snow buildup and publish USD + VDB for every frame."""
+"""``snowpipe sim SHOT``: simulate snow buildup and publish USD + VDB for every frame.
+
+A checkpoint is written under OUT/checkpoint after every published frame. Rerunning the same
+command resumes after the last complete frame (the default), and does nothing when the frames
+are published already; a checkpoint written with other settings is refused unless --restart.
+SIGTERM / SIGINT stop the run after the current frame with exit code 3 (a second signal
+abandons the frame at once); the checkpoint is always consistent (see snowpipe.signals).
+"""
 from __future__ import annotations
 
 import argparse
@@ -10,6 +17,15 @@ from snowpipe.cli import run_guarded
 from snowpipe.cli.common import add_threads, make_parser, parse_frame_range
 
 
+def _memory_size(text: str) -> int:
+    from snowpipe.simulate import parse_memory_size
+
+    try:
+        return parse_memory_size(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = make_parser("sim", __doc__.splitlines()[0])
     parser.add_argument("shot", metavar="SHOT", help="shot folder or its shot.toml")
@@ -19,6 +35,14 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         help="output folder (default: out/<shot name>)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a shot.toml key, e.g. --set grid.resolution=64 (repeatable)")
+    resume = parser.add_mutually_exclusive_group()
+    resume.add_argument("--resume", dest="restart", action="store_false", default=False,
+                        help="continue from OUT/checkpoint when it matches the shot and settings (default)")
+    resume.add_argument("--restart", dest="restart", action="store_true",
+                        help="discard OUT/checkpoint and simulate from the first frame")
+    parser.add_argument("--max-memory", type=_memory_size, default=None, metavar="SIZE",
+                        help="refuse the shot when its memory estimate exceeds SIZE (e.g. 8G, 512M); "
+                             "the machine's available memory is always a limit")
     add_threads(parser)
     args = parser.parse_args(argv)
     if args.threads is not None and args.threads < 1:
@@ -32,11 +56,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     def body() -> int:
         from snowpipe.config import load_shot
         from snowpipe.log import setup_logging
+        from snowpipe.signals import graceful_stop
         from snowpipe.simulate import run_simulation
 
         setup_logging(args.verbose - args.quiet, args.log_json)
         cfg = load_shot(args.shot, args.overrides)
-        result = run_simulation(cfg, out_dir=args.out, frames=args.frames, threads=args.threads)
+        with graceful_stop() as stop:
+            result = run_simulation(cfg, out_dir=args.out, frames=args.frames, threads=args.threads,
+                                    restart=args.restart, max_memory_bytes=args.max_memory, stop=stop)
         print(result.shot_layer)
         return 0
 

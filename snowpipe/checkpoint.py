@@ -1,0 +1,272 @@
+"""Checkpoints of a running ``snowpipe sim``: resume after the last complete frame.
+
+Layout under an output folder ``OUT``::
+
+    checkpoint/manifest.json           names the files below with their sha256, plus the state
+    checkpoint/phi_dynamic.NNNN.vdb    phi_dynamic after frame NNNN (sim frame, identity matrix)
+    checkpoint/packages.NNNN.npz       packages in flight (``ints`` (N,4) uint64, ``reals`` (N,10))
+
+One checkpoint is one atomic unit: the data files are written first under frame-numbered names
+(each through ``snowpipe.fsutil.atomic_path``), then ``manifest.json`` is renamed into place,
+and only then are the previous checkpoint's files deleted. A process killed at any moment
+leaves either the old manifest with its files or the new one with its files. A manifest that
+does not parse, or whose files are missing or do not match their sha256, is corrupt:
+:func:`load` raises ``CheckpointError`` (``snowpipe sim --restart`` discards it).
+
+The manifest also records which frames were published and assembled under the same settings,
+so a rerun of a finished shot, or of an already published ``--frames`` range, does nothing.
+This module is core: it never imports ``pxr`` (``scene_fingerprint`` imports it lazily).
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import logging
+import math
+import shutil
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from snowpipe.exceptions import CheckpointError
+from snowpipe.fsutil import atomic_path, atomic_write_bytes, atomic_write_text
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_DIR = "checkpoint"
+MANIFEST_NAME = "manifest.json"
+#: Version of the manifest layout; a checkpoint with another version is refused as foreign.
+FORMAT = 1
+_IDENTITY = np.eye(4)
+
+# Accounting keys restore() needs (the rest of the accounting dict is derived).
+ACCOUNTING_KEYS = (
+    "packages_emitted", "packages_deposited", "packages_lost", "packages_stuck", "propagations",
+    "flushes", "volume_emitted", "volume_deposited", "volume_lost", "volume_unresolved",
+)
+
+
+@dataclass
+class Checkpoint:
+    """The state of a simulation after ``frames_done`` complete frames, plus what was published."""
+
+    config_hash: str  #: snowpipe.config.config_hash over settings, frames and scene fingerprint
+    settings: dict[str, Any]  #: cfg.to_dict(), to name the setting that changed
+    frames: list[int]  #: the shot's [first, last]
+    frames_done: int  #: complete frames simulated (frame first + frames_done - 1 is the last)
+    next_package_id: int
+    voxel_size_m: float
+    accounting: dict[str, Any]
+    records: list[dict[str, Any]]  #: the per-frame stats records of frames 1..frames_done
+    published: list[int] = field(default_factory=list)  #: frames whose VDB + layer are in OUT
+    assembled: list[int] = field(default_factory=list)  #: frames in the last snow.usda assembly
+    version: str = ""
+    files: dict[str, str] = field(default_factory=dict)  #: file name -> sha256
+
+    @property
+    def last_frame_done(self) -> int:
+        """The frame number of the last complete frame (first - 1 when none)."""
+        return self.frames[0] + self.frames_done - 1
+
+    def finished(self, publish_from: int, publish_to: int) -> bool:
+        """True when frames publish_from..publish_to are published and assembled already."""
+        wanted = set(range(publish_from, publish_to + 1))
+        return wanted <= set(self.published) and set(self.published) <= set(self.assembled)
+
+
+def checkpoint_dir(out_dir: Path) -> Path:
+    return Path(out_dir) / CHECKPOINT_DIR
+
+
+def manifest_path(out_dir: Path) -> Path:
+    return checkpoint_dir(out_dir) / MANIFEST_NAME
+
+
+def sha256_file(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def scene_fingerprint(scene_path: Path) -> bytes:
+    """Bytes that change when the scene or any layer/asset it depends on changes.
+
+    The sha256 of the scene file and of every sublayer, reference and payload layer it
+    resolves (``UsdUtils.ComputeAllDependencies``), each as ``path\\0sha256\\n``. Call it after
+    the scene ingested cleanly; an unreadable dependency is fingerprinted by its path only.
+    """
+    scene_path = Path(scene_path).absolute()
+    paths = [scene_path]
+    try:
+        from pxr import UsdUtils
+
+        layers, assets, _unresolved = UsdUtils.ComputeAllDependencies(str(scene_path))
+        paths += [Path(layer.realPath) for layer in layers if layer.realPath]
+        paths += [Path(asset) for asset in assets]
+    except Exception as exc:  # noqa: BLE001 - a fingerprint of the top file still holds
+        log.debug("scene dependencies of %s not computed: %s", scene_path, exc)
+    parts = []
+    for path in sorted(set(p.absolute() for p in paths)):
+        try:
+            digest = sha256_file(path)
+        except OSError:
+            digest = "unreadable"
+        parts.append(f"{path.as_posix()}\0{digest}\n")
+    return "".join(parts).encode()
+
+
+def load(out_dir: Path) -> Checkpoint | None:
+    """The checkpoint under ``OUT/checkpoint``, verified; None when there is none.
+
+    @throw CheckpointError naming the file when the manifest does not parse or a file it names
+    is missing or does not match its sha256 (truncated, overwritten).
+    """
+    path = manifest_path(out_dir)
+    if not path.exists():
+        return None
+    hint = "; rerun with --restart to discard the checkpoint and simulate from the first frame"
+    try:
+        raw = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"{path}: corrupt checkpoint manifest ({_short(exc)}){hint}") from None
+    if not isinstance(raw, dict) or raw.get("format") != FORMAT:
+        found = raw.get("format") if isinstance(raw, dict) else type(raw).__name__
+        raise CheckpointError(f"{path}: checkpoint format {found!r} is not {FORMAT}{hint}")
+    raw.pop("format")
+    try:
+        ckpt = Checkpoint(**raw)
+        _check_types(ckpt)
+    except (TypeError, ValueError, KeyError) as exc:
+        raise CheckpointError(f"{path}: corrupt checkpoint manifest ({_short(exc)}){hint}") from None
+    for name, digest in ckpt.files.items():
+        file = checkpoint_dir(out_dir) / name
+        if Path(name).name != name or not file.is_file():
+            raise CheckpointError(f"{file}: checkpoint file named in {MANIFEST_NAME} is missing{hint}")
+        if sha256_file(file) != digest:
+            raise CheckpointError(f"{file}: checkpoint file is corrupt or truncated "
+                                  f"(sha256 differs from {MANIFEST_NAME}){hint}")
+    return ckpt
+
+
+def _check_types(ckpt: Checkpoint) -> None:
+    if not (isinstance(ckpt.frames, list) and len(ckpt.frames) == 2 and all(isinstance(f, int) for f in ckpt.frames)):
+        raise ValueError(f"frames {ckpt.frames!r} is not [first, last]")
+    if not isinstance(ckpt.frames_done, int) or not 0 <= ckpt.frames_done <= ckpt.frames[1] - ckpt.frames[0] + 1:
+        raise ValueError(f"frames_done {ckpt.frames_done!r} is outside the shot's frames")
+    if len(ckpt.records) != ckpt.frames_done:
+        raise ValueError(f"{len(ckpt.records)} stats records for {ckpt.frames_done} frames")
+    if not isinstance(ckpt.voxel_size_m, float) or not math.isfinite(ckpt.voxel_size_m) or ckpt.voxel_size_m <= 0:
+        raise ValueError(f"voxel_size_m {ckpt.voxel_size_m!r} is not a positive number")
+    missing = [k for k in ACCOUNTING_KEYS if k not in ckpt.accounting]
+    if missing:
+        raise KeyError(f"accounting lacks {missing[0]}")
+    if ckpt.frames_done and set(ckpt.files) != {_phi_name(ckpt.frames_done), _packages_name(ckpt.frames_done)}:
+        raise ValueError(f"files {sorted(ckpt.files)} are not this checkpoint's")
+
+
+def _phi_name(frames_done: int) -> str:
+    return f"phi_dynamic.{frames_done:04d}.vdb"
+
+
+def _packages_name(frames_done: int) -> str:
+    return f"packages.{frames_done:04d}.npz"
+
+
+def save(out_dir: Path, ckpt: Checkpoint, sim: Any, native: Any) -> None:
+    """Write ``sim``'s state after ``ckpt.frames_done`` frames as the checkpoint, atomically.
+
+    ``ckpt`` carries everything but the grid and the packages, which come from ``sim`` (a
+    native SnowSimulation); ``native`` is ``snowpipe._native``. Updates ``ckpt.files``.
+    """
+    folder = checkpoint_dir(out_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    files: dict[str, str] = {}
+    if ckpt.frames_done:
+        phi = folder / _phi_name(ckpt.frames_done)
+        with atomic_path(phi) as tmp:
+            native.write_vdb(str(tmp), [sim.phi_dynamic], ["surface"], {"snowpipe:checkpoint": "1"},
+                             _IDENTITY, 1.0)
+        files[phi.name] = sha256_file(phi)
+        ints, reals = sim.packages()
+        buffer = io.BytesIO()
+        np.savez(buffer, ints=np.ascontiguousarray(ints, dtype=np.uint64),
+                 reals=np.ascontiguousarray(reals, dtype=np.float64))
+        data = buffer.getvalue()
+        atomic_write_bytes(folder / _packages_name(ckpt.frames_done), data)
+        files[_packages_name(ckpt.frames_done)] = hashlib.sha256(data).hexdigest()
+    ckpt.files = files
+    write_manifest(out_dir, ckpt)
+
+
+def write_manifest(out_dir: Path, ckpt: Checkpoint) -> None:
+    """Rename a new manifest into place (the commit point), then drop files it does not name."""
+    folder = checkpoint_dir(out_dir)
+    from snowpipe.signals import kill_point
+
+    kill_point("checkpoint", ckpt.last_frame_done)
+    text = json.dumps({"format": FORMAT, **asdict(ckpt)}, indent=1, sort_keys=True, default=_json_default)
+    atomic_write_text(folder / MANIFEST_NAME, text + "\n")
+    for stale in folder.iterdir():
+        if stale.name != MANIFEST_NAME and stale.name not in ckpt.files and not stale.name.startswith("."):
+            stale.unlink(missing_ok=True)
+
+
+def restore(sim: Any, ckpt: Checkpoint, out_dir: Path, native: Any) -> None:
+    """Put ``sim`` (freshly built for the same settings) into the checkpoint's state."""
+    if not ckpt.frames_done:
+        return
+    folder = checkpoint_dir(out_dir)
+    phi_path = folder / _phi_name(ckpt.frames_done)
+    try:
+        phi = native.read_vdb_grid(str(phi_path), "surface", ckpt.voxel_size_m, 1.0)
+        with np.load(folder / _packages_name(ckpt.frames_done)) as data:
+            ints = np.ascontiguousarray(data["ints"], dtype=np.uint64).reshape(-1, 4)
+            reals = np.ascontiguousarray(data["reals"], dtype=np.float64).reshape(-1, 10)
+    except (RuntimeError, ValueError, OSError, KeyError) as exc:
+        raise CheckpointError(f"{folder}: cannot read the checkpoint ({_short(exc)}); "
+                              f"rerun with --restart to discard it") from None
+    accounting = {k: ckpt.accounting[k] for k in ACCOUNTING_KEYS}
+    sim.restore(phi, ints, reals, accounting, ckpt.frames_done, int(ckpt.next_package_id))
+
+
+def discard(out_dir: Path) -> None:
+    """Remove ``OUT/checkpoint`` (``--restart``)."""
+    folder = checkpoint_dir(out_dir)
+    if folder.is_dir():
+        shutil.rmtree(folder)
+    elif folder.exists():
+        folder.unlink()
+
+
+def changed_setting(old: dict[str, Any], new: dict[str, Any]) -> str | None:
+    """The first dotted key whose value differs between two cfg.to_dict() results."""
+    for section in sorted(set(old) | set(new)):
+        a, b = old.get(section, {}), new.get(section, {})
+        if not isinstance(a, dict) or not isinstance(b, dict):
+            if a != b:
+                return section
+            continue
+        for key in sorted(set(a) | set(b)):
+            if a.get(key) != b.get(key):
+                return f"{section}.{key} (checkpoint {a.get(key)!r}, now {b.get(key)!r})"
+    return None
+
+
+def _short(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[-1] if text else type(exc).__name__
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return value.as_posix()
+    raise TypeError(f"{type(value).__name__} is not JSON-serialisable")

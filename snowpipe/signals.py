@@ -1,0 +1,91 @@
+"""Graceful SIGTERM / SIGINT for long runs, and the test hook that SIGKILLs at a named point.
+
+A farm scheduler stops a task with SIGTERM; an artist presses Ctrl-C (SIGINT). Inside
+:func:`graceful_stop`, the first such signal only sets a flag: ``snowpipe sim`` checks it after
+each frame's publish and checkpoint, and stops with ``Interrupted`` (exit code 3), so the last
+checkpoint always describes the last published frame. The native ``simulate_frame`` releases
+the GIL, and CPython runs Python signal handlers on the main thread only between bytecodes, so
+a signal that arrives during a frame takes effect when that frame (and its publish) is done.
+A second signal abandons the current frame at once: ``Interrupted`` is raised from the handler
+at the next bytecode; every output goes through ``atomic_path`` and the checkpoint manifest is
+renamed last, so an abandoned frame leaves no partial file under a final name.
+
+``SNOWPIPE_TEST_KILL_AT=<point>:<frame>`` (tests only) makes the process SIGKILL itself when
+it reaches ``<point>`` for ``<frame>``: ``publish`` (between a frame's VDB and its USD layer),
+``checkpoint`` (checkpoint data written, manifest not yet renamed), ``assemble`` (before the
+value-clip assembly; frame = the last frame published) or ``trace`` (about 50 ms into the native
+simulate_frame of that frame, from a timer thread, so the kill lands inside tracing).
+"""
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import threading
+from contextlib import contextmanager
+from typing import Iterator
+
+from snowpipe.exceptions import Interrupted
+
+log = logging.getLogger(__name__)
+
+KILL_ENV = "SNOWPIPE_TEST_KILL_AT"
+_TRACE_KILL_DELAY_S = 0.05
+
+
+class StopFlag:
+    """Set by the first SIGTERM/SIGINT; ``signal_name`` says which."""
+
+    def __init__(self) -> None:
+        self.signal_name: str | None = None
+
+    def __bool__(self) -> bool:
+        return self.signal_name is not None
+
+
+@contextmanager
+def graceful_stop() -> Iterator[StopFlag]:
+    """Handle SIGTERM and SIGINT as described in the module docstring; restore on exit.
+
+    Off the main thread (signal handlers cannot be installed there) the flag never sets.
+    """
+    flag = StopFlag()
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum: int, _frame: object) -> None:
+        name = signal.Signals(signum).name
+        if flag:
+            raise Interrupted(f"{name} again: abandoned the current frame; the last checkpoint is intact, "
+                              f"rerun the same command to resume")
+        flag.signal_name = name
+        log.warning("%s received: stopping after the current frame (send it again to abandon the frame)", name)
+
+    saved = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield flag
+    finally:
+        for s, previous in saved.items():
+            signal.signal(s, previous)
+
+
+def _kill_target() -> tuple[str, int] | None:
+    text = os.environ.get(KILL_ENV, "")
+    point, _, frame = text.partition(":")
+    if not point or not frame.lstrip("-").isdigit():
+        return None
+    return point, int(frame)
+
+
+def kill_point(point: str, frame: int) -> None:
+    """SIGKILL this process if ``SNOWPIPE_TEST_KILL_AT`` names ``point:frame`` (tests only)."""
+    target = _kill_target()
+    if target is None or target != (point, int(frame)):
+        return
+    if point == "trace":
+        timer = threading.Timer(_TRACE_KILL_DELAY_S, os.kill, (os.getpid(), signal.SIGKILL))
+        timer.daemon = True
+        timer.start()
+        return
+    os.kill(os.getpid(), signal.SIGKILL)
