@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import re
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -224,6 +225,7 @@ def run_simulation(
     if publish_from < first or publish_to > last or publish_to < publish_from:
         raise SnowpipeError(f"--frames {publish_from}-{publish_to} is outside the shot's frames {first}-{last}")
     out_dir = prepare_out_dir(Path(out_dir) if out_dir is not None else cfg.default_out_dir())
+    remove_temporaries(out_dir)
     if restart:
         checkpoint.discard(out_dir)
         log.info("--restart: discarded any checkpoint under %s", checkpoint.checkpoint_dir(out_dir))
@@ -425,14 +427,31 @@ def check_memory(cfg: ShotConfig, geometry: SceneGeometry, max_memory_bytes: int
         limits.append((available, f"the machine's available memory ({_mib(available)}, /proc/meminfo MemAvailable)"))
     for limit, what in limits:
         if est.memory_bytes > limit:
-            grid = (f"grid.voxel_size_m={cfg.grid.voxel_size_m:g}" if cfg.grid.voxel_size_m is not None
-                    else f"grid.resolution={cfg.grid.resolution}")
+            grid = (f"raise grid.voxel_size_m (now {cfg.grid.voxel_size_m:g})" if cfg.grid.voxel_size_m is not None
+                    else f"lower grid.resolution (now {cfg.grid.resolution}) or give a coarser grid.voxel_size_m")
             raise ResourceError(
-                f"{cfg.path}: estimated memory {_mib(est.memory_bytes)} "
-                f"({est.active_voxels} voxels at {est.voxel_size_m:.4g} m, {est.packages} packages) exceeds {what}; "
-                f"lower {grid} (or raise grid.voxel_size_m) or raise snow.package_radius_m="
-                f"{cfg.snow.package_radius_m:g}")
+                f"{cfg.path}: estimated memory {_mib(est.memory_bytes)} ({est.active_voxels} voxels of "
+                f"{est.voxel_size_m:.4g} m, {est.packages} packages) exceeds {what}; {grid}, or raise "
+                f"snow.package_radius_m (now {cfg.snow.package_radius_m:g})")
     log.debug("memory estimate %s fits %s", _mib(est.memory_bytes), [w for _, w in limits])
+
+
+def remove_temporaries(out_dir: Path) -> None:
+    """Delete what a killed run left under temporary names (never read; see fsutil.atomic_path).
+
+    Only the names ``atomic_path`` and ``assemble`` make (``.<stem>.<random>.tmp<ext>`` and
+    ``.assemble.<random>``) in OUT, OUT/frames, OUT/vdb and OUT/checkpoint are touched.
+    """
+    from snowpipe.publish import FRAMES_DIR, VDB_DIR
+
+    for folder in (out_dir, out_dir / FRAMES_DIR, out_dir / VDB_DIR, checkpoint.checkpoint_dir(out_dir)):
+        if not folder.is_dir():
+            continue
+        for path in folder.glob(".*"):
+            if path.is_dir() and path.name.startswith(".assemble."):
+                shutil.rmtree(path, ignore_errors=True)
+            elif path.is_file() and re.fullmatch(r"\..+\.[^.]+\.tmp(\.\w+)?", path.name):
+                path.unlink(missing_ok=True)
 
 
 def _mib(n: int) -> str:

@@ -1,0 +1,288 @@
+"""``snowpipe sim`` checkpoints: kill -9 and resume equals an uninterrupted run; refusals; signals.
+
+Every run here is a real ``python -m snowpipe sim`` subprocess on the demo shot at a coarse grid
+(grid.resolution = 24, three frames), so each takes about a second.
+
+Determinism: USD frame layers, the value-clip assembly and the shot layer are compared byte for
+byte. OpenVDB writes a random UUID into every file header (36 ASCII bytes at offset 21, after
+the magic, the file and library versions and the grid-offsets flag), so VDBs are compared byte
+for byte with that field masked, which compares every grid, transform, metadata item and voxel.
+stats.json is compared with its wall times removed.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from snowpipe import checkpoint
+
+REPO = Path(__file__).resolve().parents[1]
+DEMO = REPO / "shots" / "demo"
+SETTINGS = ["--set", "grid.resolution=24", "--set", "shot.frames=[1,3]", "--threads", "2"]
+FRAMES = (1, 2, 3)
+VDB_UUID = slice(21, 57)
+UUID_RE = re.compile(rb"[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}")
+
+
+def sim(out: Path, *extra: str, env: dict[str, str] | None = None, shot: Path = DEMO,
+        settings: list[str] = SETTINGS) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "snowpipe", "sim", str(shot), "--out", str(out), *settings, *extra],
+        cwd=REPO, env={**os.environ, **(env or {})}, capture_output=True, text=True, timeout=300,
+    )
+
+
+def published_files(out: Path) -> dict[str, bytes]:
+    """Every published file (checkpoint excluded) by relative path."""
+    return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*"))
+            if p.is_file() and checkpoint.CHECKPOINT_DIR not in p.relative_to(out).parts}
+
+
+def temporaries(out: Path) -> list[Path]:
+    """Files and folders under a temporary name (snowpipe.fsutil.atomic_path, assemble scratch)."""
+    return [p for p in out.rglob(".*") if ".tmp" in p.name or p.name.startswith(".assemble.")]
+
+
+def vdb_comparable(data: bytes) -> bytes:
+    assert UUID_RE.fullmatch(data[VDB_UUID]), "OpenVDB header layout changed: no UUID at bytes 21..57"
+    return data[:VDB_UUID.start] + b"-" * 36 + data[VDB_UUID.stop:]
+
+
+def stats_comparable(data: bytes) -> dict[str, Any]:
+    stats = json.loads(data)
+    stats.pop("setup_time_s")
+    stats.pop("sim_time_s")
+    for record in stats["frames"]:
+        record.pop("wall_time_s")
+    return stats
+
+
+def mesh_values(layer: Path, frame: int) -> dict[str, Any]:
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(layer))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Snow/Mesh"))
+    assert mesh, f"{layer}: no /Snow/Mesh"
+    return {attr.GetName(): list(attr.Get(frame) or []) if attr.GetTypeName().isArray else attr.Get(frame)
+            for attr in mesh.GetPrim().GetAttributes() if attr.HasAuthoredValue()}
+
+
+def assert_same_outputs(reference: Path, out: Path) -> None:
+    want, got = published_files(reference), published_files(out)
+    assert sorted(got) == sorted(want)
+    for name, data in want.items():
+        if name.endswith(".vdb"):
+            assert vdb_comparable(got[name]) == vdb_comparable(data), name
+        elif name == "stats.json":
+            assert stats_comparable(got[name]) == stats_comparable(data)
+        else:
+            assert got[name] == data, name
+    for frame in FRAMES:
+        layer = f"frames/snow.{frame:04d}.usdc"
+        assert mesh_values(out / layer, frame) == mesh_values(reference / layer, frame)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("reference") / "out"
+    run = sim(out)
+    assert run.returncode == 0, run.stderr
+    assert all((out / f"vdb/snow.{f:04d}.vdb").is_file() for f in FRAMES)
+    return out
+
+
+def copy_of(reference: Path, tmp_path: Path) -> Path:
+    out = tmp_path / "out"
+    shutil.copytree(reference, out)
+    return out
+
+
+@pytest.mark.parametrize("kill_at", ["trace:1", "trace:2", "publish:2", "checkpoint:2", "checkpoint:3", "assemble:3"])
+def test01_sigkill_then_resume_equals_an_uninterrupted_run(reference: Path, tmp_path: Path, kill_at: str) -> None:
+    out = tmp_path / "out"
+    killed = sim(out, env={"SNOWPIPE_TEST_KILL_AT": kill_at})
+    assert killed.returncode == -signal.SIGKILL, killed.stderr
+    assert not (out / "snow.usda").exists(), "assembled before the end"
+    ckpt = checkpoint.load(out)  # a consistent checkpoint (or none): verifies every sha256
+    point, frame = kill_at.split(":")
+    expect_done = {"trace": int(frame) - 1, "publish": int(frame) - 1, "checkpoint": int(frame) - 1,
+                   "assemble": 3}[point]
+    assert (ckpt.frames_done if ckpt else 0) == expect_done
+    resumed = sim(out)
+    assert resumed.returncode == 0, resumed.stderr
+    if expect_done:
+        assert f"resuming after frame {expect_done}" in resumed.stderr
+    assert not temporaries(out), "the resumed run leaves no temporary left by the killed one"
+    assert_same_outputs(reference, out)
+
+
+def test02_sigkill_from_outside_mid_run_then_resume(reference: Path, tmp_path: Path) -> None:
+    """A real external kill -9 once frame 2's log line shows (during frame 3's tracing)."""
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "snowpipe", "sim", str(DEMO), "--out", str(out), *SETTINGS, "--log-json"],
+        cwd=REPO, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
+    )
+    seen = []
+    assert proc.stderr is not None
+    for line in proc.stderr:
+        record = json.loads(line)
+        seen.append(record)
+        if record["phase"] == "simulate" and record["frame"] == 2:
+            proc.send_signal(signal.SIGKILL)
+            break
+    proc.wait(timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+    # Per-frame log lines carry their frame and phase tags.
+    tags = {(r["frame"], r["phase"]) for r in seen}
+    assert {(1, "simulate"), (2, "simulate")} <= tags and ("-", "ingest") in tags
+    resumed = sim(out)
+    assert resumed.returncode == 0, resumed.stderr
+    assert not temporaries(out)
+    assert_same_outputs(reference, out)
+
+
+def test03_changed_setting_is_refused_naming_it_and_the_fix(reference: Path, tmp_path: Path) -> None:
+    out = copy_of(reference, tmp_path)
+    before = published_files(out)
+    run = sim(out, "--set", "snow.seed=2")
+    assert run.returncode == 2
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1, run.stderr
+    assert "snow.seed" in lines[0] and "--restart" in lines[0] and str(out / "checkpoint") in lines[0]
+    assert published_files(out) == before
+    # The end frame changes the per-frame snowfall, so it is a changed setting too.
+    run = sim(out, settings=["--set", "grid.resolution=24", "--set", "shot.frames=[1,4]"])
+    assert run.returncode == 2 and "shot.frames" in run.stderr
+
+
+def test04_restart_discards_the_checkpoint_and_simulates_again(reference: Path, tmp_path: Path) -> None:
+    out = copy_of(reference, tmp_path)
+    run = sim(out, "--set", "snow.seed=2", "--restart")
+    assert run.returncode == 0, run.stderr
+    ckpt = checkpoint.load(out)
+    assert ckpt is not None and ckpt.frames_done == 3 and ckpt.settings["snow"]["seed"] == 2
+    assert published_files(out)["frames/snow.0003.usdc"] != published_files(reference)["frames/snow.0003.usdc"]
+    # --restart with the original settings reproduces the reference exactly.
+    run = sim(out, "--restart")
+    assert run.returncode == 0, run.stderr
+    assert_same_outputs(reference, out)
+
+
+def test05_rerun_of_a_finished_sim_does_nothing(reference: Path, tmp_path: Path) -> None:
+    out = copy_of(reference, tmp_path)
+    before = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.rglob("*") if p.is_file()}
+    for extra in ([], ["--frames", "2-3"], ["--frames", "1"]):
+        run = sim(out, *extra)
+        assert run.returncode == 0, run.stderr
+        assert "nothing to do" in run.stderr
+        assert "resuming" not in run.stderr and "frame 1:" not in run.stderr
+    after = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.rglob("*") if p.is_file()}
+    assert after == before
+
+
+def test06_frames_range_publishes_only_it_and_a_later_range_resumes(reference: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    run = sim(out, "--frames", "2-2")
+    assert run.returncode == 0, run.stderr
+    assert not (out / "frames/snow.0001.usdc").exists() and (out / "frames/snow.0002.usdc").exists()
+    run = sim(out, "--frames", "3-3")
+    assert run.returncode == 0, run.stderr and "resuming after frame 2" in run.stderr
+    ref = published_files(reference)
+    got = published_files(out)
+    for name in ("frames/snow.0002.usdc", "frames/snow.0003.usdc"):
+        assert got[name] == ref[name]
+    assert vdb_comparable(got["vdb/snow.0003.vdb"]) == vdb_comparable(ref["vdb/snow.0003.vdb"])
+    # Frame 1 lies before the checkpoint: it is simulated again from the first frame.
+    run = sim(out, "--frames", "1-1")
+    assert run.returncode == 0, run.stderr
+    assert "simulating from frame 1" in run.stderr
+    assert published_files(out)["frames/snow.0001.usdc"] == ref["frames/snow.0001.usdc"]
+
+
+def test07_sigterm_stops_after_the_frame_with_exit_3_and_a_consistent_checkpoint(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    settings = ["--set", "grid.resolution=24", "--set", "shot.frames=[1,8]", "--threads", "2"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "snowpipe", "sim", str(DEMO), "--out", str(out), *settings, "--log-json"],
+        cwd=REPO, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
+    )
+    assert proc.stderr is not None
+    lines = []
+    for line in proc.stderr:
+        lines.append(line)
+        if line.startswith("{") and json.loads(line)["phase"] == "simulate" and json.loads(line)["frame"] == 1:
+            proc.send_signal(signal.SIGTERM)
+            break
+    lines += proc.stderr.readlines()
+    assert proc.wait(timeout=60) == 3, "".join(lines)
+    error = lines[-1]
+    match = re.fullmatch(r"snowpipe: error: SIGTERM: stopped after frame (\d+); .*resume\n", error)
+    assert match, error
+    stopped = int(match.group(1))
+    assert 1 <= stopped < 8
+    ckpt = checkpoint.load(out)
+    assert ckpt is not None and ckpt.frames_done == stopped and ckpt.published == list(range(1, stopped + 1))
+    assert not (out / "snow.usda").exists()
+    resumed = sim(out, settings=settings)
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"resuming after frame {stopped}" in resumed.stderr
+    assert checkpoint.load(out).frames_done == 8
+
+
+def test08_memory_guard_refuses_before_any_work(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    run = sim(out, "--max-memory", "64M", "-q")
+    assert run.returncode == 2
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1, run.stderr
+    assert "estimated memory" in lines[0] and "--max-memory 64.0 MiB" in lines[0]
+    assert "lower grid.resolution (now 24)" in lines[0] and "snow.package_radius_m (now 0.1)" in lines[0]
+    assert sorted(p.name for p in out.iterdir()) == []
+    run = sim(out, "--max-memory", "lots")
+    assert run.returncode == 2 and "--max-memory 'lots' is not a size" in run.stderr
+    run = sim(out, "--max-memory", "16G", "--frames", "1")
+    assert run.returncode == 0, run.stderr
+
+
+def test09_parse_memory_size_units() -> None:
+    from snowpipe.simulate import parse_memory_size
+
+    assert parse_memory_size("8G") == 8 * 1024**3
+    assert parse_memory_size("512M") == 512 * 1024**2
+    assert parse_memory_size("1.5GiB") == int(1.5 * 1024**3)
+    assert parse_memory_size("100000") == 100000
+    assert parse_memory_size("4k") == 4096
+    for bad in ("", "G", "-1G", "8X", "0"):
+        with pytest.raises(ValueError):
+            parse_memory_size(bad)
+
+
+def test10_checkpoint_phi_round_trips_exactly(tmp_path: Path) -> None:
+    """The checkpoint VDB (identity matrix, scale 1) gives back phi_dynamic voxel for voxel."""
+    from snowpipe import _native
+    from snowpipe.config import load_shot
+    from snowpipe.simulate import run_simulation
+
+    cfg = load_shot(DEMO, ["grid.resolution=24", "shot.frames=[1,2]"])
+    result = run_simulation(cfg, out_dir=tmp_path / "out", frames=(1, 1), threads=1)
+    ckpt = checkpoint.load(tmp_path / "out")
+    assert ckpt is not None and ckpt.frames_done == 1
+    phi = _native.read_vdb_grid(str(checkpoint.checkpoint_dir(tmp_path / "out") / "phi_dynamic.0001.vdb"),
+                                "surface", ckpt.voxel_size_m, 1.0)
+    original = result.simulation.phi_dynamic
+    assert phi.active_voxel_count == original.active_voxel_count
+    import numpy as np
+
+    probe = np.random.default_rng(3).uniform(*original.world_bounds(), size=(2000, 3))
+    assert np.array_equal(phi.sample(probe), original.sample(probe))
