@@ -11,9 +11,10 @@ import logging
 import re
 import shutil
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -236,12 +237,14 @@ def run_simulation(
 
     with log_context(phase="ingest"):
         t0 = time.perf_counter()
-        geometry = load_scene(cfg.scene_path)
+        with usd_diagnostics_as_log():
+            geometry = load_scene(cfg.scene_path)
         lo, hi = geometry.bounds()
         check_memory(cfg, geometry, max_memory_bytes)
         log.info("scene %s: %d triangles, up %s, %g m/unit", cfg.scene_path, len(geometry.triangles),
                  geometry.up_axis, geometry.meters_per_unit)
-        fingerprint = shot_hash(cfg)
+        with usd_diagnostics_as_log():
+            fingerprint = shot_hash(cfg)
         ingest_s = time.perf_counter() - t0
     if ckpt is not None and ckpt.config_hash != fingerprint:
         raise CheckpointError(
@@ -355,6 +358,30 @@ def run_simulation(
         checkpoint.write_manifest(out_dir, state)
     result.stats = stats
     return result
+
+
+@contextmanager
+def usd_diagnostics_as_log() -> Iterator[None]:
+    """Route USD's own warnings (printed to stderr by default) into this module's log.
+
+    They become log warnings when the block succeeds; when it raises, the SnowpipeError says what
+    failed and the USD diagnostics (usually the same fact, e.g. an unresolved reference) go to
+    the debug log only, so a bad input costs exactly one stderr line.
+    """
+    from pxr import UsdUtils
+
+    delegate = UsdUtils.CoalescingDiagnosticDelegate()
+    failed = False
+    try:
+        yield
+    except BaseException:
+        failed = True
+        raise
+    finally:
+        for diagnostic in delegate.TakeUncoalescedDiagnostics():
+            text = " ".join(str(diagnostic.commentary).split())
+            log.log(logging.DEBUG if failed else logging.WARNING, "USD: %s", text)
+        del delegate
 
 
 def shot_hash(cfg: ShotConfig) -> str:

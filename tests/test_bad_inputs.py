@@ -1,0 +1,246 @@
+"""Bad input never costs work: one stderr line, exit code 2, nothing published or overwritten.
+
+The corpus is ``tests/bad_inputs/<kind>/`` (shot.toml + scene; ``_good`` is the valid shot whose
+earlier output every bad run must leave intact). Kinds that cannot be committed as files (an
+output path that is a file or cannot be written, a damaged checkpoint, a truncated .usdc) are
+made here. Every case is a real ``python -m snowpipe sim`` subprocess run with ``-q`` (so only
+warnings and errors reach stderr) into a copy of the good run's OUT, compared byte for byte
+before and after.
+
+The fuzz tests at the end drive random meshes through ``snowpipe.ingest.load_scene`` and, when
+ingest accepts them, through the native scan conversion: nothing may crash the process and
+every refusal must be a SnowpipeError. (shot.toml parsing is fuzzed in tests/test_config.py.)
+"""
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+REPO = Path(__file__).resolve().parents[1]
+CORPUS = REPO / "tests" / "bad_inputs"
+GOOD = CORPUS / "_good"
+
+# kind -> fragments the one stderr line must hold: the file, the key / prim, the value and
+# what is allowed (or what to do).
+COMMITTED: dict[str, tuple[str, ...]] = {
+    "missing_scene": ("missing_scene/missing.usda", "not found"),
+    "unresolvable_reference": ("unresolvable_reference/scene.usda", "no_such_prop.usda", "</Prop>"),
+    "unresolvable_payload": ("unresolvable_payload/scene.usda", "no_such_payload.usdc", "</Heavy>"),
+    "empty_stage": ("empty_stage/scene.usda", "nothing to collide with"),
+    "only_lights": ("only_lights/scene.usda", "nothing to collide with"),
+    "nan_points": ("nan_points/scene.usda", "/Ground", "points[2]", "nan", "finite"),
+    "indices_out_of_range": ("indices_out_of_range/scene.usda", "/Ground", "faceVertexIndices[3] = 9", "0..3"),
+    "zero_faces": ("zero_faces/scene.usda", "/Ground", "faceVertexCounts is empty", "at least one face"),
+    "counts_not_summing": ("counts_not_summing/scene.usda", "/Ground", "sum to 7", "4"),
+    "non_numeric_config": ("non_numeric_config/shot.toml", "snow.temperature_c", "'cold'", "[-35, 0]"),
+    "out_of_range_config": ("out_of_range_config/shot.toml", "snow.alpha", "7.5", "(0, 1]"),
+    "unknown_key": ("unknown_key/shot.toml", "snow.tempreature_c", "snow.temperature_c"),
+    "resolution_and_voxel_size": ("resolution_and_voxel_size/shot.toml", "grid.resolution", "grid.voxel_size_m",
+                                  "not both"),
+    "frames_end_before_start": ("frames_end_before_start/shot.toml", "shot.frames", "[5, 1]", "first <= last"),
+    "zero_package_radius": ("zero_package_radius/shot.toml", "snow.package_radius_m", "0.0", "(0, 10]"),
+    "negative_package_radius": ("negative_package_radius/shot.toml", "snow.package_radius_m", "-0.1", "(0, 10]"),
+    "temperature_too_cold": ("temperature_too_cold/shot.toml", "snow.temperature_c", "-40.0", "[-35, 0]"),
+    "temperature_above_zero": ("temperature_above_zero/shot.toml", "snow.temperature_c", "2.5", "[-35, 0]"),
+    "truncated_usda": ("truncated_usda/scene.usda", "not a readable USD layer", "scene.usda:13:"),
+}
+
+
+def sim(shot: Path, out: Path, *extra: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "snowpipe", "sim", str(shot), "--out", str(out), "-q", *extra],
+                          cwd=REPO, capture_output=True, text=True, timeout=300)
+
+
+def snapshot(root: Path) -> dict[str, bytes]:
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def one_error_line(run: subprocess.CompletedProcess[str], *fragments: str) -> str:
+    assert run.returncode == 2, (run.returncode, run.stderr)
+    lines = run.stderr.splitlines()
+    assert len(lines) == 1, run.stderr
+    line = lines[0]
+    assert line.startswith("snowpipe: error: "), line
+    for fragment in fragments:
+        assert fragment in line, (fragment, line)
+    assert run.stdout == ""
+    return line
+
+
+@pytest.fixture(scope="module")
+def good_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("good") / "out"
+    run = sim(GOOD, out)
+    assert run.returncode == 0, run.stderr
+    assert (out / "shot_snow.usda").is_file() and (out / "checkpoint" / "manifest.json").is_file()
+    return out
+
+
+@pytest.fixture
+def out(good_out: Path, tmp_path: Path) -> Path:
+    """A copy of the good run's OUT for one bad run to (not) touch."""
+    copy = tmp_path / "out"
+    shutil.copytree(good_out, copy)
+    return copy
+
+
+def test01_corpus_has_at_least_20_kinds() -> None:
+    committed = sorted(p.name for p in CORPUS.iterdir() if p.is_dir() and not p.name.startswith("_"))
+    assert committed == sorted(COMMITTED)
+    assert len(committed) + len(GENERATED_KINDS) >= 20
+
+
+@pytest.mark.parametrize("kind", sorted(COMMITTED))
+def test02_committed_bad_input_is_one_line_exit_2_and_leaves_the_output(kind: str, out: Path) -> None:
+    before = snapshot(out)
+    one_error_line(sim(CORPUS / kind, out), *COMMITTED[kind])
+    assert snapshot(out) == before
+
+
+GENERATED_KINDS = ("output_is_a_file", "output_under_a_file", "output_in_proc", "output_read_only",
+                   "truncated_checkpoint_vdb", "corrupt_checkpoint_manifest", "missing_checkpoint_file",
+                   "truncated_usdc")
+
+
+def test03_generated_output_is_a_file(tmp_path: Path) -> None:
+    target = tmp_path / "out"
+    target.write_bytes(b"not a folder")
+    one_error_line(sim(GOOD, target), str(target), "is a file, not a folder")
+    assert target.read_bytes() == b"not a folder"
+
+
+def test04_generated_output_cannot_be_written(tmp_path: Path) -> None:
+    """Unwritable for real even as root (CI): a path below a plain file, and one below /proc."""
+    blocker = tmp_path / "blocker"
+    blocker.write_bytes(b"x")
+    one_error_line(sim(GOOD, blocker / "out"), str(blocker / "out"), "cannot be written")
+    one_error_line(sim(GOOD, Path("/proc/snowpipe-test-out")), "/proc/snowpipe-test-out", "cannot be written")
+    assert blocker.read_bytes() == b"x"
+
+
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root ignores directory permissions")
+def test05_generated_output_read_only(out: Path) -> None:
+    before = snapshot(out)
+    for folder in [out, *[p for p in out.rglob("*") if p.is_dir()]]:
+        folder.chmod(0o555)
+    try:
+        one_error_line(sim(GOOD, out), str(out), "cannot be written")
+    finally:
+        for folder in [out, *[p for p in out.rglob("*") if p.is_dir()]]:
+            folder.chmod(0o755)
+    assert snapshot(out) == before
+
+
+def test06_generated_truncated_checkpoint_vdb(out: Path) -> None:
+    vdb = out / "checkpoint" / "phi_dynamic.0002.vdb"
+    vdb.write_bytes(vdb.read_bytes()[: vdb.stat().st_size // 2])
+    before = snapshot(out)
+    one_error_line(sim(GOOD, out), str(vdb), "corrupt or truncated", "--restart")
+    assert snapshot(out) == before
+    # --restart discards it and simulates again.
+    run = sim(GOOD, out, "--restart")
+    assert run.returncode == 0, run.stderr
+
+
+def test07_generated_corrupt_checkpoint_manifest(out: Path) -> None:
+    manifest = out / "checkpoint" / "manifest.json"
+    for damage in (manifest.read_bytes()[:40], b"\xff\xfe not json", b"[1, 2, 3]", b'{"format": 1, "frames": 7}'):
+        manifest.write_bytes(damage)
+        before = snapshot(out)
+        one_error_line(sim(GOOD, out), str(manifest), "--restart")
+        assert snapshot(out) == before
+
+
+def test08_generated_missing_checkpoint_file(out: Path) -> None:
+    packages = out / "checkpoint" / "packages.0002.npz"
+    packages.unlink()
+    before = snapshot(out)
+    one_error_line(sim(GOOD, out), str(packages), "missing", "--restart")
+    assert snapshot(out) == before
+
+
+def test09_generated_truncated_usdc(out: Path, tmp_path: Path) -> None:
+    from pxr import Sdf
+
+    shot = tmp_path / "truncated_usdc"
+    shot.mkdir()
+    Sdf.Layer.FindOrOpen(str(GOOD / "scene.usda")).Export(str(shot / "scene.usdc"))
+    data = (shot / "scene.usdc").read_bytes()
+    (shot / "scene.usdc").write_bytes(data[: len(data) // 2])
+    (shot / "shot.toml").write_text((GOOD / "shot.toml").read_text().replace("scene.usda", "scene.usdc"))
+    before = snapshot(out)
+    one_error_line(sim(shot, out), str(shot / "scene.usdc"), "not a readable USD layer")
+    assert snapshot(out) == before
+
+
+# --- fuzz: mesh ingest and scan conversion -------------------------------------------------
+
+_coordinate = st.one_of(
+    st.floats(-10.0, 10.0, allow_nan=False, width=32),
+    st.sampled_from([math.nan, math.inf, -math.inf, 0.0]),
+)
+_counter = itertools.count()
+
+
+@st.composite
+def meshes(draw: st.DrawFn) -> tuple[list[tuple[float, float, float]], list[int], list[int]]:
+    n = draw(st.integers(0, 8))
+    points = [tuple(draw(_coordinate) for _ in range(3)) for _ in range(n)]
+    if draw(st.booleans()):  # mostly well-formed topology, so valid meshes reach scan conversion
+        faces = draw(st.lists(st.integers(3, 5), max_size=4))
+        counts = faces
+        indices = [draw(st.integers(0, max(n - 1, 0))) for _ in range(sum(faces))]
+    else:
+        counts = draw(st.lists(st.integers(-1, 6), max_size=5))
+        indices = draw(st.lists(st.integers(-2, 10), max_size=16))
+    return points, counts, indices
+
+
+def _write_mesh(folder: Path, points: list, counts: list[int], indices: list[int], up: str) -> Path:
+    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
+    path = folder / f"mesh{next(_counter)}.usda"  # a new name each time: no layer-registry reuse
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, up)
+    mesh = UsdGeom.Mesh.Define(stage, Sdf.Path("/M"))
+    mesh.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(*p) for p in points]))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray(counts))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray(indices))
+    stage.GetRootLayer().Save()
+    return path
+
+
+@settings(max_examples=150, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(mesh=meshes(), up=st.sampled_from(["Y", "Z"]))
+def test10_fuzz_mesh_ingest_and_scan_conversion(tmp_path: Path, mesh: tuple, up: str) -> None:
+    from snowpipe import _native
+    from snowpipe.exceptions import SnowpipeError
+    from snowpipe.ingest import load_scene
+
+    points, counts, indices = mesh
+    path = _write_mesh(tmp_path, points, counts, indices, up)
+    try:
+        geometry = load_scene(path)
+    except SnowpipeError as exc:
+        assert str(path) in str(exc) and "\n" not in str(exc)
+        return
+    assert np.all(np.isfinite(geometry.points))
+    assert geometry.triangles.size and geometry.triangles.min() >= 0
+    assert geometry.triangles.max() < len(geometry.points)
+    lo, hi = geometry.bounds()
+    voxel = max(float(np.max(hi - lo)) / 8.0, 0.05)
+    phi, volumes, sheets = _native.scan_convert(
+        np.ascontiguousarray(geometry.points, dtype=np.float64),
+        np.ascontiguousarray(geometry.triangles, dtype=np.int32), voxel, 3, 0.5 * voxel)
+    assert volumes >= 0 and sheets >= 0 and phi.voxel_size == pytest.approx(voxel)
