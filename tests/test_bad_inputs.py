@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 REPO = Path(__file__).resolve().parents[1]
@@ -185,24 +185,27 @@ def test09_generated_truncated_usdc(out: Path, tmp_path: Path) -> None:
 
 # --- fuzz: mesh ingest and scan conversion -------------------------------------------------
 
-_coordinate = st.one_of(
-    st.floats(-10.0, 10.0, allow_nan=False, width=32),
-    st.sampled_from([math.nan, math.inf, -math.inf, 0.0]),
-)
+_finite = st.floats(-10.0, 10.0, allow_nan=False, width=32)
+_special = st.sampled_from([math.nan, math.inf, -math.inf])
 _counter = itertools.count()
 
 
 @st.composite
 def meshes(draw: st.DrawFn) -> tuple[list[tuple[float, float, float]], list[int], list[int]]:
-    n = draw(st.integers(0, 8))
-    points = [tuple(draw(_coordinate) for _ in range(3)) for _ in range(n)]
-    if draw(st.booleans()):  # mostly well-formed topology, so valid meshes reach scan conversion
-        faces = draw(st.lists(st.integers(3, 5), max_size=4))
-        counts = faces
-        indices = [draw(st.integers(0, max(n - 1, 0))) for _ in range(sum(faces))]
-    else:
+    """A third each: well-formed (finite points, faces of 3-5 valid indices, so scan conversion
+    runs), non-finite points in a well-formed mesh, and arbitrary counts / indices."""
+    kind = draw(st.sampled_from(["valid", "nonfinite", "topology"]))
+    n = draw(st.integers(3, 8) if kind != "topology" else st.integers(0, 8))
+    points = [tuple(draw(_finite) for _ in range(3)) for _ in range(n)]
+    if kind == "nonfinite":
+        i, axis = draw(st.integers(0, n - 1)), draw(st.integers(0, 2))
+        points[i] = tuple(draw(_special) if k == axis else points[i][k] for k in range(3))
+    if kind == "topology":
         counts = draw(st.lists(st.integers(-1, 6), max_size=5))
         indices = draw(st.lists(st.integers(-2, 10), max_size=16))
+    else:
+        counts = draw(st.lists(st.integers(3, 5), min_size=1, max_size=4))
+        indices = [draw(st.integers(0, n - 1)) for _ in range(sum(counts))]
     return points, counts, indices
 
 
@@ -212,6 +215,7 @@ def _write_mesh(folder: Path, points: list, counts: list[int], indices: list[int
     path = folder / f"mesh{next(_counter)}.usda"  # a new name each time: no layer-registry reuse
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, up)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
     mesh = UsdGeom.Mesh.Define(stage, Sdf.Path("/M"))
     mesh.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(*p) for p in points]))
     mesh.CreateFaceVertexCountsAttr(Vt.IntArray(counts))
@@ -243,4 +247,5 @@ def test10_fuzz_mesh_ingest_and_scan_conversion(tmp_path: Path, mesh: tuple, up:
     phi, volumes, sheets = _native.scan_convert(
         np.ascontiguousarray(geometry.points, dtype=np.float64),
         np.ascontiguousarray(geometry.triangles, dtype=np.int32), voxel, 3, 0.5 * voxel)
+    event("scan-converted")
     assert volumes >= 0 and sheets >= 0 and phi.voxel_size == pytest.approx(voxel)
