@@ -33,8 +33,8 @@ double shape_volume(double h, double r, double alpha);
 
 /// One buffered level set propagation: the shape function placed at x_i with normal n.
 struct Propagation {
-    openvdb::Vec3d center;   ///< x_i, metres
-    openvdb::Vec3d normal;   ///< unit surface normal at x_s
+    openvdb::Vec3d center{0.0};  ///< x_i, metres
+    openvdb::Vec3d normal{0.0};  ///< unit surface normal at x_s
     double radius = 0.0;     ///< r_sp, metres
     double height = 0.0;     ///< h_AOR, metres
 };
@@ -42,7 +42,7 @@ struct Propagation {
 /// Where a stable slide package would deposit, after moving inwards to x_i (paper 4.4).
 struct DepositSite {
     bool accepted = false;
-    openvdb::Vec3d center;   ///< x_i
+    openvdb::Vec3d center{0.0};  ///< x_i
     double theta_deg = 0.0;  ///< surface angle at x_s
 };
 

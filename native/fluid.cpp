@@ -1235,10 +1235,12 @@ const BoundaryCondition& FluidSolver::boundary(Face face) const { return m_impl-
 
 size_t FluidSolver::set_solid_mask(const std::vector<uint8_t>& mask) { return m_impl->set_mask(mask); }
 
-size_t FluidSolver::classify_solids(const openvdb::FloatGrid& phi)
+size_t FluidSolver::classify_solids(const openvdb::FloatGrid& phi, double hysteresis_m)
 {
     Impl& I = *m_impl;
     std::vector<uint8_t> mask(I.cell_count(), 0);
+    const float band = float(std::max(0.0, hysteresis_m));
+    const std::vector<uint8_t>& was = I.solid;
     const openvdb::math::Transform& xf = phi.transform();
     parallel_range(I.n[0], I.grain(), [&](int i0, int i1) {
         auto acc = phi.getConstAccessor();
@@ -1247,7 +1249,9 @@ size_t FluidSolver::classify_solids(const openvdb::FloatGrid& phi)
                 for (int k = 0; k < I.n[2]; ++k) {
                     const Vec3d p = I.origin + Vec3d(i + 0.5, j + 0.5, k + 0.5) * I.h;
                     const float v = openvdb::tools::BoxSampler::sample(acc, xf.worldToIndex(p));
-                    mask[I.cell(i, j, k)] = v < 0.0f ? 1 : 0;
+                    const size_t c = I.cell(i, j, k);
+                    const bool solid_before = band > 0.0f && c < was.size() && was[c] != 0;
+                    mask[c] = (solid_before ? v < band : v < -band) ? 1 : 0;
                 }
     });
     return I.set_mask(mask);
@@ -1397,15 +1401,24 @@ double FluidWind::cell_size() const { return m_solver.cell_size(); }
 
 size_t FluidWind::update_solids(const openvdb::FloatGrid& phi_dynamic)
 {
-    const size_t changed = m_solver.classify_solids(phi_dynamic);
+    const size_t changed = m_solver.classify_solids(
+        phi_dynamic, m_params.classify_hysteresis_voxels * phi_dynamic.voxelSize()[0]);
+    m_solver.stats().reclassified_cells += changed;
+    m_changed_since_solve += changed;
     if (m_initial_solve_pending) {
         m_initial_solve_pending = false;
+        m_changed_since_solve = 0;
         m_solver.project();
         solve(m_params.max_steady_steps, m_params.average_steps);
-    } else if (changed) {
+    } else if (changed && m_changed_since_solve >= std::max<uint64_t>(1, m_params.resolve_min_changed_cells)) {
+        m_changed_since_solve = 0;
         m_solver.stats().resolves += 1;
         m_solver.project();
         solve(m_params.resolve_max_steps, m_params.resolve_average_steps);
+    } else if (changed) {
+        // A few cells: their faces are walls now; keep the flow divergence-free around them.
+        m_solver.stats().projections_only += 1;
+        m_solver.project();
     }
     return changed;
 }

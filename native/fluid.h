@@ -76,6 +76,8 @@ struct FluidStats {
     double last_dt = 0.0;                  ///< seconds
     uint64_t fluid_cells = 0;
     uint64_t solid_cells = 0;
+    uint64_t reclassified_cells = 0;       ///< cells that changed class in update_solids, in total (FluidWind)
+    uint64_t projections_only = 0;         ///< update_solids changes below the re-solve threshold (FluidWind)
 };
 
 /// The velocity/pressure state and the stepping of one fluid domain.
@@ -109,8 +111,11 @@ public:
     /// @throw std::invalid_argument on a size mismatch
     size_t set_solid_mask(const std::vector<uint8_t>& mask);
     /// Solid where the cell centre has phi < 0 (BoxSampler in world space, sim frame metres).
+    /// With @a hysteresis_m > 0 (metres) a fluid cell turns solid only below -hysteresis_m and a
+    /// solid cell turns fluid only above +hysteresis_m, so a surface that lies on a row of cell
+    /// centres does not flicker with renormalization noise.
     /// @return the number of cells whose class changed
-    size_t classify_solids(const openvdb::FloatGrid& phi);
+    size_t classify_solids(const openvdb::FloatGrid& phi, double hysteresis_m = 0.0);
     const std::vector<uint8_t>& solid_mask() const;
 
     /// Set every free face to @a velocity_mps (fixed faces keep their boundary/solid value).
@@ -165,6 +170,13 @@ struct FluidWindParams {
     uint64_t average_steps = 200;       ///< initial solve not converged: steps of the mean flow
     uint64_t resolve_average_steps = 50;///< a re-solve not converged: steps of the mean flow
     bool ground_slip = false;           ///< ground (z_min) wall: false = no-slip, true = free-slip
+    /// update_solids re-solves once this many cells changed class since the last solve; smaller
+    /// changes only project the field (new solid faces are walls, still divergence-free). 1 =
+    /// re-solve on any change. Snow grows a cell at a time, so a threshold saves most re-solves.
+    uint64_t resolve_min_changed_cells = 1;
+    /// update_solids classifies with a hysteresis of this many phi voxels (0 = plain phi < 0);
+    /// see FluidSolver::classify_solids.
+    double classify_hysteresis_voxels = 0.0;
 };
 
 /// The "fluid" wind mode: a FluidSolver with the global wind at its inflow and side faces, open
@@ -189,8 +201,10 @@ public:
     double max_speed() const override;
     double cell_size() const override;
     /// Re-classify cells against @a phi_dynamic; re-solve (warm-started, up to
-    /// resolve_max_steps; counted in stats().resolves) when any changed. The first call after a
-    /// construction without phi runs the initial steady solve instead. @return changed cells
+    /// resolve_max_steps; counted in stats().resolves) once resolve_min_changed_cells cells have
+    /// changed since the last solve, else only project (stats().projections_only). The first
+    /// call after a construction without phi runs the initial steady solve instead.
+    /// @return cells changed by this call
     size_t update_solids(const openvdb::FloatGrid& phi_dynamic) override;
 
     bool contains(const openvdb::Vec3d& position_m) const;
@@ -207,6 +221,7 @@ private:
     FluidWindParams m_params;
     FluidSolver m_solver;
     bool m_initial_solve_pending = false;
+    uint64_t m_changed_since_solve = 0;
 };
 
 /// Domain face -> name ("x_min", ...), and the parsers used by the bindings.

@@ -18,6 +18,8 @@ namespace snowpipe {
 
 namespace {
 
+constexpr double kVolumeClosedness = 0.75;
+
 using openvdb::Vec3d;
 using openvdb::Vec3I;
 
@@ -145,7 +147,10 @@ ScanConversion scan_convert(const std::vector<Vec3d>& points_m, const std::vecto
     for (const auto& group : members) {
         detail::WindingNumber wn(points_m, triangles, group);
         const double c = closedness(wn, points_m, triangles, group, probe_offset);
-        if (std::abs(c) > 0.5) {
+        // Clearly closed (|c| near 1, holes and cracks allowed) or a sheet. An open dome sits
+        // in between; treating it as a volume would make its concave side "inside", and the
+        // flood fill would carry that sign out into the whole exterior.
+        if (std::abs(c) > kVolumeClosedness) {
             auto& target = c > 0.0 ? volume_tris : flipped_tris;
             target.insert(target.end(), group.begin(), group.end());
             ++result.volume_components;
@@ -159,10 +164,10 @@ ScanConversion scan_convert(const std::vector<Vec3d>& points_m, const std::vecto
     openvdb::Int32Grid::Ptr closest;
     std::vector<uint32_t> all_volume = volume_tris;
     all_volume.insert(all_volume.end(), flipped_tris.begin(), flipped_tris.end());
+    const detail::WindingNumber wn_pos(points_m, triangles, volume_tris);
+    const detail::WindingNumber wn_neg(points_m, triangles, flipped_tris, /*flip=*/true);
     if (!all_volume.empty()) {
         Field field = unsigned_distance(points_m, triangles, all_volume, *xform, float(half_width_voxels));
-        const detail::WindingNumber wn_pos(points_m, triangles, volume_tris);
-        const detail::WindingNumber wn_neg(points_m, triangles, flipped_tris, /*flip=*/true);
         openvdb::tree::LeafManager<openvdb::FloatTree> leaves(field.distance->tree());
         tbb::parallel_for(leaves.leafRange(), [&](const auto& range) {
             for (auto leaf = range.begin(); leaf; ++leaf) {
@@ -205,6 +210,18 @@ ScanConversion scan_convert(const std::vector<Vec3d>& points_m, const std::vecto
         it.setValue(openvdb::math::Clamp(*it, -background, background));
     phi->tree().root().setBackground(background, /*updateChildNodes=*/true);
     openvdb::tools::signedFloodFill(phi->tree());
+    // The flood fill carries the band's sign into the tiles beyond it, so one ambiguous band
+    // voxel at a hole (winding number ~1/2) could turn the whole exterior "inside". The winding
+    // number is defined everywhere, so ask it directly for every tile.
+    if (!all_volume.empty()) {
+        for (auto it = phi->tree().beginValueOff(); it; ++it) {
+            if (it.isVoxelValue()) continue;
+            const openvdb::CoordBBox box = it.getBoundingBox();
+            const Vec3d centre = xform->indexToWorld(0.5 * (box.min().asVec3d() + box.max().asVec3d()));
+            const double w = wn_pos(centre) + (flipped_tris.empty() ? 0.0 : wn_neg(centre));
+            it.setValue(w > 0.5 ? -background : background);
+        }
+    }
     phi->setTransform(xform);
     phi->setGridClass(openvdb::GRID_LEVEL_SET);
     phi->setName("phi_static");

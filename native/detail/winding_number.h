@@ -28,8 +28,8 @@ public:
 
 private:
     struct Node {
-        openvdb::Vec3d centroid;      // area-weighted
-        openvdb::Vec3d normal_sum;    // sum of area * unit normal
+        openvdb::Vec3d centroid{0.0};   // area-weighted (Vec3 does not zero itself)
+        openvdb::Vec3d normal_sum{0.0}; // sum of area * unit normal
         double radius = 0.0;          // bounds every triangle vertex around centroid
         uint32_t first = 0, count = 0;// triangle range for leaves
         int32_t left = -1, right = -1;

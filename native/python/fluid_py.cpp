@@ -9,8 +9,11 @@
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/array.h>
+#include <nanobind/stl/map.h>
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/string.h>
+
+#include <openvdb/io/File.h>
 
 #include <cmath>
 #include <limits>
@@ -58,6 +61,8 @@ nb::dict stats_dict(const snowpipe::FluidStats& s)
     d["last_dt"] = s.last_dt;
     d["fluid_cells"] = s.fluid_cells;
     d["solid_cells"] = s.solid_cells;
+    d["reclassified_cells"] = s.reclassified_cells;
+    d["projections_only"] = s.projections_only;
     return d;
 }
 
@@ -174,6 +179,56 @@ private:
     double m_cell;
 };
 
+using Mat4 = nb::ndarray<const double, nb::shape<4, 4>, nb::c_contig, nb::device::cpu>;
+
+/// The cell-centred wind of @a s as a dense Vec3f grid named "wind" in stage space, written to
+/// @a path: voxel (i, j, k) is cell (i, j, k) (centre origin + h (i + 1/2, j + 1/2, k + 1/2) in
+/// the sim frame); the transform is post-multiplied by @a sim_to_stage (4x4, column vectors,
+/// metres Z-up -> stage units and axes), and each velocity is mapped by its 3x3 part, so values
+/// are stage units per second in the stage's axes. Solid cells hold zero and are inactive.
+/// @throw openvdb::IoError when the file cannot be written
+void write_wind_vdb(const FluidSolver& s, const std::string& path, const Mat4& sim_to_stage,
+                    const std::map<std::string, std::string>& metadata)
+{
+    openvdb::Mat4d col;
+    for (int r = 0; r < 4; ++r)
+        for (int c = 0; c < 4; ++c) col(r, c) = sim_to_stage(size_t(r), size_t(c));
+    const openvdb::Mat3d linear = col.getMat3();
+    const auto n = s.dims();
+    const double h = s.cell_size();
+    const std::vector<uint8_t>& solid = s.solid_mask();
+    auto grid = openvdb::Vec3fGrid::create(openvdb::Vec3f(0.0f));
+    auto xform = openvdb::math::Transform::createLinearTransform(h);
+    xform->postTranslate(s.origin() + Vec3d(0.5 * h));
+    xform->postMult(col.transpose());  // OpenVDB maps row vectors
+    grid->setTransform(xform);
+    grid->setName("wind");
+    grid->setGridClass(openvdb::GRID_UNKNOWN);
+    grid->setVectorType(openvdb::VEC_INVARIANT);
+    grid->insertMeta("snowpipe:units", openvdb::StringMetadata("stage units per second, stage axes"));
+    {
+        nb::gil_scoped_release release;
+        auto acc = grid->getAccessor();
+        size_t c = 0;
+        for (int i = 0; i < n[0]; ++i)
+            for (int j = 0; j < n[1]; ++j)
+                for (int k = 0; k < n[2]; ++k, ++c) {
+                    if (solid[c]) continue;
+                    const Vec3d v = linear * s.cell_velocity(i, j, k);
+                    acc.setValue(openvdb::Coord(i, j, k), openvdb::Vec3f(float(v[0]), float(v[1]), float(v[2])));
+                }
+    }
+    openvdb::MetaMap file_meta;
+    for (const auto& [key, value] : metadata) file_meta.insertMeta(key, openvdb::StringMetadata(value));
+    openvdb::io::File file(path);
+    file.setCompression(openvdb::io::Archive::hasBloscCompression()
+                            ? openvdb::io::COMPRESS_BLOSC | openvdb::io::COMPRESS_ACTIVE_MASK
+                            : openvdb::io::COMPRESS_ZIP | openvdb::io::COMPRESS_ACTIVE_MASK);
+    openvdb::GridPtrVec grids{grid};
+    file.write(grids, file_meta);
+    file.close();
+}
+
 } // namespace
 
 void bind_fluid(nb::module_& m)
@@ -271,7 +326,8 @@ void bind_fluid(nb::module_& m)
                 int pressure_max_iterations, int grain_size, double steady_tolerance, uint64_t max_steady_steps,
                 uint64_t resolve_max_steps, uint64_t average_steps, uint64_t resolve_average_steps,
                 bool ground_slip, std::optional<Dense> phi,
-                std::array<double, 3> phi_origin, double phi_voxel_size) {
+                std::array<double, 3> phi_origin, double phi_voxel_size, uint64_t resolve_min_changed_cells,
+                double classify_hysteresis_voxels) {
                  snowpipe::FluidWindParams p;
                  p.domain_min_m = vec(domain_min);
                  p.domain_max_m = vec(domain_max);
@@ -285,6 +341,8 @@ void bind_fluid(nb::module_& m)
                  p.average_steps = average_steps;
                  p.resolve_average_steps = resolve_average_steps;
                  p.ground_slip = ground_slip;
+                 p.resolve_min_changed_cells = resolve_min_changed_cells;
+                 p.classify_hysteresis_voxels = classify_hysteresis_voxels;
                  openvdb::FloatGrid::Ptr grid;
                  if (phi) grid = dense_to_grid(*phi, phi_origin, phi_voxel_size);
                  nb::gil_scoped_release release;
@@ -296,7 +354,8 @@ void bind_fluid(nb::module_& m)
              "grain_size"_a = 1, "steady_tolerance"_a = 1e-3, "max_steady_steps"_a = 1000,
              "resolve_max_steps"_a = 150, "average_steps"_a = 200, "resolve_average_steps"_a = 50,
              "ground_slip"_a = false, "phi"_a = nb::none(),
-             "phi_origin"_a = std::array<double, 3>{0.0, 0.0, 0.0}, "phi_voxel_size"_a = 1.0)
+             "phi_origin"_a = std::array<double, 3>{0.0, 0.0, 0.0}, "phi_voxel_size"_a = 1.0,
+             "resolve_min_changed_cells"_a = 1, "classify_hysteresis_voxels"_a = 0.0)
         .def("update_solids",
              [](FluidWind& w, const Dense& phi, std::array<double, 3> origin, double voxel_size) {
                  auto grid = dense_to_grid(phi, origin, voxel_size);
@@ -312,6 +371,13 @@ void bind_fluid(nb::module_& m)
         .def("velocity_grid", [](const FluidWind& w) { return velocity_grid(w.solver()); })
         .def("solid_mask", [](const FluidWind& w) { return solid_grid(w.solver()); })
         .def("stats", [](const FluidWind& w) { return stats_dict(w.stats()); })
+        .def("write_vdb", [](const FluidWind& w, const std::string& path, const Mat4& sim_to_stage,
+                             const std::map<std::string, std::string>& metadata) {
+                 write_wind_vdb(w.solver(), path, sim_to_stage, metadata);
+             },
+             "path"_a, "sim_to_stage"_a, "metadata"_a = std::map<std::string, std::string>{},
+             "Write the cell-centred wind as a Vec3f grid 'wind' to path (stage space: the transform "
+             "post-multiplied by sim_to_stage, values mapped by its 3x3 part; solid cells inactive).")
         .def_prop_ro("max_speed", &FluidWind::max_speed)
         .def_prop_ro("cell_size", &FluidWind::cell_size)
         .def_prop_ro("initial_solve_pending", &FluidWind::initial_solve_pending)

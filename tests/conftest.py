@@ -1,0 +1,61 @@
+"""Shared fixtures: seeded randomness and small analytic scenes for the native core."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(20091)
+
+
+def box_mesh(lo: Any, hi: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Closed axis-aligned box, outward-wound triangles (sim frame, metres)."""
+    from snowpipe.tessellate import box
+
+    points, triangles = box(1.0)
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    return (points + 0.5) * (hi - lo) + lo, triangles
+
+
+def rotate_x(points: np.ndarray, degrees: float) -> np.ndarray:
+    a = np.radians(degrees)
+    m = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    return points @ m.T
+
+
+def make_simulation(points: np.ndarray, triangles: np.ndarray, *, voxel_size: float,
+                    radius: float, depth: float, frames: int = 1, temperature: float = -5.0,
+                    receive: np.ndarray | None = None, wind: tuple[float, float, float] = (0, 0, 0),
+                    seed: int = 1, alpha: float = 0.8, buffer: int = 128, localized: bool = True) -> Any:
+    from snowpipe import _native
+
+    s = _native.SimulationSettings()
+    s.voxel_size_m = voxel_size
+    s.package_radius_m = radius
+    s.snowfall_depth_m = depth
+    s.frame_count = frames
+    s.temperature_c = temperature
+    s.seed = seed
+    s.alpha = alpha
+    s.propagation_buffer = buffer
+    s.localized_renormalization = localized
+    if receive is None:
+        receive = np.ones(len(triangles), np.uint8)
+    return _native.SnowSimulation(s, np.ascontiguousarray(points, np.float64),
+                                  np.ascontiguousarray(triangles, np.int32),
+                                  np.ascontiguousarray(receive, np.uint8), _native.ConstantWind(*wind))
+
+
+def snow_depth(sim: Any, xy: np.ndarray, z_low: float, z_high: float) -> np.ndarray:
+    """Snow thickness along vertical columns: top of phi_dynamic minus top of phi_static."""
+    top = sim.phi_dynamic.top_heights(np.ascontiguousarray(xy, np.float64), z_low, z_high)
+    ground = sim.phi_static.top_heights(np.ascontiguousarray(xy, np.float64), z_low, z_high)
+    return top - ground

@@ -1,0 +1,130 @@
+"""Scan conversion (phi_static) on clean and dirty meshes, level set measures and meshing."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from snowpipe import _native
+from snowpipe.tessellate import sphere
+
+from conftest import SHARED, box_mesh
+
+VOXEL = 0.02
+HALF_WIDTH = 4
+
+
+def _scan(points: np.ndarray, triangles: np.ndarray, voxel: float = VOXEL, sheet: float = 1.5 * VOXEL):
+    return _native.scan_convert(np.ascontiguousarray(points, np.float64),
+                                np.ascontiguousarray(triangles, np.int32), voxel, HALF_WIDTH, sheet)
+
+
+def _shell_points(rng: np.random.Generator, radius: float, spread: float, n: int = 2000) -> np.ndarray:
+    directions = rng.normal(size=(n, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    return directions * (radius + rng.uniform(-spread, spread, size=(n, 1)))
+
+
+def test01_closed_sphere_is_a_signed_distance(rng: np.random.Generator) -> None:
+    radius = 0.5
+    points, triangles = sphere(radius, segments=96, rings=48)
+    phi, volumes, sheets = _scan(points, triangles)
+    assert (volumes, sheets) == (1, 0)
+    probes = _shell_points(rng, radius, 2.5 * VOXEL)
+    exact = np.linalg.norm(probes, axis=1) - radius
+    # Trilinear interpolation of exact voxel distances plus the facets' sag (< 0.1 % of r here).
+    assert np.max(np.abs(phi.sample(probes) - exact)) < 0.3 * VOXEL
+    assert phi.sample(np.zeros((1, 3)))[0] == pytest.approx(-HALF_WIDTH * VOXEL)  # deep inside
+    assert phi.volume() == pytest.approx(4 / 3 * math.pi * radius**3, rel=0.01)
+
+
+def test02_sphere_with_a_missing_cap_keeps_its_inside(rng: np.random.Generator) -> None:
+    """Generalized winding numbers still see the inside through a hole of several voxels."""
+    radius = 0.5
+    points, triangles = sphere(radius, segments=64, rings=32)
+    centroids = points[triangles].mean(axis=1)
+    open_triangles = triangles[centroids[:, 2] > -0.8 * radius]  # a hole ~0.6 r across at the bottom
+    phi_closed, *_ = _scan(points, triangles)
+    phi_open, volumes, sheets = _scan(points, open_triangles)
+    assert (volumes, sheets) == (1, 0)
+    probes = _shell_points(rng, radius, 3 * VOXEL)
+    probes = probes[probes[:, 2] > -0.5 * radius]  # away from the hole's rim
+    assert np.array_equal(np.sign(phi_open.sample(probes)), np.sign(phi_closed.sample(probes)))
+    assert phi_open.sample(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.3]])).max() < 0
+
+
+def test03_open_quad_becomes_a_thin_solid() -> None:
+    points = np.array([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5, 0]], float)
+    triangles = np.array([[0, 1, 2], [0, 2, 3]])
+    half = 1.5 * VOXEL
+    phi, volumes, sheets = _scan(points, triangles, sheet=half)
+    assert (volumes, sheets) == (0, 1)
+    z = np.array([-3, -1, 0, 1, 3]) * VOXEL
+    probes = np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=1)
+    np.testing.assert_allclose(phi.sample(probes), np.abs(z) - half, atol=1e-5)
+
+
+def test04_inverted_box_is_flipped_not_hollowed() -> None:
+    points, triangles = box_mesh([-0.3, -0.3, -0.3], [0.3, 0.3, 0.3])
+    phi, volumes, _ = _scan(points, triangles[:, ::-1])
+    assert volumes == 1
+    assert phi.sample(np.array([[0.0, 0.0, 0.0]]))[0] < 0
+    assert phi.sample(np.array([[0.0, 0.0, 0.4]]))[0] > 0
+
+
+def _usd_mesh(path) -> tuple[np.ndarray, np.ndarray]:
+    from snowpipe.ingest import load_scene
+
+    geometry = load_scene(path)
+    return np.array(geometry.points), np.array(geometry.triangles)
+
+
+@pytest.mark.skipif(not (SHARED / "assets/bunny/bunny.usdc").exists(), reason="needs ../shared/assets (bunny)")
+def test05_bunny_with_holes_in_its_base(rng: np.random.Generator) -> None:
+    points, triangles = _usd_mesh(SHARED / "assets/bunny/bunny.usdc")
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    centroids = points[triangles].mean(axis=1)
+    base = lo[2] + 0.04 * (hi[2] - lo[2])
+    holed = triangles[centroids[:, 2] > base]  # the scanned bunny's open base
+    assert len(holed) < len(triangles)
+    phi_closed, *_ = _scan(points, triangles, voxel=0.01)
+    phi_holed, volumes, _ = _scan(points, holed, voxel=0.01)
+    probes = lo + rng.uniform(size=(4000, 3)) * (hi - lo)
+    probes = probes[probes[:, 2] > base + 0.05]
+    closed, holed_values = phi_closed.sample(probes), phi_holed.sample(probes)
+    near = np.abs(closed) < 0.03  # inside the band, where sign errors would show
+    assert near.sum() > 200
+    agree = np.mean(np.sign(closed[near]) == np.sign(holed_values[near]))
+    assert agree > 0.995
+
+
+@pytest.mark.skipif(not (SHARED / "assets/teapot_open/teapot.usdc").exists(), reason="needs ../shared/assets (teapot)")
+def test06_dirty_open_teapot_has_an_inside() -> None:
+    points, triangles = _usd_mesh(SHARED / "assets/teapot_open/teapot.usdc")
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    phi, volumes, sheets = _scan(points, triangles, voxel=0.01)
+    assert volumes >= 1
+    centre = np.array([[(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2] + 0.4 * (hi[2] - lo[2])]])
+    assert phi.sample(centre)[0] < 0  # inside the body
+    outside = np.array([[hi[0] + 0.1, hi[1] + 0.1, hi[2] + 0.1], [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2] + 0.05]])
+    assert np.all(phi.sample(outside) > 0)
+
+
+def test07_meshing_winds_faces_outward() -> None:
+    sphere_ls = _native.make_sphere(0.4, VOXEL, 3.0)
+    points, normals, triangles, quads = sphere_ls.mesh()
+    assert len(points) > 100 and len(quads) + len(triangles) > 100
+    assert np.all(np.einsum("ij,ij->i", normals, points) > 0)  # vertex normals point away from the centre
+    faces = np.concatenate([quads[:, :3], triangles]) if len(triangles) else quads[:, :3]
+    a, b, c = (points[faces[:, k]] for k in range(3))
+    face_normals = np.cross(b - a, c - a)
+    assert np.mean(np.einsum("ij,ij->i", face_normals, (a + b + c) / 3) > 0) > 0.99
+    np.testing.assert_allclose(np.linalg.norm(points, axis=1), 0.4, atol=0.1 * VOXEL)
+
+
+def test08_level_set_volume_and_band() -> None:
+    radius = 0.3
+    s = _native.make_sphere(radius, 0.01, 3.0)
+    assert s.volume() == pytest.approx(4 / 3 * math.pi * radius**3, rel=0.005)
+    assert _native.narrow_band_half_width(0.05, 0.01) == 8  # ceil(r/dx) + 3 (paper 4.3: gamma >= r_wp)
