@@ -197,7 +197,8 @@ def test06_frames_range_publishes_only_it_and_a_later_range_resumes(reference: P
     assert run.returncode == 0, run.stderr
     assert not (out / "frames/snow.0001.usdc").exists() and (out / "frames/snow.0002.usdc").exists()
     run = sim(out, "--frames", "3-3")
-    assert run.returncode == 0, run.stderr and "resuming after frame 2" in run.stderr
+    assert run.returncode == 0, run.stderr
+    assert "resuming after frame 2" in run.stderr
     ref = published_files(reference)
     got = published_files(out)
     for name in ("frames/snow.0002.usdc", "frames/snow.0003.usdc"):
@@ -210,7 +211,9 @@ def test06_frames_range_publishes_only_it_and_a_later_range_resumes(reference: P
     assert published_files(out)["frames/snow.0001.usdc"] == ref["frames/snow.0001.usdc"]
 
 
-def test07_sigterm_stops_after_the_frame_with_exit_3_and_a_consistent_checkpoint(tmp_path: Path) -> None:
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test07_signal_stops_after_the_frame_with_exit_3_and_a_consistent_checkpoint(
+        tmp_path: Path, signum: signal.Signals) -> None:
     out = tmp_path / "out"
     settings = ["--set", "grid.resolution=24", "--set", "shot.frames=[1,8]", "--threads", "2"]
     proc = subprocess.Popen(
@@ -222,12 +225,12 @@ def test07_sigterm_stops_after_the_frame_with_exit_3_and_a_consistent_checkpoint
     for line in proc.stderr:
         lines.append(line)
         if line.startswith("{") and json.loads(line)["phase"] == "simulate" and json.loads(line)["frame"] == 1:
-            proc.send_signal(signal.SIGTERM)
+            proc.send_signal(signum)
             break
     lines += proc.stderr.readlines()
     assert proc.wait(timeout=60) == 3, "".join(lines)
     error = lines[-1]
-    match = re.fullmatch(r"snowpipe: error: SIGTERM: stopped after frame (\d+); .*resume\n", error)
+    match = re.fullmatch(rf"snowpipe: error: {signum.name}: stopped after frame (\d+); .*resume\n", error)
     assert match, error
     stopped = int(match.group(1))
     assert 1 <= stopped < 8
