@@ -47,6 +47,8 @@ class FluidStats(TypedDict):
     last_dt: float
     fluid_cells: int
     solid_cells: int
+    reclassified_cells: int
+    projections_only: int
 
 
 def _native() -> Any:
@@ -222,6 +224,7 @@ class FluidWind:
                  grain_size: int = 1, steady_tolerance: float = 1e-3, max_steady_steps: int = 1000,
                  resolve_max_steps: int = 150, average_steps: int = 200,
                  resolve_average_steps: int = 50, ground_slip: bool = False,
+                 resolve_min_changed_cells: int = 1, classify_hysteresis_voxels: float = 0.0,
                  phi: Any = None,
                  phi_origin: Sequence[float] = (0.0, 0.0, 0.0), phi_voxel_size: float = 1.0) -> None:
         lo = _vec3(domain_min, "domain_min")
@@ -238,7 +241,10 @@ class FluidWind:
             steady_tolerance=_positive(steady_tolerance, "wind.steady_tolerance"),
             max_steady_steps=int(max_steady_steps), resolve_max_steps=int(resolve_max_steps),
             average_steps=int(average_steps), resolve_average_steps=int(resolve_average_steps),
-            ground_slip=bool(ground_slip), phi=dense, phi_origin=_vec3(phi_origin, "phi_origin"),
+            ground_slip=bool(ground_slip), resolve_min_changed_cells=max(1, int(resolve_min_changed_cells)),
+            classify_hysteresis_voxels=_positive(classify_hysteresis_voxels, "classify_hysteresis_voxels",
+                                                 allow_zero=True),
+            phi=dense, phi_origin=_vec3(phi_origin, "phi_origin"),
             phi_voxel_size=_positive(phi_voxel_size, "phi_voxel_size"))
 
     @property
@@ -314,12 +320,33 @@ def fluid_domain(scene_min: Sequence[float], scene_max: Sequence[float],
     return dmin, dmax
 
 
+#: Shot solves (make_fluid_wind). Semi-Lagrangian advection is unconditionally stable, so the
+#: steps are CFL 2. At air viscosity a building's wake is unsteady and never meets the steady
+#: tolerance, so the step caps, not convergence, set the cost: the initial solve runs about 4
+#: flow-through times (the mean flow is established after 2-3) and then averages ~1.5; a
+#: re-solve (warm-started: the snow changed a few cells) runs a fraction of one.
+SHOT_CFL = 2.0
+SHOT_MAX_STEADY_STEPS = 300
+SHOT_AVERAGE_STEPS = 100
+SHOT_RESOLVE_MAX_STEPS = 60
+SHOT_RESOLVE_AVERAGE_STEPS = 30
+SHOT_PRESSURE_TOLERANCE = 1e-5
+#: Re-solve once this fraction of the domain's cells changed class since the last solve (at
+#: least 64 cells); smaller changes only project (their faces are walls at once).
+SHOT_RESOLVE_FRACTION = 0.002
+#: Classification hysteresis, in phi voxels. A ground sheet's top can sit exactly on the first row
+#: of fluid cell centres (fig12_buildings: sheet top 1.5 level-set voxels up = half a fluid cell),
+#: where renormalization noise flipped thousands of cells per frame and forced a re-solve each.
+SHOT_CLASSIFY_HYSTERESIS_VOXELS = 0.25
+
+
 def make_fluid_wind(cfg: Any, geometry: Any, wind_sim: Sequence[float]) -> Any:
     """``wind.mode = "fluid"`` for a shot: the native ``FluidWind`` (a ``WindField``) over the scene.
 
     ``cfg``: the ShotConfig (its ``wind`` section); ``geometry``: the SceneGeometry (sim frame);
     ``wind_sim``: the global wind in the sim frame, m/s. The scene's solids come with the first
     ``update_solids(phi_dynamic)`` the simulation makes, which also runs the initial steady solve.
+    Step caps and the re-solve threshold are the ``SHOT_*`` constants above.
     """
     w = cfg.wind
     lo, hi = geometry.bounds()
@@ -327,10 +354,53 @@ def make_fluid_wind(cfg: Any, geometry: Any, wind_sim: Sequence[float]) -> Any:
     resolution = int(w.fluid_resolution)
     if resolution < 2:
         raise ConfigError(f"wind.fluid_resolution must be an integer >= 2, got {resolution!r}")
+    ext = np.asarray(dmax) - np.asarray(dmin)
+    h = max(float(ext[0]), float(ext[1])) / resolution
+    cells = float(np.prod(np.ceil(ext / h - 1e-9)))
     return _native().FluidWind(
         dmin, dmax, _vec3(wind_sim, "wind.velocity_mps"), resolution=resolution,
-        **_settings(w.viscosity_m2ps, w.advection, w.vorticity_confinement, 1.0, "multigrid", 1e-6,
-                    1000, 1))
+        **_settings(w.viscosity_m2ps, w.advection, w.vorticity_confinement, SHOT_CFL, "multigrid",
+                    SHOT_PRESSURE_TOLERANCE, 1000, 1),
+        max_steady_steps=SHOT_MAX_STEADY_STEPS, average_steps=SHOT_AVERAGE_STEPS,
+        resolve_max_steps=SHOT_RESOLVE_MAX_STEPS, resolve_average_steps=SHOT_RESOLVE_AVERAGE_STEPS,
+        resolve_min_changed_cells=max(64, int(SHOT_RESOLVE_FRACTION * cells)),
+        classify_hysteresis_voxels=SHOT_CLASSIFY_HYSTERESIS_VOXELS)
+
+
+def wind_stats(wind: Any) -> FluidStats | None:
+    """``FluidWind.stats()`` for stats.json (initial solve, re-solves, pressure residuals), or
+    None for a wind without a solver (``ConstantWind``)."""
+    stats = getattr(wind, "stats", None)
+    return None if stats is None else dict(stats())  # type: ignore[return-value]
+
+
+def wind_vdb_path(out_dir: Any, frame: int) -> Any:
+    """``OUT/vdb/wind.NNNN.vdb``: one frame's fluid wind."""
+    from pathlib import Path
+
+    return Path(out_dir) / "vdb" / f"wind.{int(frame):04d}.vdb"
+
+
+def write_wind_vdb(out_dir: Any, frame: int, wind: Any, geometry: Any,
+                   metadata: dict[str, str] | None = None) -> Any:
+    """Write ``OUT/vdb/wind.NNNN.vdb``: grid ``wind`` (Vec3f, cell-centred, stage units per
+    second in the stage's axes and space) of a ``FluidWind``; atomic (temp file, then rename).
+    Returns the path, or None when ``wind`` has no solver (no file is written)."""
+    if not hasattr(wind, "write_vdb"):
+        return None
+    from snowpipe import units
+    from snowpipe.fsutil import atomic_path
+
+    final = wind_vdb_path(out_dir, frame)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    sim_to_stage = np.linalg.inv(units.stage_to_sim_matrix(geometry.up_axis, geometry.meters_per_unit))
+    meta = {"snowpipe:frame": str(int(frame)), "snowpipe:up_axis": geometry.up_axis,
+            "snowpipe:meters_per_unit": repr(geometry.meters_per_unit),
+            "snowpipe:fluid_cell_size_m": repr(float(wind.cell_size))}
+    meta.update(metadata or {})
+    with atomic_path(final) as tmp:
+        wind.write_vdb(str(tmp), np.ascontiguousarray(sim_to_stage, dtype=np.float64), meta)
+    return final
 
 
 def still_air_fall_speed(t: Any, fall_speed: float = 1.0, gravity: float = GRAVITY_MPS2) -> Any:

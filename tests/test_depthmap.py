@@ -1,0 +1,106 @@
+"""snowpipe.depthmap: top-view snow depth maps (paper Fig. 12) and their PNG.
+
+The layout and the difference of the two level sets are checked on analytic height fields; the
+flat-ground depth on a real (small) simulation in still air, where the buildup is exactly the
+snowfall depth (paper section 3: every package lands straight below its emission point).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from snowpipe import depthmap
+
+
+class _Heights:
+    """A stand-in level set whose top surface is ``z = f(x, y)`` (NaN outside ``inside``)."""
+
+    def __init__(self, f, inside=lambda x, y: np.ones_like(x, bool)):
+        self.f, self.inside = f, inside
+
+    def top_heights(self, xy, z_low, z_high):
+        x, y = xy[:, 0], xy[:, 1]
+        z = np.clip(self.f(x, y), z_low, z_high)
+        return np.where(self.inside(x, y), z, np.nan)
+
+
+@dataclass
+class _Sim:
+    phi_dynamic: _Heights
+    phi_static: _Heights
+
+
+@dataclass
+class _Geometry:
+    lo: tuple
+    hi: tuple
+
+    def bounds(self):
+        return np.asarray(self.lo, float), np.asarray(self.hi, float)
+
+
+def test01_layout_rows_are_y_down_columns_x_right():
+    geo = _Geometry((-2.0, -1.0, 0.0), (2.0, 1.0, 1.0))
+    ground = _Heights(lambda x, y: 0.1 * np.ones_like(x))
+    snow = _Heights(lambda x, y: 0.1 + 0.01 * (x + 2.0) + 0.1 * (y + 1.0))
+    d = depthmap.depth_map(_Sim(snow, ground), geo, resolution=40)
+    x, y = depthmap.map_axes(geo, 40)
+    assert d.shape == (20, 40) == (len(y), len(x))
+    assert np.all(np.diff(x) > 0) and np.all(np.diff(y) < 0)
+    assert np.isclose(x[0], -2.0 + 0.05) and np.isclose(y[0], 1.0 - 0.05)
+    xx, yy = np.meshgrid(x, y)
+    assert np.allclose(d, 0.01 * (xx + 2.0) + 0.1 * (yy + 1.0))
+    assert d[0, -1] > d[-1, 0]  # top right (max x, max y) is the deepest corner
+
+
+def test02_no_solid_is_nan_and_noise_is_clipped():
+    geo = _Geometry((0.0, 0.0, 0.0), (1.0, 1.0, 0.5))
+    ground = _Heights(lambda x, y: np.zeros_like(x), inside=lambda x, y: x < 0.5)
+    snow = _Heights(lambda x, y: -0.001 * np.ones_like(x), inside=lambda x, y: x < 0.5)
+    d = depthmap.depth_map(_Sim(snow, ground), geo, resolution=10)
+    assert np.all(np.isnan(d[:, 5:])) and np.all(d[:, :5] == 0.0)
+
+
+def test03_png_has_the_map_and_a_scale_bar(tmp_path):
+    oiio = pytest.importorskip("OpenImageIO")
+    d = np.tile(np.linspace(0.0, 0.4, 300), (200, 1))
+    d[:10, :10] = np.nan
+    path = depthmap.write_depth_png(d, depthmap.depth_png_path(tmp_path, 7))
+    assert path == tmp_path / "depth" / "depth.0007.png" and path.exists()
+    assert not [p for p in path.parent.iterdir() if p.name.startswith(".")]  # no temp file left
+    buf = oiio.ImageBuf(str(path))
+    spec = buf.spec()
+    assert spec.width == 300 and spec.height > 200 and spec.nchannels == 3
+    assert spec.format == oiio.UINT8
+    assert "0.4" in spec.getattribute("ImageDescription")
+    px = buf.get_pixels(oiio.UINT8)
+    assert px[100, 299].min() == 255  # deepest: white
+    assert px[100, 0].max() < 60  # bare ground: dark
+    assert tuple(px[0, 0]) == tuple(int(round(c * 255)) for c in depthmap.NO_DATA_RGB)
+    # the scale bar runs from the ramp's bottom to its top
+    bar = px[200 + 8]
+    assert bar[0].max() < 60 and bar[-1].min() > 240
+
+
+def test04_flat_ground_in_still_air_is_the_snowfall_depth():
+    from snowpipe import _native
+
+    # A closed 4 x 4 x 0.2 m slab, top at z = 0; its edges shed snow (angle of repose), so only
+    # the core is compared.
+    lo, hi = np.array([-2.0, -2.0, -0.2]), np.array([2.0, 2.0, 0.0])
+    corners = np.array([[x, y, z] for z in (lo[2], hi[2]) for y in (lo[1], hi[1]) for x in (lo[0], hi[0])])
+    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
+    tris = np.array([t for a, b, c, e in quads for t in ((a, b, c), (a, c, e))], np.int32)
+    s = _native.SimulationSettings()
+    s.voxel_size_m, s.package_radius_m, s.snowfall_depth_m = 4.0 / 64, 0.1, 0.15
+    s.frame_count, s.temperature_c = 1, -5.0
+    sim = _native.SnowSimulation(s, corners, tris, np.ones(len(tris), np.uint8), _native.ConstantWind(0, 0, 0))
+    sim.simulate_frame()
+    geo = _Geometry(tuple(lo), tuple(hi))
+    d = depthmap.depth_map(sim, geo, resolution=64)
+    x, y = depthmap.map_axes(geo, 64)
+    core = d[np.ix_(np.abs(y) < 0.6, np.abs(x) < 0.6)]
+    assert np.all(np.isfinite(core))
+    assert abs(core.mean() - 0.15) < 0.15 * 0.15, core.mean()
