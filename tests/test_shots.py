@@ -1,0 +1,106 @@
+"""Every shot in shots/ loads and its scene ingests with a sane bound (no simulation: fast).
+
+Shots whose scene references ../shared (the licensed test assets, kept outside the repo) skip
+with the reason when shared/ is not beside the repo. Expected sizes come from the assets'
+README (bunny 1.0 m across resting on y=0, armadillo 0.200 m tall) and from the scenes' own
+authored shapes (a unit sphere spans 2 m), never from what the code printed.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from snowpipe.config import load_shot
+from snowpipe.ingest import load_scene
+
+REPO = Path(__file__).resolve().parents[1]
+SHOTS_DIR = REPO / "shots"
+SHARED = REPO.parent / "shared"
+SHOTS = sorted(p.parent.name for p in SHOTS_DIR.glob("*/shot.toml"))
+
+#: Known shots: (sim-frame height of the tallest object in metres, tolerance). Sim frame is Z up.
+EXPECTED_HEIGHT_M = {
+    "fig09_spheres_m2": (2.0, 0.01),
+    "fig09_spheres_m8": (2.0, 0.01),
+    "fig10_bunny": (0.99, 0.01),
+    "fig11_statue": (0.200, 0.002),
+}
+#: Table 2 of the paper: (resolution, r_wp in m, temperature in C).
+TABLE2 = {
+    "fig09_spheres_m2": (128, 0.05, -2.0),
+    "fig09_spheres_m8": (128, 0.05, -8.0),
+    "fig10_bunny": (128, 0.10, -5.0),
+    "fig11_statue": (256, 0.02, -5.0),
+}
+
+
+def needs_shared(shot: str) -> bool:
+    """True when the shot's scene names a path through shared/ (the test assets)."""
+    cfg = load_shot(SHOTS_DIR / shot)
+    return "shared/" in cfg.scene_path.read_text(errors="replace")
+
+
+def skip_without_shared(shot: str) -> None:
+    if needs_shared(shot) and not (SHARED / "assets").is_dir():
+        pytest.skip(f"{shot} references ../shared/assets, which is not at {SHARED} (licensed assets, not in the repo)")
+
+
+def test01_shots_found():
+    assert SHOTS, f"no shots under {SHOTS_DIR}"
+    for name in TABLE2:
+        assert name in SHOTS, f"shots/{name} is missing"
+
+
+@pytest.mark.parametrize("shot", SHOTS)
+def test02_shot_loads(shot: str):
+    cfg = load_shot(SHOTS_DIR / shot)
+    assert cfg.shot.name == shot, "shot.name should match the folder, so out/<name> is unambiguous"
+    assert cfg.scene_path.is_file(), f"{shot}: scene {cfg.scene_path} missing"
+    first, last = cfg.shot.frames
+    assert 0 <= first <= last
+
+
+@pytest.mark.parametrize("shot", SHOTS)
+def test03_scene_ingests_with_sane_bounds(shot: str):
+    skip_without_shared(shot)
+    cfg = load_shot(SHOTS_DIR / shot)
+    geometry = load_scene(cfg.scene_path)
+    assert len(geometry.triangles) > 0
+    assert np.isfinite(geometry.points).all()
+    lo, hi = geometry.bounds()
+    size = hi - lo
+    assert (size[:2] > 0.0).all(), f"{shot}: no horizontal extent {size}"
+    assert (size < 1000.0).all(), f"{shot}: bound {lo}..{hi} m is implausibly large (a unit error?)"
+    if shot in EXPECTED_HEIGHT_M:
+        height, tol = EXPECTED_HEIGHT_M[shot]
+        assert hi[2] == pytest.approx(height, abs=tol)
+        assert lo[2] == pytest.approx(0.0, abs=tol), f"{shot}: the scene should rest on z = 0"
+
+
+@pytest.mark.parametrize("shot", sorted(TABLE2))
+def test04_paper_table2_settings(shot: str):
+    cfg = load_shot(SHOTS_DIR / shot)
+    resolution, r_wp, temperature = TABLE2[shot]
+    assert cfg.grid.resolution == resolution
+    assert cfg.snow.package_radius_m == pytest.approx(r_wp)
+    assert cfg.snow.temperature_c == pytest.approx(temperature)
+    assert cfg.snow.alpha == pytest.approx(0.8)  # paper section 5: alpha = 0.8 throughout
+    assert cfg.wind.mode == "none"  # paper section 5: Figs. 9-11 use no wind field
+
+
+@pytest.mark.parametrize("shot", ["fig10_bunny", "fig11_statue"])
+def test05_asset_is_referenced_not_copied(shot: str):
+    """The licensed assets must never be copied into the repo: the scene references them."""
+    scene = (SHOTS_DIR / shot / "scene.usda").read_text()
+    assert "../../../shared/assets/" in scene
+    assert not list((SHOTS_DIR / shot).glob("*.usdc")) and not list((SHOTS_DIR / shot).glob("*.obj"))
+
+
+def test06_ground_plane_where_the_paper_has_one():
+    for shot, has_ground in (("fig09_spheres_m2", False), ("fig09_spheres_m8", False),
+                             ("fig10_bunny", True), ("fig11_statue", True)):
+        skip_without_shared(shot)
+        geometry = load_scene(load_shot(SHOTS_DIR / shot).scene_path)
+        assert any(p.endswith("/ground") for p in geometry.prim_paths) == has_ground, shot
