@@ -249,8 +249,8 @@ def run_simulation(
     if ckpt is not None and ckpt.config_hash != fingerprint:
         raise CheckpointError(
             f"{checkpoint.manifest_path(out_dir)}: the checkpoint was written for another version of "
-            f"the scene {cfg.scene_path} (or a layer it uses) or of snowpipe; rerun with --restart to "
-            f"discard it, or use another --out")
+            f"the scene {cfg.scene_path} (or a layer it uses) or of snowpipe or its native build; rerun "
+            f"with --restart to discard it, or use another --out")
     info = stage_info(cfg, geometry)
     result = SimulationResult(out_dir=out_dir)
     if ckpt is not None:
@@ -386,14 +386,21 @@ def usd_diagnostics_as_log() -> Iterator[None]:
 
 def shot_hash(cfg: ShotConfig) -> str:
     """The checkpoint key: settings (config_hash), the shot's whole frame range, the scene
-    fingerprint (scene file and the layers it uses) and the snowpipe version.
+    fingerprint (scene file and the layers it uses), the snowpipe version and the native build.
 
     The last frame is included because the per-frame snowfall is the shot's total over its frame
     count (``SimulationSettings.frame_count``): extending a shot changes every frame.
     """
     first, last = cfg.shot.frames
-    extra = f"frames={first}-{last}\0snowpipe={__version__}\0".encode() + checkpoint.scene_fingerprint(cfg.scene_path)
+    extra = (f"frames={first}-{last}\0snowpipe={__version__}\0native={native_build_id()}\0".encode()
+             + checkpoint.scene_fingerprint(cfg.scene_path))
     return config_hash(cfg, extra=extra)
+
+
+def native_build_id() -> str:
+    """sha256 of the compiled core's file: a rebuilt core may simulate differently, so its
+    checkpoints are not resumed (the results would mix two builds)."""
+    return checkpoint.sha256_file(Path(native().__file__))
 
 
 def _hashed_settings(cfg: ShotConfig) -> dict[str, Any]:

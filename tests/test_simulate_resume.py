@@ -289,3 +289,21 @@ def test10_checkpoint_phi_round_trips_exactly(tmp_path: Path) -> None:
 
     probe = np.random.default_rng(3).uniform(*original.world_bounds(), size=(2000, 3))
     assert np.array_equal(phi.sample(probe), original.sample(probe))
+
+
+def test11_edited_scene_is_refused_until_restart(tmp_path: Path) -> None:
+    shot = tmp_path / "shot"
+    shutil.copytree(REPO / "tests" / "bad_inputs" / "_good", shot)
+    out = tmp_path / "out"
+    settings = ["--threads", "2"]
+    assert sim(out, shot=shot, settings=settings).returncode == 0
+    scene = shot / "scene.usda"
+    scene.write_text(scene.read_text().replace("(0.5, 0.5, 1)", "(0.5, 0.5, 1.5)"))
+    before = published_files(out)
+    run = sim(out, "-q", shot=shot, settings=settings)
+    assert run.returncode == 2
+    assert run.stderr.count("\n") == 1 and "another version of the scene" in run.stderr and "--restart" in run.stderr
+    assert published_files(out) == before
+    run = sim(out, "--restart", shot=shot, settings=settings)
+    assert run.returncode == 0, run.stderr
+    assert published_files(out)["frames/snow.0002.usdc"] != before["frames/snow.0002.usdc"]
