@@ -2,7 +2,40 @@
 
 #include <openvdb/tools/LevelSetSphere.h>
 
+#include <cstdio>
+#include <fstream>
+#include <iterator>
+#include <vector>
+
 namespace snowpipe {
+
+namespace {
+// OpenVDB stamps every file with a random UUID (header bytes 21..56: magic, file version,
+// library version, grid-offsets flag, then the UUID as 36 ASCII characters). Replace it with one
+// derived from the file's content so that the same grids always give the same bytes: a resumed
+// farm task must reproduce an uninterrupted run byte for byte.
+constexpr std::streamoff kUuidOffset = 8 + 4 + 4 + 4 + 1;
+constexpr size_t kUuidLength = 36;
+
+void make_uuid_deterministic(const std::string& path)
+{
+    std::fstream file(path, std::ios::in | std::ios::out | std::ios::binary);
+    std::vector<char> bytes((std::istreambuf_iterator<char>(file)), std::istreambuf_iterator<char>());
+    if (bytes.size() < size_t(kUuidOffset) + kUuidLength) return;
+    uint64_t h1 = 1469598103934665603ULL, h2 = 0x9E3779B97F4A7C15ULL;  // FNV-1a, two streams
+    for (size_t i = size_t(kUuidOffset) + kUuidLength; i < bytes.size(); ++i) {
+        h1 = (h1 ^ uint8_t(bytes[i])) * 1099511628211ULL;
+        h2 = (h2 ^ uint8_t(bytes[i])) * 0x100000001B3ULL + 0x632BE59BD9B4E019ULL;
+    }
+    char uuid[kUuidLength + 1];
+    std::snprintf(uuid, sizeof(uuid), "%08x-%04x-5%03x-%04x-%012llx", unsigned(h1 >> 32),
+                  unsigned((h1 >> 16) & 0xffff), unsigned(h1 & 0xfff), unsigned((h2 >> 48) & 0x3fff) | 0x8000,
+                  static_cast<unsigned long long>(h2 & 0xffffffffffffULL));
+    file.clear();
+    file.seekp(kUuidOffset);
+    file.write(uuid, kUuidLength);
+}
+} // namespace
 
 void write_vdb(const std::string& path, const std::vector<openvdb::FloatGrid::ConstPtr>& grids,
                const std::map<std::string, std::string>& metadata,
@@ -36,6 +69,7 @@ void write_vdb(const std::string& path, const std::vector<openvdb::FloatGrid::Co
         file.setCompression(openvdb::io::COMPRESS_ZIP | openvdb::io::COMPRESS_ACTIVE_MASK);
     file.write(out, file_meta);
     file.close();
+    make_uuid_deterministic(path);
 }
 
 openvdb::FloatGrid::Ptr read_vdb_grid(const std::string& path, const std::string& name,

@@ -1,0 +1,135 @@
+"""The buildup itself (paper 4.1-4.5), checked against the paper's geometry, not our output.
+
+Scenes are small (1 m, 64-128 voxels across) so that each case runs in a few seconds.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from snowpipe import _native
+from snowpipe.tessellate import sphere
+
+from conftest import box_mesh, make_simulation, rotate_x, snow_depth
+
+
+def _radial_growth(sim, radius: float, directions: np.ndarray, voxel: float) -> np.ndarray:
+    """How far (in voxels) phi_dynamic has moved out of a sphere, half a voxel off its surface."""
+    probe = (radius + 0.5 * voxel) * directions
+    return (sim.phi_static.sample(probe) - sim.phi_dynamic.sample(probe)) / voxel
+
+
+def _sphere_cap_edge(temperature: float) -> tuple[float, float]:
+    radius, voxel = 0.5, 1.0 / 96
+    points, triangles = sphere(radius, segments=96, rings=48)
+    sim = make_simulation(points, triangles, voxel_size=voxel, radius=0.03, depth=0.1,
+                          frames=2, temperature=temperature)
+    sim.simulate_frame()
+    sim.simulate_frame()
+    latitudes = np.arange(-30.0, 90.5, 1.0)
+    longitudes = np.radians(np.arange(0.0, 360.0, 10.0))
+    la, lo = np.meshgrid(np.radians(latitudes), longitudes, indexing="ij")
+    directions = np.stack([np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)], -1).reshape(-1, 3)
+    growth = np.median(_radial_growth(sim, radius, directions, voxel).reshape(la.shape), axis=1)
+    covered = latitudes[growth >= 0.05]  # a twentieth of a voxel: any measurable snow
+    return float(covered.min()), sim.angle_of_repose_deg
+
+
+def test01_sphere_keeps_snow_down_to_the_angle_of_repose() -> None:
+    """Paper 4.1 and Fig. 9: a point is stable when the normal is at least theta_AOR above the
+    horizontal, which on a sphere is latitude >= theta_AOR. h_AOR = r tan(theta - theta_AOR)
+    goes to zero there, so the cap thins out towards theta_AOR; we measure its lowest latitude
+    with any measurable snow and allow the few degrees that thinning and one package radius
+    (0.03 m on r = 0.5 m: 3.4 degrees of arc) account for."""
+    warm_edge, warm_aor = _sphere_cap_edge(-2.0)
+    cold_edge, cold_aor = _sphere_cap_edge(-15.0)
+    assert warm_aor - 1.0 <= warm_edge <= warm_aor + 6.0
+    assert cold_aor - 1.0 <= cold_edge <= cold_aor + 6.0
+    assert warm_edge < cold_edge  # warmer, stickier snow reaches lower (Fig. 9 left)
+
+
+def _slab(half: float, voxel: float, radius: float, depth: float, **kw):
+    points, triangles = box_mesh([-half, -half, -0.1], [half, half, 0.0])
+    return make_simulation(points, triangles, voxel_size=voxel, radius=radius, depth=depth, **kw)
+
+
+def test02_flat_slab_gets_the_requested_depth() -> None:
+    depth = 0.08
+    sim = _slab(0.75, 1.5 / 96, 0.04, depth, frames=2)
+    sim.simulate_frame()
+    sim.simulate_frame()
+    grid = np.linspace(-0.35, 0.35, 15)  # away from the edges, where snow slides off
+    xy = np.array([[x, y] for x in grid for y in grid])
+    measured = snow_depth(sim, xy, -0.2, 0.5)
+    assert np.all(np.isfinite(measured))
+    assert np.mean(measured) == pytest.approx(depth, rel=0.15)
+
+
+@pytest.mark.parametrize("tilt, keeps_snow", [(80.0, False), (55.0, True)])
+def test03_plane_steeper_than_90_minus_aor_keeps_no_snow(tilt: float, keeps_snow: bool) -> None:
+    """At -5 C theta_AOR = 15.378 deg; a plane tilted by t has its normal 90 - t above the
+    horizontal, so it is stable only for t <= 90 - 15.378 = 74.6 deg (paper 4.1)."""
+    voxel = 1.2 / 64
+    points, triangles = box_mesh([-0.4, -0.4, -0.02], [0.4, 0.4, 0.0])
+    points = rotate_x(points, tilt)
+    sim = make_simulation(points, triangles, voxel_size=voxel, radius=0.05, depth=0.1)
+    sim.simulate_frame()
+    normal = rotate_x(np.array([[0.0, 0.0, 1.0]]), tilt)[0]
+    u = np.linspace(-0.25, 0.25, 9)  # the face's middle, away from its rounded rims
+    face = np.array([rotate_x(np.array([[a, b, 0.0]]), tilt)[0] for a in u for b in u])
+    probe = face + 0.5 * voxel * normal
+    growth = (sim.phi_static.sample(probe) - sim.phi_dynamic.sample(probe)) / voxel
+    if keeps_snow:
+        assert np.median(growth) > 0.5
+    else:
+        assert np.max(growth) < 0.05
+
+
+def test04_accounting_is_exact_and_measured_volume_matches() -> None:
+    sim = _slab(0.5, 1.0 / 128, 0.04, 0.05, frames=3)
+    for _ in range(3):
+        sim.simulate_frame()
+        a = sim.accounting()
+        total = a["volume_deposited"] + a["volume_in_flight"] + a["volume_lost"]
+        assert total == pytest.approx(a["volume_emitted"], rel=1e-9)
+        assert a["packages_emitted"] == a["packages_deposited"] + a["packages_lost"] + a["packages_in_flight"]
+    assert a["volume_deposited"] > 0.3 * a["volume_emitted"]
+    # phi_D <= phi_S, so vol(phi_snow) = vol(phi_D) - vol(phi_S) exactly for the sets; both are
+    # LevelSetMeasure volumes of true distance fields (the CSG max itself is not one at the
+    # seam where snow meets the solid, and LevelSetMeasure would overcount there).
+    assert sim.snow_volume() == pytest.approx(a["volume_deposited"], rel=0.10)
+
+
+def test05_snow_rises_above_the_initial_bound() -> None:
+    """Paper Fig. 9: the band follows the snow, so it can grow past the scene's bound."""
+    sim = _slab(0.4, 0.8 / 64, 0.04, 0.1)
+    sim.simulate_frame()
+    voxel = 0.8 / 64
+    top = sim.phi_dynamic.world_bounds()[1][2] - sim.half_width_voxels * voxel
+    assert top > 0.05  # the scene ends at z = 0
+    centre = snow_depth(sim, np.array([[0.0, 0.0]]), -0.2, 0.5)[0]
+    assert centre > 0.05
+
+
+def test06_same_seed_same_bytes_for_one_and_two_threads(tmp_path) -> None:
+    files = []
+    for threads in (1, 2):
+        _native.set_thread_count(threads)
+        sim = _slab(0.3, 0.6 / 48, 0.04, 0.05, buffer=16)
+        sim.simulate_frame()
+        path = tmp_path / f"t{threads}.vdb"
+        _native.write_vdb(str(path), [sim.phi_snow(), sim.phi_dynamic], ["snow", "surface"], {},
+                          np.eye(4), 1.0)
+        files.append(path.read_bytes())
+    _native.set_thread_count(0)
+    assert files[0] == files[1]
+
+
+def test07_non_receiving_surface_blocks_but_keeps_no_snow() -> None:
+    points, triangles = box_mesh([-0.3, -0.3, -0.05], [0.3, 0.3, 0.0])
+    receive = np.zeros(len(triangles), np.uint8)
+    sim = make_simulation(points, triangles, voxel_size=0.8 / 64, radius=0.04, depth=0.05, receive=receive)
+    sim.simulate_frame()
+    a = sim.accounting()
+    assert a["volume_deposited"] == 0.0
+    assert a["volume_lost"] == pytest.approx(a["volume_emitted"], rel=1e-12)
