@@ -18,20 +18,27 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a shot.toml key (repeatable)")
     parser.add_argument("--no-render", action="store_true", help="stop after the published USD")
+    parser.add_argument("--restart", action="store_true",
+                        help="discard OUT/checkpoint and simulate from the first frame")
     add_threads(parser)
     return parser.parse_args(argv)
 
 
 def run_shot(shot: str | Path, out_dir: Path | None = None, overrides: Sequence[str] = (),
-             threads: int | None = None, render: bool = True) -> Path:
-    """sim -> publish -> render -> dailies; returns the dailies page (or the shot layer)."""
+             threads: int | None = None, render: bool = True, restart: bool = False) -> Path:
+    """sim -> publish -> render -> dailies; returns the dailies page (or the shot layer).
+
+    The sim resumes from its checkpoint and stops cleanly on SIGTERM/SIGINT, as ``snowpipe sim``.
+    """
     from snowpipe.cli.render import metadata_from_config, settings_from_config
     from snowpipe.config import load_shot
     from snowpipe.log import progress_enabled
+    from snowpipe.signals import graceful_stop
     from snowpipe.simulate import run_simulation
 
     cfg = load_shot(shot, overrides)
-    result = run_simulation(cfg, out_dir=out_dir, threads=threads)
+    with graceful_stop() as stop:
+        result = run_simulation(cfg, out_dir=out_dir, threads=threads, restart=restart, stop=stop)
     if not render:
         return result.shot_layer
     from render.dailies import write_dailies
@@ -51,7 +58,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         from snowpipe.log import setup_logging
 
         setup_logging(args.verbose - args.quiet, args.log_json)
-        print(run_shot(args.shot, args.out, args.overrides, args.threads, render=not args.no_render))
+        print(run_shot(args.shot, args.out, args.overrides, args.threads, render=not args.no_render,
+                       restart=args.restart))
         return 0
 
     return run_guarded(body)

@@ -1,0 +1,81 @@
+"""The sim, info, run and validate verbs end to end on the demo shot, in-process and as a
+subprocess, with exit codes; the published output passes validation and vdb_print reads it."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from pxr import Usd, UsdGeom
+
+from snowpipe.cli import main
+
+from conftest import REPO
+
+SMALL = ["--set", "grid.resolution=48", "--set", "shot.frames=[1,2]", "-q"]
+
+
+@pytest.fixture(scope="module")
+def demo_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("demo") / "out"
+    assert main(["sim", str(REPO / "shots/demo"), "--out", str(out), *SMALL]) == 0
+    return out
+
+
+def test01_sim_publishes_a_valid_stage(demo_out: Path) -> None:
+    for name in ("shot_snow.usda", "snow.usda", "stats.json", "frames/snow.0001.usdc", "vdb/snow.0002.vdb"):
+        assert (demo_out / name).is_file(), name
+    assert main(["validate", str(demo_out)]) == 0
+    stage = Usd.Stage.Open(str(demo_out / "shot_snow.usda"))
+    assert UsdGeom.GetStageUpAxis(stage) == "Y" and UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Snow/Mesh"))
+    points = mesh.GetPointsAttr().Get(2)
+    assert len(points) > 0
+    # Y-up stage: snow lies on the ground (y >= 0) and never deeper than the scene is tall.
+    ys = [p[1] for p in points]
+    assert min(ys) > -0.1 and max(ys) < 1.5
+    assert stage.GetPrimAtPath("/World/bench/seat").IsValid()  # the scene is sublayered in
+
+
+def test02_vdb_print_reads_every_frame(demo_out: Path) -> None:
+    if shutil.which("vdb_print") is None:
+        pytest.skip("vdb_print (Debian libopenvdb-tools) is not installed")
+    for vdb in sorted((demo_out / "vdb").glob("*.vdb")):
+        listing = subprocess.run(["vdb_print", "-l", str(vdb)], capture_output=True, text=True, check=True).stdout
+        assert "snow" in listing and "surface" in listing
+
+
+def test03_stats_account_for_every_package(demo_out: Path) -> None:
+    stats = json.loads((demo_out / "stats.json").read_text())
+    last = stats["frames"][-1]
+    v = last["volume_m3"]
+    assert v["emitted"] == pytest.approx(v["deposited"] + v["in_flight"] + v["lost"], rel=1e-9)
+    assert [f["frame"] for f in stats["frames"]] == [1, 2]
+
+
+def test04_info_prints_the_scene_summary(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["info", str(REPO / "shots/demo"), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["scene"]["up_axis"] == "Y"
+    assert info["estimate"]["packages"] > 0 and info["estimate"]["memory_mib"] > 0
+    assert info["angle_of_repose_deg"] == pytest.approx(15.378, abs=1e-3)
+
+
+def test05_exit_codes_in_process_and_subprocess(tmp_path: Path) -> None:
+    assert main(["sim", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
+    assert main(["nonsense"]) == 2
+    bad = subprocess.run([sys.executable, "-m", "snowpipe", "sim", str(REPO / "shots/demo"),
+                          "--set", "snow.temperature_c=5", "--out", str(tmp_path / "o")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2
+    assert "snow.temperature_c" in bad.stderr and bad.stderr.count("\n") == 1
+    assert not (tmp_path / "o" / "shot_snow.usda").exists()
+
+
+def test06_run_without_render_stops_at_the_published_usd(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    assert main(["run", str(REPO / "shots/demo"), "--out", str(out), "--no-render", *SMALL]) == 0
+    assert (out / "shot_snow.usda").is_file() and not (out / "render").exists()
