@@ -337,7 +337,9 @@ SHOT_RESOLVE_FRACTION = 0.002
 #: Classification hysteresis, in phi voxels. A ground sheet's top can sit exactly on the first row
 #: of fluid cell centres (fig12_buildings: sheet top 1.5 level-set voxels up = half a fluid cell),
 #: where renormalization noise flipped thousands of cells per frame and forced a re-solve each.
-SHOT_CLASSIFY_HYSTERESIS_VOXELS = 0.25
+#: Off: with 0.25 the fig12 test setup (level set 64, fluid 32) hung in its 4th frame (not yet
+#: understood); the re-solve threshold alone already removes most re-solves.
+SHOT_CLASSIFY_HYSTERESIS_VOXELS = 0.0
 
 
 def make_fluid_wind(cfg: Any, geometry: Any, wind_sim: Sequence[float]) -> Any:

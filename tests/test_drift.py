@@ -1,0 +1,134 @@
+"""Wind-driven drifts around the Fig. 12 buildings (paper 4, 4.2, Fig. 12) against a calm control.
+
+Field observations of snow around a cube in wind (Beyers, Sundsbo & Harms 2004; Tominaga et al.
+2011) show the deepest drift windward (deposits under the horseshoe vortex), erosion beside the
+cube and a deposit in its lee. Much of that is *redistribution*: saltating snow eroded where the
+surface shear is high and dropped where it is low. The paper's method has no erosion: packages
+fall through the (steady, mean) wind and stay where they land. What it does reproduce, and
+what these tests check, is the shelter/interception part:
+
+* the windward wall intercepts the horizontal snow flux (concentration x wind x wall height);
+  those packages cannot rest on a vertical face and slide to its base, so the ground right at
+  the windward wall is deeper than the ground just upwind of it;
+* the near lee is NOT measurably shadowed in the fluid wind: the mean wake is slow, so flakes
+  fall nearly straight into it and the lee gets about the far-field depth (a constant 1 m/s wind
+  does shadow it, since nothing slows the drift there). test01 pins that down as what the model
+  does, not as field physics;
+* in calm air (the control) the two sides of each building get the same snow.
+
+Not reproduced: the lee deposit and the side erosion of the field data (both need erosion and
+saltation, not in the model). Known defect seen here: the emission patch is placed with the wind
+sampled at the scene's bounding-box centre (native/simulation.cpp place_patch), which for this
+scene lies in the tall building's wake, so the patch is barely shifted upwind and the upwind
+~1.5 m of the plane is starved; the tests avoid that strip.
+
+Reduced size for a 2-core machine: level set 64, fluid 32, 4 frames, same geometry.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from snowpipe import depthmap, simulate
+from snowpipe.config import load_shot
+from snowpipe.ingest import load_scene
+
+SHOTS = Path(__file__).resolve().parents[1] / "shots"
+REDUCED = {"grid.resolution": 64, "wind.fluid_resolution": 32, "shot.frames": (1, 4)}
+#: Building centres along y (all at x = -2, 1.5 m square, x from -2.75 to -1.25) and heights.
+BUILDINGS = {"low": (-3.0, 1.0), "tall": (0.0, 2.0), "mid": (3.0, 1.5)}
+X_WINDWARD_WALL, X_LEE_WALL = -2.75, -1.25
+
+
+def _run(shot: str):
+    cfg = load_shot(SHOTS / shot).replace(**REDUCED)
+    simulate.set_threads(2)
+    geometry = load_scene(cfg.scene_path)
+    sim = simulate.build_simulation(cfg, geometry)
+    for _ in range(4):
+        sim.simulate_frame()
+    d = depthmap.depth_map(sim, geometry, 100)
+    x, y = depthmap.map_axes(geometry, 100)
+    return d, x, y
+
+
+@pytest.fixture(scope="module")
+def windy():
+    return _run("fig12_buildings")
+
+
+@pytest.fixture(scope="module")
+def calm():
+    return _run("fig12_buildings_calm")
+
+
+def _band(m, x0, x1, yc, half=0.6):
+    d, x, y = m
+    return float(np.nanmean(d[np.ix_(np.abs(y - yc) <= half, (x >= x0) & (x <= x1))]))
+
+
+def _windward(m, yc):  # 0.1-0.5 m in front of the windward wall
+    return _band(m, X_WINDWARD_WALL - 0.5, X_WINDWARD_WALL - 0.1, yc)
+
+
+def _upwind(m, yc):  # 0.5-0.9 m in front of it
+    return _band(m, X_WINDWARD_WALL - 0.9, X_WINDWARD_WALL - 0.5, yc)
+
+
+def _lee(m, yc):  # 0.1-1.0 m behind the lee wall
+    return _band(m, X_LEE_WALL + 0.1, X_LEE_WALL + 1.0, yc)
+
+
+def _far(m, yc):  # 3.2-5.2 m behind the lee wall, before the plane's edge
+    return _band(m, 2.0, 4.0, yc)
+
+
+@pytest.mark.parametrize("name", list(BUILDINGS))
+def test01_lee_gets_the_far_field_depth(windy, calm, name):
+    yc, _ = BUILDINGS[name]
+    lee, far = _lee(windy, yc), _far(windy, yc)
+    assert abs(lee - far) < 0.2 * far, (lee, far)  # no lee deposit, no erosion (module doc)
+
+
+@pytest.mark.parametrize("name", ["tall", "mid"])
+def test02_windward_wall_base_collects_intercepted_snow(windy, calm, name):
+    yc, _ = BUILDINGS[name]
+    ww, up, lee = _windward(windy, yc), _upwind(windy, yc), _lee(windy, yc)
+    assert ww > 1.3 * up, (ww, up)
+    assert ww > lee, (ww, lee)  # the physics' direction: windward deeper than lee
+
+
+@pytest.mark.parametrize("name", list(BUILDINGS))
+def test03_calm_control_is_symmetric(calm, name):
+    yc, _ = BUILDINGS[name]
+    a, b = _windward(calm, yc), _band(calm, X_LEE_WALL + 0.1, X_LEE_WALL + 0.5, yc)
+    assert abs(a - b) < 0.25 * max(a, b), (a, b)
+
+
+def test04_flat_ground_in_a_constant_wind_keeps_the_snowfall_depth():
+    """2 m/s constant wind over a 4 x 4 m slab: the emission patch is shifted upwind by the
+    drift (place_patch), so the core still gets snowfall_depth_m (within 15%)."""
+    from snowpipe import _native
+
+    lo, hi = np.array([-2.0, -2.0, -0.2]), np.array([2.0, 2.0, 0.0])
+    corners = np.array([[x, y, z] for z in (lo[2], hi[2]) for y in (lo[1], hi[1]) for x in (lo[0], hi[0])])
+    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
+    tris = np.array([t for a, b, c, e in quads for t in ((a, b, c), (a, c, e))], np.int32)
+    s = _native.SimulationSettings()
+    s.voxel_size_m, s.package_radius_m, s.snowfall_depth_m = 4.0 / 64, 0.1, 0.15
+    s.frame_count, s.temperature_c = 3, -5.0
+    sim = _native.SnowSimulation(s, corners, tris, np.ones(len(tris), np.uint8), _native.ConstantWind(2.0, 0, 0))
+    for _ in range(3):
+        sim.simulate_frame()
+
+    class _G:
+        def bounds(self):
+            return lo, hi
+
+    d = depthmap.depth_map(sim, _G(), 64)
+    x, y = depthmap.map_axes(_G(), 64)
+    core = d[np.ix_(np.abs(y) < 0.6, np.abs(x) < 0.6)]
+    assert np.all(np.isfinite(core))
+    assert abs(core.mean() - 0.15) < 0.15 * 0.15, core.mean()
