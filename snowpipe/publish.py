@@ -137,13 +137,15 @@ def mesh_problems(
     return problems
 
 
-def publish_frame(out_dir: Path, frame: int, info: StageInfo, mesh: SnowMesh) -> Path:
+def publish_frame(out_dir: Path, frame: int, info: StageInfo, mesh: SnowMesh,
+                  wind_vdb: Path | None = None) -> Path:
     """Write ``frames/snow.NNNN.usdc`` for one frame atomically and return its path.
 
     The mesh topology changes every frame, so points, counts, indices, normals and extent are
     all time samples at ``frame``; the layer's own start/end time code is ``frame`` too, which
     ``UsdUtils.StitchClips`` needs to place it. The frame's VDB is expected at ``vdb_path``
-    (written by the native core); the layer points at it with a relative asset path.
+    (written by the native core); the layer points at it with a relative asset path. With
+    ``wind_vdb`` (fluid wind), /Snow/Volume also gets a ``wind`` field (a Vec3f grid).
 
     @throw OutputError  the mesh is malformed or the layer cannot be written (names the path).
     """
@@ -163,6 +165,8 @@ def publish_frame(out_dir: Path, frame: int, info: StageInfo, mesh: SnowMesh) ->
     UsdGeom.Xform.Define(stage, SNOW_PRIM_PATH)
     _author_mesh(stage, time, points, counts, indices, normals)
     _author_volume(stage, time, relative_asset_path(vdb_path(out_dir, frame), final.parent))
+    if wind_vdb is not None:
+        _author_wind_field(stage, time, relative_asset_path(Path(wind_vdb), final.parent))
     _set_layer_metadata(layer, info, frame, frame, SNOW_PRIM_PATH.name)
     _export(layer, final)
     log.debug("published frame %d: %d points, %d faces -> %s", frame, len(points), len(counts), final)
@@ -277,6 +281,14 @@ def _author_volume(stage: Usd.Stage, time: Usd.TimeCode, vdb_asset: str) -> None
         field.CreateFieldClassAttr(UsdVol.Tokens.levelSet)
         field.CreateFilePathAttr().Set(Sdf.AssetPath(vdb_asset), time)
         volume.CreateFieldRelationship(name, field.GetPath())
+
+
+def _author_wind_field(stage: Usd.Stage, time: Usd.TimeCode, vdb_asset: str) -> None:
+    field = UsdVol.OpenVDBAsset.Define(stage, VOLUME_PRIM_PATH.AppendChild("wind"))
+    field.CreateFieldNameAttr("wind")
+    field.CreateFieldDataTypeAttr("float3")
+    field.CreateFilePathAttr().Set(Sdf.AssetPath(vdb_asset), time)
+    UsdVol.Volume(stage.GetPrimAtPath(VOLUME_PRIM_PATH)).CreateFieldRelationship("wind", field.GetPath())
 
 
 def _set_layer_metadata(layer: Sdf.Layer, info: StageInfo, start: int, end: int, default_prim: str) -> None:

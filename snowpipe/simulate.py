@@ -26,8 +26,10 @@ from snowpipe.ingest import SceneGeometry, load_scene
 from snowpipe.log import log_context, progress_enabled
 from snowpipe.publish import (STATS_NAME, SnowMesh, StageInfo, assemble, publish_frame, shot_layer_path, vdb_path,
                               write_stats)
+from snowpipe.depthmap import write_frame_depth
 from snowpipe.resources import estimate, voxel_size
 from snowpipe.signals import kill_point
+from snowpipe.wind import wind_stats, write_wind_vdb
 
 log = logging.getLogger(__name__)
 
@@ -84,13 +86,15 @@ def simulation_settings(cfg: ShotConfig, voxel_size_m: float) -> Any:
     return s
 
 
-def build_simulation(cfg: ShotConfig, geometry: SceneGeometry, localized_renormalization: bool = True) -> Any:
+def build_simulation(cfg: ShotConfig, geometry: SceneGeometry, localized_renormalization: bool = True,
+                     wind: Any = None) -> Any:
     """Scan-convert the scene and set up the dual level sets for ``cfg``."""
     lo, hi = geometry.bounds()
     dx = voxel_size(cfg, lo, hi)
     settings = simulation_settings(cfg, dx)
     settings.localized_renormalization = localized_renormalization
-    wind = make_wind_field(cfg, geometry, dx)
+    if wind is None:
+        wind = make_wind_field(cfg, geometry, dx)
     receive = np.ascontiguousarray(geometry.receive, dtype=np.uint8)
     return native().SnowSimulation(
         settings,
@@ -263,9 +267,10 @@ def run_simulation(
 
     with log_context(phase="scan"):
         t0 = time.perf_counter()
-        sim = build_simulation(cfg, geometry)
-        scan_s = time.perf_counter() - t0
         dx = voxel_size(cfg, lo, hi)
+        wind = make_wind_field(cfg, geometry, dx)
+        sim = build_simulation(cfg, geometry, wind=wind)
+        scan_s = time.perf_counter() - t0
         log.info("voxel %.4g m, band %d voxels, theta_AOR %.3f deg, %d volume / %d sheet components (%.2fs)",
                  dx, sim.half_width_voxels, sim.angle_of_repose_deg, sim.volume_components,
                  sim.sheet_components, scan_s)
@@ -317,12 +322,17 @@ def run_simulation(
             with log_context(frame=frame, phase="publish"):
                 t0 = time.perf_counter()
                 write_frame_vdb(out_dir, frame, cfg, geometry, snow, sim.phi_dynamic, dx)
+                wind_vdb = write_wind_vdb(out_dir, frame, wind, geometry, {"snowpipe:shot": cfg.shot.name})
+                write_frame_depth(out_dir, frame, sim, geometry)
                 kill_point("publish", frame)
-                publish_frame(out_dir, frame, info, snow_mesh(snow, geometry))
+                publish_frame(out_dir, frame, info, snow_mesh(snow, geometry), wind_vdb=wind_vdb)
                 result.frames_published.append(frame)
                 published.add(frame)
                 timings["publish"] = time.perf_counter() - t0
         record = frame_record(frame, sim, snow, timings)
+        fluid = wind_stats(wind)
+        if fluid is not None:
+            record["wind"] = fluid
         records.append(record)
         with log_context(frame=frame, phase="checkpoint"):
             state.frames_done = sim.frames_done
