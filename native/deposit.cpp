@@ -97,13 +97,17 @@ DepositSite find_deposit_site(const LevelSetSampler& phi_dynamic, const openvdb:
     return site;
 }
 
-openvdb::Vec3d lowest_boundary_point(const Propagation& p, double level_angle_rad)
+openvdb::Vec3d lowest_boundary_point(const Propagation& p, const openvdb::Vec3d& terrain_normal,
+                                     double level_angle_rad)
 {
+    constexpr double kLevelSine = 0.17364817766693033;  // sin(10 deg)
     openvdb::Vec3d u, v;
     tangent_basis(p.normal, u, v);
-    // The lowest point of the circle lies along the downhill tangent direction.
-    openvdb::Vec3d downhill = openvdb::Vec3d(0, 0, -1) + p.normal[2] * p.normal;
-    if (downhill.length() < 1e-3) downhill = std::cos(level_angle_rad) * u + std::sin(level_angle_rad) * v;
+    // Downhill of the terrain, projected into the propagation's tangent plane.
+    openvdb::Vec3d downhill = openvdb::Vec3d(0, 0, -1) + terrain_normal[2] * terrain_normal;
+    downhill -= downhill.dot(p.normal) * p.normal;
+    if (terrain_normal.lengthSqr() == 0.0 || downhill.length() < kLevelSine)
+        downhill = std::cos(level_angle_rad) * u + std::sin(level_angle_rad) * v;
     downhill.normalize();
     return p.center + p.radius * downhill;
 }

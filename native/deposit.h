@@ -53,9 +53,13 @@ DepositSite find_deposit_site(const LevelSetSampler& phi_dynamic, const openvdb:
                               const openvdb::Vec3d& n, double r);
 
 /// The lowest point of the boundary circle of a propagation (where a remainder package starts).
-/// On level ground every boundary point is lowest; @a level_angle_rad then picks one, so that
-/// a seeded random angle spreads remainders evenly instead of marching them in one direction.
-openvdb::Vec3d lowest_boundary_point(const Propagation& p, double level_angle_rad);
+/// "Lowest" follows @a terrain_normal, the surface normal at the scale of the package rather
+/// than of the bumps earlier packages left (each cap's flank would otherwise steer every
+/// remainder straight away from it, and a package's snow would march off in a line). Where the
+/// terrain is level (under 10 degrees) every boundary point is lowest; @a level_angle_rad then
+/// picks one, so that a seeded random angle spreads remainders evenly.
+openvdb::Vec3d lowest_boundary_point(const Propagation& p, const openvdb::Vec3d& terrain_normal,
+                                     double level_angle_rad);
 
 /// Union the shape-function solid of @a p into @a phi_dynamic (phi = min(phi, phi_shape)) inside
 /// the propagation domain (sphere of radius r around x_i, grown by the narrow band so the band

@@ -111,6 +111,18 @@ bool SnowSimulation::can_receive(const openvdb::Vec3d& x, const LevelSetSampler&
     return triangle < 0 || size_t(triangle) >= m_receive.size() || m_receive[triangle] != 0;
 }
 
+openvdb::Vec3d SnowSimulation::terrain_normal(const openvdb::Vec3d& x, double r) const
+{
+    // Central differences one package radius apart see the slope the package sits on, not the
+    // caps that earlier packages left there.
+    const LevelSetSampler phi(*m_phi_dynamic);
+    openvdb::Vec3d g(phi.value(x + openvdb::Vec3d(r, 0, 0)) - phi.value(x - openvdb::Vec3d(r, 0, 0)),
+                     phi.value(x + openvdb::Vec3d(0, r, 0)) - phi.value(x - openvdb::Vec3d(0, r, 0)),
+                     phi.value(x + openvdb::Vec3d(0, 0, r)) - phi.value(x - openvdb::Vec3d(0, 0, r)));
+    const double len = g.length();
+    return len > 1e-12 ? g / len : openvdb::Vec3d(0.0);
+}
+
 TraceSettings SnowSimulation::trace_settings() const
 {
     TraceSettings t;
@@ -244,7 +256,8 @@ void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceRes
         if (remainder > 0.0 && rest.radius() >= min_radius) {
             rest.id = m_next_id++;
             rest.kind = PackageKind::slide_package;
-            rest.flake.position = lowest_boundary_point(propagation, 2.0 * M_PI * uniform01(rest.rng_state));
+            rest.flake.position = lowest_boundary_point(
+                propagation, terrain_normal(x_s, r), 2.0 * M_PI * uniform01(rest.rng_state));
             rest.flake.velocity = openvdb::Vec3d(0.0);
             rest.steps = 0;
             rest.must_move = 0;

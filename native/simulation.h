@@ -93,6 +93,7 @@ private:
     bool can_receive(const openvdb::Vec3d& x, const LevelSetSampler& phi_static,
                      const openvdb::Int32Grid::ConstAccessor& closest) const;
     TraceSettings trace_settings() const;
+    openvdb::Vec3d terrain_normal(const openvdb::Vec3d& x, double r) const;
     void place_patch(double z_emit);
 
     SimulationSettings m_settings;

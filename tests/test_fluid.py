@@ -22,6 +22,10 @@ REFERENCE = next((p for p in (_REPO / "shared", _REPO.parent / "shared")
                  _REPO.parent / "shared") / "reference" / "ghia1982_cavity_re100.csv"
 
 
+needs_reference = pytest.mark.skipif(not REFERENCE.exists(),
+                                     reason=f"needs the Ghia et al. 1982 table at {REFERENCE} (shared/ beside the repo)")
+
+
 def _ghia() -> np.ndarray:
     return np.genfromtxt(REFERENCE, delimiter=",", names=True, skip_header=5)
 
@@ -60,6 +64,7 @@ def _cached(cavities: dict, n: int, advection: str = "semi_lagrangian") -> _nati
     return cavities[(n, advection)]
 
 
+@needs_reference
 def test01_cavity_re100_matches_ghia_at_64(cavities):
     s = _cached(cavities, 64)
     eu, ev = _ghia_rms(s)
@@ -69,12 +74,14 @@ def test01_cavity_re100_matches_ghia_at_64(cavities):
     assert st["max_divergence"] < 1e-4
 
 
+@needs_reference
 def test02_cavity_error_drops_with_refinement(cavities):
     e32 = _ghia_rms(_cached(cavities, 32))
     e64 = _ghia_rms(_cached(cavities, 64))
     assert e64[0] < e32[0] and e64[1] < e32[1], (e32, e64)
 
 
+@needs_reference
 def test03_cavity_maccormack_matches_ghia_at_64(cavities):
     eu, ev = _ghia_rms(_cached(cavities, 64, "maccormack"))
     assert eu < 0.03 and ev < 0.03, (eu, ev)
