@@ -61,7 +61,8 @@ void SnowSimulation::place_patch(double z_emit)
     // and is stretched by the difference in drift between landing on the ground and on the top
     // of the scene: both then see the footprint's full share of snowfall. Its area does not
     // depend on z_emit, so the package count stays that of snowfall_depth_m.
-    const openvdb::Vec3d u = m_wind->velocity(m_static_bounds.getCenter());
+    // The far-field wind: the scene's centre may sit in a building's wake.
+    const openvdb::Vec3d u = m_wind->global_velocity();
     const double t_low = (z_emit - m_static_bounds.min()[2]) / m_settings.fall_speed_mps;
     const double t_high = (z_emit - m_static_bounds.max()[2]) / m_settings.fall_speed_mps;
     m_patch.z = z_emit;

@@ -16,6 +16,9 @@ public:
     virtual ~WindField() = default;
     /// Air velocity at @a position_m (metres, sim frame), in m/s.
     virtual openvdb::Vec3d velocity(const openvdb::Vec3d& position_m) const = 0;
+    /// The undisturbed (far-field, inflow) wind in m/s. Fields that fall back to the global wind
+    /// outside their domain, as the paper's fluid does, get this default for free.
+    virtual openvdb::Vec3d global_velocity() const { return velocity(openvdb::Vec3d(1e30)); }
     /// An upper bound of |velocity| anywhere, in m/s; bounds the Euler step (CFL).
     virtual double max_speed() const = 0;
     /// The cell size the field varies on, in metres (infinity for a uniform field); bounds the step.
