@@ -14,6 +14,7 @@ namespace snowpipe {
 namespace {
 constexpr int kBoundarySamples = 16;     // points on the boundary circle of the domain
 constexpr int kMaxInwardIterations = 16; // d_max iterations before giving up on a site
+constexpr double kInsideTolerance = 0.02;  // voxels: the boundary circle counts as inside
 constexpr int kNormalizeIterations = 2;  // Eikonal iterations per flush (tracker default: 3)
 
 void tangent_basis(const openvdb::Vec3d& n, openvdb::Vec3d& u, openvdb::Vec3d& v)
@@ -83,7 +84,9 @@ DepositSite find_deposit_site(const LevelSetSampler& phi_dynamic, const openvdb:
             const double t = 2.0 * M_PI * k / kBoundarySamples;
             d_max = std::max(d_max, phi_dynamic.value(x_i + r * (std::cos(t) * u + std::sin(t) * v)));
         }
-        if (d_max <= 0.0) { converged = true; break; }
+        // On a curved surface the iteration approaches its fixed point from outside, so d_max
+        // only tends to zero; within a fiftieth of a voxel it is zero for the grid.
+        if (d_max <= kInsideTolerance * phi_dynamic.voxel_size()) { converged = true; break; }
         x_i -= d_max * n;
         if ((x_i - x_s).length() >= r) break;
     }
@@ -91,7 +94,9 @@ DepositSite find_deposit_site(const LevelSetSampler& phi_dynamic, const openvdb:
     // the original surface point x_s. The paper prints the second test as
     // |phi_D(x_i)| >= |x_s - x_i|, which an exact distance field meets with equality whenever x_s
     // is the closest point; we test what the sentence states, that x_s lies in the domain.
-    if (!converged || phi_dynamic.value(x_i) > 0.0 || (x_s - x_i).length() >= r) return site;
+    if (!converged || phi_dynamic.value(x_i) > kInsideTolerance * phi_dynamic.voxel_size() ||
+        (x_s - x_i).length() >= r)
+        return site;
     site.accepted = true;
     site.center = x_i;
     return site;
