@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from snowpipe.exceptions import CheckpointError
-from snowpipe.fsutil import atomic_path, atomic_write_bytes, atomic_write_text
+from snowpipe.fsutil import atomic_path, atomic_write_bytes, atomic_write_text, json_default
 
 log = logging.getLogger(__name__)
 
@@ -209,7 +209,7 @@ def write_manifest(out_dir: Path, ckpt: Checkpoint) -> None:
     from snowpipe.signals import kill_point
 
     kill_point("checkpoint", ckpt.last_frame_done)
-    text = json.dumps({"format": FORMAT, **asdict(ckpt)}, indent=1, sort_keys=True, default=_json_default)
+    text = json.dumps({"format": FORMAT, **asdict(ckpt)}, indent=1, sort_keys=True, default=json_default)
     atomic_write_text(folder / MANIFEST_NAME, text + "\n")
     for stale in folder.iterdir():
         if stale.name != MANIFEST_NAME and stale.name not in ckpt.files and not stale.name.startswith("."):
@@ -261,12 +261,3 @@ def _short(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[-1] if text else type(exc).__name__
 
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Path):
-        return value.as_posix()
-    raise TypeError(f"{type(value).__name__} is not JSON-serialisable")

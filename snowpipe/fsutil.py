@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from typing import Any
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -51,3 +52,16 @@ def atomic_write_text(final: Path | str, text: str) -> None:
 def atomic_write_bytes(final: Path | str, data: bytes) -> None:
     with atomic_path(final) as tmp:
         tmp.write_bytes(data)
+
+
+def json_default(value: Any) -> Any:
+    """``json.dumps(default=...)`` for numpy scalars/arrays and paths in stats and checkpoints."""
+    import numpy as np
+
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return value.as_posix()
+    raise TypeError(f"{type(value).__name__} is not JSON-serialisable")

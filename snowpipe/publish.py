@@ -26,7 +26,7 @@ import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdUtils, UsdVol, Vt
 
 from snowpipe.exceptions import OutputError, SceneError
-from snowpipe.fsutil import atomic_path, atomic_write_text
+from snowpipe.fsutil import atomic_path, atomic_write_text, json_default
 
 log = logging.getLogger(__name__)
 
@@ -241,7 +241,7 @@ def write_stats(out_dir: Path, stats: dict) -> Path:
     """Write ``OUT/stats.json`` atomically: pretty-printed, sorted keys, numpy values as JSON."""
     final = Path(out_dir) / STATS_NAME
     try:
-        text = json.dumps(stats, indent=2, sort_keys=True, default=_json_default) + "\n"
+        text = json.dumps(stats, indent=2, sort_keys=True, default=json_default) + "\n"
     except TypeError as exc:
         raise OutputError(f"{final}: stats are not JSON-serialisable: {exc}") from None
     try:
@@ -365,12 +365,3 @@ def _first_line(exc: BaseException) -> str:
     text = str(exc).strip()
     return text.splitlines()[-1].strip() if text else type(exc).__name__
 
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Path):
-        return value.as_posix()
-    raise TypeError(f"{type(value).__name__} is not JSON-serialisable")
