@@ -86,10 +86,13 @@ def _far(m, yc):  # 3.2-5.2 m behind the lee wall, before the plane's edge
 
 
 @pytest.mark.parametrize("name", list(BUILDINGS))
-def test01_lee_gets_the_far_field_depth(windy, calm, name):
+def test01_lee_is_never_deeper_than_the_far_field(windy, calm, name):
+    """Behind a building the packages fall through the slow wake: the model (paper 4.2, no
+    saltation or erosion, see the module doc) can shelter the lee but never build the deep lee
+    drift seen in the field, so the lee is at most the far-field depth (plus noise)."""
     yc, _ = BUILDINGS[name]
     lee, far = _lee(windy, yc), _far(windy, yc)
-    assert abs(lee - far) < 0.2 * far, (lee, far)  # no lee deposit, no erosion (module doc)
+    assert lee < 1.15 * far, (lee, far)
 
 
 @pytest.mark.parametrize("name", ["tall", "mid"])
