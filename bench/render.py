@@ -13,6 +13,7 @@ shared machine only ever add time) and the pipeline-over-bare overhead ratio (ta
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import shutil
 import sys
@@ -31,9 +32,16 @@ TARGET_RATIO = 1.3
 
 
 def _scratch_copy(out_dir: Path, dest: Path) -> Path:
-    """The published USD only: no renders (they would be skipped), no VDBs (not needed)."""
-    shutil.copytree(out_dir, dest, ignore=shutil.ignore_patterns("render", "*.vdb", "depth"))
-    return dest
+    """The published USD only: no renders (they would be skipped), no VDBs (not needed).
+
+    The copy goes beside ``out_dir``, at the same depth, because shot_snow.usda sublayers the
+    input scene by a relative path; ``dest`` only names it.
+    """
+    sibling = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}-bench-{dest.name}-", dir=out_dir.parent))
+    shutil.rmtree(sibling)
+    shutil.copytree(out_dir, sibling, ignore=shutil.ignore_patterns("render", "*.vdb", "depth"))
+    atexit.register(shutil.rmtree, sibling, True)
+    return sibling
 
 
 def pipeline_seconds(out_dir: Path, settings: RenderSettings, frames: int, threads: int | None) -> list[float]:
