@@ -102,6 +102,12 @@ DepositSite find_deposit_site(const LevelSetSampler& phi_dynamic, const openvdb:
     return site;
 }
 
+bool site_raises_surface(const DepositSite& site, const openvdb::Vec3d& x_s, double h, double r,
+                         double alpha)
+{
+    return site.accepted && (x_s - site.center).length() < shape_function(0.0, h, r, alpha);
+}
+
 openvdb::Vec3d lowest_boundary_point(const Propagation& p, const openvdb::Vec3d& terrain_normal,
                                      double level_angle_rad)
 {

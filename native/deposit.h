@@ -52,6 +52,13 @@ struct DepositSite {
 DepositSite find_deposit_site(const LevelSetSampler& phi_dynamic, const openvdb::Vec3d& x_s,
                               const openvdb::Vec3d& n, double r);
 
+/// Whether the shape function placed at the site reaches back out past x_s: when x_i had to move
+/// in further than the shape's peak F_s(0) = h (1 - alpha/2), the propagation would be buried in
+/// the surface it is meant to build on (paper 4.5 notes the tangent plane may lie inside), add
+/// next to no snow, and the package should move on instead.
+bool site_raises_surface(const DepositSite& site, const openvdb::Vec3d& x_s, double h, double r,
+                         double alpha);
+
 /// The lowest point of the boundary circle of a propagation (where a remainder package starts).
 /// "Lowest" follows @a terrain_normal, the surface normal at the scale of the package rather
 /// than of the bumps earlier packages left (each cap's flank would otherwise steer every

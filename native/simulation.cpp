@@ -128,6 +128,7 @@ TraceSettings SnowSimulation::trace_settings() const
 {
     TraceSettings t;
     t.angle_of_repose_deg = m_angle_of_repose;
+    t.alpha = m_settings.alpha;
     t.flake.fall_speed_mps = m_settings.fall_speed_mps;
     const double reach = m_half_width * m_settings.voxel_size_m + m_settings.package_radius_m;
     const openvdb::CoordBBox active = active_bounds(*m_phi_dynamic);
@@ -238,7 +239,7 @@ void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceRes
                 site = find_deposit_site(current, x_s, n, r);
         }
         const double h = stable_height(surface_angle_deg(n), m_angle_of_repose, r);
-        if (!site.accepted || h <= 0.0) {
+        if (!site_raises_surface(site, x_s, h, r, s.alpha) || h <= 0.0) {
             package.kind = PackageKind::slide_package;
             package.flake.position = x_s;
             package.must_move = 1;

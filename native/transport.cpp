@@ -116,7 +116,8 @@ TraceResult trace_package(SnowPackage& package, const LevelSetSampler& phi_dynam
             package.must_move = 0;
         } else if (surface_angle_deg(n) >= settings.angle_of_repose_deg && can_receive(x)) {
             const DepositSite site = find_deposit_site(phi_dynamic, x, n, r);
-            if (site.accepted) {
+            const double h = stable_height(surface_angle_deg(n), settings.angle_of_repose_deg, r);
+            if (site_raises_surface(site, x, h, r, settings.alpha)) {
                 ++package.steps;
                 return {TraceOutcome::stable, x, n, site.center};
             }

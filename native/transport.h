@@ -51,6 +51,7 @@ std::vector<SnowPackage> emit_wind_packages(const EmissionPatch& patch, uint64_t
 
 struct TraceSettings {
     double angle_of_repose_deg = 0.0;
+    double alpha = 0.8;                  ///< shape function smoothing (paper 4.5)
     FlakeParams flake;
     openvdb::Vec3d domain_lo, domain_hi; ///< a package leaving this box can hit nothing: lost
     uint32_t max_steps = 20000;          ///< total steps before a package counts as stuck (lost)

@@ -103,11 +103,14 @@ def test02_windward_wall_base_collects_intercepted_snow(windy, calm, name):
     assert ww > lee, (ww, lee)  # the physics' direction: windward deeper than lee
 
 
-@pytest.mark.parametrize("name", list(BUILDINGS))
-def test03_calm_control_is_symmetric(calm, name):
-    yc, _ = BUILDINGS[name]
-    a, b = _windward(calm, yc), _band(calm, X_LEE_WALL + 0.1, X_LEE_WALL + 0.5, yc)
-    assert abs(a - b) < 0.25 * max(a, b), (a, b)
+def test03_calm_control_is_symmetric(calm):
+    """With no wind nothing tells the two sides of a building apart: the ground just in front
+    of and just behind each building gets the same snow. One building's bands hold only a few
+    dozen packages, so the sides are compared summed over all three buildings (noise shrinks
+    as 1/sqrt(packages))."""
+    front = sum(_windward(calm, yc) for yc, _ in BUILDINGS.values())
+    back = sum(_band(calm, X_LEE_WALL + 0.1, X_LEE_WALL + 0.5, yc) for yc, _ in BUILDINGS.values())
+    assert abs(front - back) < 0.2 * max(front, back), (front, back)
 
 
 def test04_flat_ground_in_a_constant_wind_keeps_the_snowfall_depth():
