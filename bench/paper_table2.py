@@ -39,10 +39,12 @@ PAPER = {
     "fig09_spheres_m8": ("Fig. 9 (-8 C)", "~1.5 h"),
     "fig10_bunny": ("Fig. 10", "~3 h"),
     "fig11_statue": ("Fig. 11", "~4 h"),
+    "fig12_buildings": ("Fig. 12 (wind)", "~4 h"),
 }
 DEFAULT_SHOTS = list(PAPER)
 RENORM_SHOT = "fig10_bunny"
 TARGET_SHOT, TARGET_S = "fig10_bunny", 20.0  # fig10 simulated in under 20 s on 2 cores
+WIND_TARGET_SHOT, WIND_TARGET_S = "fig12_buildings", 60.0  # the wind issue: under 60 s on 2 cores
 
 
 # ---------------------------------------------------------------------------------------------
@@ -82,6 +84,8 @@ def _child_run(shot: str, out: str, frames: str | None, threads: int | None) -> 
         "lost": last["packages"]["lost"],
         "active_voxels": last["active_voxels"]["snow"],
         "snow_m3": last["volume_m3"]["measured"],
+        # Fluid: the initial steady solve plus every re-solve after a flush; level set: the rest.
+        "fluid_s": stats["setup_time_s"].get("wind", 0.0) + sum(f["wall_time_s"].get("wind", 0.0) for f in stats["frames"]),
     }
 
 
@@ -206,6 +210,14 @@ def main(argv: list[str] | None = None) -> int:
               "packages", "active voxels", "snow m3", "paper time"]
     print(_table(rows, header))
     for record in records:
+        if record["fluid_s"] > 0.05:
+            level_set_s = record["sim_s"] - record["fluid_s"]
+            print(f"\n{record['shot']}: fluid {record['fluid_s']:.1f} s, level set {level_set_s:.1f} s")
+        if record["shot"] == WIND_TARGET_SHOT:
+            met = record["sim_s"] < WIND_TARGET_S
+            print(f"target: {WIND_TARGET_SHOT} sim under {WIND_TARGET_S:g} s on 2 cores; measured "
+                  f"{record['sim_s']:.1f} s: {'met' if met else 'NOT met'}"
+                  + ("" if args.frames is None else f" (frames {args.frames} only, not the full shot)"))
         if record["shot"] == TARGET_SHOT:
             met = record["sim_s"] < TARGET_S
             print(f"\ntarget: {TARGET_SHOT} sim under {TARGET_S:g} s on 2 cores; measured {record['sim_s']:.1f} s "

@@ -269,8 +269,9 @@ def run_simulation(
         t0 = time.perf_counter()
         dx = voxel_size(cfg, lo, hi)
         wind = make_wind_field(cfg, geometry, dx)
+        wind_s = time.perf_counter() - t0  # the fluid's initial steady solve, when it has one
         sim = build_simulation(cfg, geometry, wind=wind)
-        scan_s = time.perf_counter() - t0
+        scan_s = time.perf_counter() - t0 - wind_s
         log.info("voxel %.4g m, band %d voxels, theta_AOR %.3f deg, %d volume / %d sheet components (%.2fs)",
                  dx, sim.half_width_voxels, sim.angle_of_repose_deg, sim.volume_components,
                  sim.sheet_components, scan_s)
@@ -307,7 +308,7 @@ def run_simulation(
         "voxel_size_m": dx,
         "angle_of_repose_deg": sim.angle_of_repose_deg,
         "narrow_band_half_width_voxels": sim.half_width_voxels,
-        "setup_time_s": {"ingest": ingest_s, "scan_convert": scan_s},
+        "setup_time_s": {"ingest": ingest_s, "scan_convert": scan_s, "wind": wind_s},
         "frames": records,
     }
     bar = _progress(publish_to - start + 1)
