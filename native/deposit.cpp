@@ -112,15 +112,18 @@ openvdb::Vec3d lowest_boundary_point(const Propagation& p, const openvdb::Vec3d&
                                      double level_angle_rad)
 {
     constexpr double kLevelSine = 0.17364817766693033;  // sin(10 deg)
+    const openvdb::Vec3d up = terrain_normal.lengthSqr() > 0.0 ? terrain_normal : p.normal;
     openvdb::Vec3d u, v;
-    tangent_basis(p.normal, u, v);
-    // Downhill of the terrain, projected into the propagation's tangent plane.
-    openvdb::Vec3d downhill = openvdb::Vec3d(0, 0, -1) + terrain_normal[2] * terrain_normal;
-    downhill -= downhill.dot(p.normal) * p.normal;
-    if (terrain_normal.lengthSqr() == 0.0 || downhill.length() < kLevelSine)
+    tangent_basis(up, u, v);
+    // Downhill within the terrain's tangent plane. The propagation's own plane can be tilted
+    // (a site on the flank of an earlier cap), and a point r along it may lie under a thin
+    // sheet, where the closest point is the sheet's underside.
+    openvdb::Vec3d downhill = openvdb::Vec3d(0, 0, -1) + up[2] * up;
+    if (downhill.length() < kLevelSine)
         downhill = std::cos(level_angle_rad) * u + std::sin(level_angle_rad) * v;
     downhill.normalize();
-    return p.center + p.radius * downhill;
+    // A little above the surface, so that the closest point transform lands on this side of it.
+    return p.center + p.radius * downhill + 0.25 * p.radius * up;
 }
 
 double apply_propagation(openvdb::FloatGrid& phi_dynamic, const Propagation& p, double alpha,

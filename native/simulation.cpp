@@ -114,14 +114,24 @@ bool SnowSimulation::can_receive(const openvdb::Vec3d& x, const LevelSetSampler&
 
 openvdb::Vec3d SnowSimulation::terrain_normal(const openvdb::Vec3d& x, double r) const
 {
-    // Central differences one package radius apart see the slope the package sits on, not the
-    // caps that earlier packages left there.
+    // The mean surface normal over a disc of half the package radius: the slope the package sits
+    // on, not the caps earlier packages left there. (A gradient taken r apart would straddle a
+    // thin sheet and lose its up direction.)
     const LevelSetSampler phi(*m_phi_dynamic);
-    openvdb::Vec3d g(phi.value(x + openvdb::Vec3d(r, 0, 0)) - phi.value(x - openvdb::Vec3d(r, 0, 0)),
-                     phi.value(x + openvdb::Vec3d(0, r, 0)) - phi.value(x - openvdb::Vec3d(0, r, 0)),
-                     phi.value(x + openvdb::Vec3d(0, 0, r)) - phi.value(x - openvdb::Vec3d(0, 0, r)));
-    const double len = g.length();
-    return len > 1e-12 ? g / len : openvdb::Vec3d(0.0);
+    const openvdb::Vec3d n0 = phi.normal(x);
+    if (n0.lengthSqr() == 0.0) return n0;
+    const openvdb::Vec3d helper = std::abs(n0[0]) < 0.9 ? openvdb::Vec3d(1, 0, 0) : openvdb::Vec3d(0, 1, 0);
+    openvdb::Vec3d u = n0.cross(helper);
+    u.normalize();
+    const openvdb::Vec3d v = n0.cross(u);
+    openvdb::Vec3d sum = n0;
+    constexpr int kSamples = 8;
+    for (int k = 0; k < kSamples; ++k) {
+        const double t = 2.0 * M_PI * k / kSamples;
+        sum += phi.normal(phi.closest_point(x + 0.5 * r * (std::cos(t) * u + std::sin(t) * v)));
+    }
+    const double len = sum.length();
+    return len > 1e-12 ? sum / len : n0;
 }
 
 TraceSettings SnowSimulation::trace_settings() const
@@ -248,6 +258,9 @@ void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceRes
         }
         applied.push_back(site.center);
         const Propagation propagation{site.center, n, r, h};
+        // Read the slope before the cap is added: afterwards x_s lies inside it, where the
+        // nearest surface may be the underside of a thin sheet.
+        const openvdb::Vec3d terrain = terrain_normal(x_s, r);
         const double deposited = openvdb::math::Clamp(
             apply_propagation(*m_phi_dynamic, propagation, s.alpha, changed), 0.0, package.volume_m3);
         ++m_accounting.propagations;
@@ -259,7 +272,7 @@ void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceRes
             rest.id = m_next_id++;
             rest.kind = PackageKind::slide_package;
             rest.flake.position = lowest_boundary_point(
-                propagation, terrain_normal(x_s, r), 2.0 * M_PI * uniform01(rest.rng_state));
+                propagation, terrain, 2.0 * M_PI * uniform01(rest.rng_state));
             rest.flake.velocity = openvdb::Vec3d(0.0);
             rest.steps = 0;
             rest.must_move = 0;
