@@ -551,7 +551,8 @@ def config_hash(cfg: ShotConfig, extra: bytes = b"") -> str:
     """sha256 hex over the settings that change the simulation, plus ``extra`` (the scene bytes).
 
     Covers the first frame, fps and the snow, grid and wind sections. Render settings and the
-    last frame are left out on purpose: re-rendering or extending a shot keeps its checkpoints.
+    last frame are left out: re-rendering keeps a checkpoint. (The checkpoint key adds the whole
+    frame range, since the snowfall per frame depends on the frame count.)
     """
     plain = cfg.to_dict()
     payload = {

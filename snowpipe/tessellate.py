@@ -230,7 +230,8 @@ def _mesh(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Shape:
     finite = np.isfinite(points).all(axis=1)
     if not finite.all():
         at = int(np.flatnonzero(~finite)[0])
-        raise MeshError(f"{where}: points[{at}] = {tuple(points[at])} is not finite; allowed finite coordinates")
+        shown = "(" + ", ".join(f"{c:g}" for c in points[at].tolist()) + ")"
+        raise MeshError(f"{where}: points[{at}] = {shown} is not finite; allowed finite coordinates")
     counts = mesh.GetFaceVertexCountsAttr().Get(time)
     indices = mesh.GetFaceVertexIndicesAttr().Get(time)
     holes = mesh.GetHoleIndicesAttr().Get(time)
