@@ -33,6 +33,8 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--spp", type=int, default=None, metavar="S", help="samples per pixel")
     parser.add_argument("--variant", default=None, choices=("auto", "cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb"),
                         help="Mitsuba variant (default: the shot's render.variant)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a shot.toml key, e.g. --set render.spp=16 (repeatable)")
     add_threads(parser)
     args = parser.parse_args(argv)
     for name in ("turntable", "res", "spp", "threads"):
@@ -91,7 +93,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from snowpipe.log import progress_enabled, setup_logging
 
         setup_logging(args.verbose - args.quiet, args.log_json)
-        cfg = load_shot(args.shot)
+        cfg = load_shot(args.shot, args.overrides)
         out_dir = args.out or cfg.default_out_dir()
         settings = settings_from_config(cfg, args.res, args.spp, args.variant)
         result = _translate_render_errors(lambda: render_shot(
