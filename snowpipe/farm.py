@@ -49,7 +49,7 @@ class FarmJob:
     out_dir: Path  # where `snowpipe sim` publishes (OUT)
     chunk: int = DEFAULT_CHUNK  # frames per Render task
     threads: int | None = None  # --threads for sim and render; None = each task's CPU affinity
-    overrides: tuple[str, ...] = ()  # --set texts, passed on to sim (render takes no --set)
+    overrides: tuple[str, ...] = ()  # --set texts, passed on to sim and render
     snowpipe: str = "snowpipe"  # the executable the farm runs
     estimate: ResourceEstimate | None = None  # memory hint for the Sim step / layer
 
@@ -119,17 +119,8 @@ def _openjd_host_requirements(job: FarmJob) -> dict[str, Any]:
     return {"amounts": amounts} if amounts else {}
 
 
-def _warn_unforwarded(job: FarmJob) -> None:
-    # `snowpipe render` takes no --set (it has --res/--spp/--turntable), so overrides reach
-    # only the Sim command; say so rather than silently render with the file's settings.
-    dropped = [text for text in job.overrides if text.strip().startswith("render.")]
-    if dropped:
-        log.warning("render does not take --set; these overrides reach only sim: %s", ", ".join(dropped))
-
-
 def openjd_template(job: FarmJob, template_dir: Path) -> dict[str, Any]:
     """The OpenJD job template as a dict; PATH defaults are relative to ``template_dir``."""
-    _warn_unforwarded(job)
     cfg = job.cfg
     first, last = cfg.shot.frames
     words = _overrides_words(job.overrides)
@@ -142,7 +133,7 @@ def openjd_template(job: FarmJob, template_dir: Path) -> dict[str, Any]:
          "description": "the snowpipe executable on the worker"},
         {"name": "SimArgs", "type": "STRING", "default": words,
          "description": "extra `snowpipe sim` arguments as shell words, e.g. --set grid.resolution=32"},
-        {"name": "RenderArgs", "type": "STRING", "default": "",
+        {"name": "RenderArgs", "type": "STRING", "default": words,
          "description": "extra `snowpipe render` arguments as shell words, e.g. --spp 16"},
     ]
     threads: list[str] = []
@@ -215,7 +206,7 @@ def write_openjd(job: FarmJob, path: Path) -> Path:
 def _cue_command(job: FarmJob, verb: str, frames: str) -> str:
     argv = [job.snowpipe, verb, str(job.cfg.shot_dir), "--frames", frames, "--out", str(job.out_dir),
             *_threads_args(job, str(job.threads))]
-    if verb == "sim":
+    if verb in ("sim", "render"):  # both read shot.toml, so both take the same --set overrides
         argv += [word for text in job.overrides for word in ("--set", text)]
     # Cuebot replaces #FRAME_START# / #FRAME_END# with the first / last frame of the chunk.
     return shlex.join(argv)
@@ -228,7 +219,6 @@ def opencue_spec(job: FarmJob) -> str:
     from outline.depend import DependType
     from outline.modules.shell import Shell
 
-    _warn_unforwarded(job)
     first, last = job.cfg.shot.frames
     chunked = "#FRAME_START#-#FRAME_END#"
     ol = outline.Outline(job.job_name, shot=job.cfg.shot.name)

@@ -131,7 +131,7 @@ def test07_openjd_template_validates_and_instantiates(cube: ShotConfig, tmp_path
     assert values["ShotDir"].value == str(cube.shot_dir)
     assert values["OutDir"].value == str(tmp_path / "out" / "cube")
     assert values["SimArgs"].value == "--set grid.resolution=32"
-    assert values["RenderArgs"].value == ""  # `snowpipe render` takes no --set
+    assert values["RenderArgs"].value == "--set grid.resolution=32"  # render reads shot.toml too
     created = create_job(job_template=template, job_parameter_values=values)
     assert [s.name for s in created.steps] == ["Sim", "Render", "Dailies"]
     deps = {s.name: [d.dependsOn for d in (s.dependencies or [])] for s in created.steps}
@@ -153,7 +153,7 @@ def test08_openjd_job_runs_each_step_in_order(cube: ShotConfig, tmp_path: Path) 
     shot, out = str(cube.shot_dir), str(tmp_path / "out" / "cube")
     printed = [line.split("\t", 1)[-1] for line in run.stdout.splitlines()]
     expected = [f"sim {shot} --frames 1-20 --out {out} --threads 2 --set snow.temperature_c=-8"]
-    expected += [f"render {shot} --frames {f} --out {out} --threads 2"
+    expected += [f"render {shot} --frames {f} --out {out} --threads 2 --set snow.temperature_c=-8"
                  for f in ("1-8", "9-16", "17-20")]
     expected += [f"dailies {out} --out {out}/dailies"]
     assert [line for line in printed if line in expected] == expected
@@ -199,7 +199,7 @@ def test11_opencue_spec_layers_ranges_chunks_and_depends(cube: ShotConfig) -> No
     assert text["Sim"]["cmd"] == (f"snowpipe sim {cube.shot_dir} --frames '#FRAME_START#-#FRAME_END#' "
                                   f"--out {out} --threads 4 --set grid.resolution=32")
     assert text["Render"]["cmd"] == (f"snowpipe render {cube.shot_dir} --frames '#FRAME_START#-#FRAME_END#' "
-                                     f"--out {out} --threads 4")
+                                     f"--out {out} --threads 4 --set grid.resolution=32")
     assert text["Dailies"]["cmd"] == f"snowpipe dailies {out} --out {out}/dailies"
     depends = [(d.get("type"), d.findtext("deplayer"), d.findtext("onlayer")) for d in root.iter("depend")]
     assert depends == [("LAYER_ON_LAYER", "Render", "Sim"), ("LAYER_ON_LAYER", "Dailies", "Render")]
