@@ -133,3 +133,18 @@ def test07_non_receiving_surface_blocks_but_keeps_no_snow() -> None:
     a = sim.accounting()
     assert a["volume_deposited"] == 0.0
     assert a["volume_lost"] == pytest.approx(a["volume_emitted"], rel=1e-12)
+
+
+def test08_single_quad_ground_plane_gets_the_requested_depth_too() -> None:
+    """An open one-quad plane is scanned as a sheet a few voxels thick; snow on it must behave
+    as on a solid slab (remainders start on the snow's side, not under the sheet)."""
+    half, depth = 1.0, 0.1
+    points = np.array([[-half, -half, 0], [half, -half, 0], [half, half, 0], [-half, half, 0]], float)
+    triangles = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
+    sim = make_simulation(points, triangles, voxel_size=2 * half / 128, radius=0.06, depth=depth, frames=2)
+    sim.simulate_frame()
+    sim.simulate_frame()
+    grid = np.linspace(-0.4, 0.4, 17)
+    measured = snow_depth(sim, np.array([[x, y] for x in grid for y in grid]), -0.2, 0.6)
+    assert np.all(np.isfinite(measured))
+    assert np.mean(measured) == pytest.approx(depth, rel=0.15)
