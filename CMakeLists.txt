@@ -22,7 +22,6 @@ find_package(Python 3.11 COMPONENTS Interpreter Development.Module REQUIRED)
 find_package(nanobind CONFIG REQUIRED)
 find_package(TBB REQUIRED)
 find_package(OpenVDB REQUIRED)
-find_package(embree 3 REQUIRED)
 
 # One translation unit per concept: OpenVDB tools headers are heavy, so splitting keeps
 # incremental rebuilds and the 2-core CI build short.
@@ -38,7 +37,9 @@ add_library(snowpipe_core STATIC
   native/vdb_io.cpp
 )
 target_include_directories(snowpipe_core PUBLIC native)
-target_link_libraries(snowpipe_core PUBLIC OpenVDB::openvdb TBB::tbb embree Imath-3_1)
+# No Embree: inside/outside comes from generalized winding numbers (native/detail/winding_number.h),
+# which handle holes without casting rays.
+target_link_libraries(snowpipe_core PUBLIC OpenVDB::openvdb TBB::tbb Imath-3_1)
 target_compile_options(snowpipe_core PRIVATE -Wall -Wno-deprecated-declarations)
 
 nanobind_add_module(_native STABLE_ABI NB_STATIC
