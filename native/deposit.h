@@ -43,7 +43,6 @@ struct Propagation {
 struct DepositSite {
     bool accepted = false;
     openvdb::Vec3d center{0.0};  ///< x_i
-    double theta_deg = 0.0;  ///< surface angle at x_s
 };
 
 /// Move a slide package at surface point @a x_s (normal @a n) inwards by the largest positive
@@ -77,8 +76,9 @@ openvdb::Vec3d lowest_boundary_point(const Propagation& p, const openvdb::Vec3d&
 double apply_propagation(openvdb::FloatGrid& phi_dynamic, const Propagation& p, double alpha,
                        openvdb::MaskGrid& changed);
 
-/// Renormalize phi_dynamic only where @a changed (dilated by the stencil width) says the last
-/// flush touched it (the paper's suggested future work, section 6), then restore phi_D <= phi_S.
+/// Renormalize phi_dynamic only where @a changed (plus one voxel) says the last flush touched it
+/// (the paper's suggested future work, section 6), then restore phi_D <= phi_S. The tracker runs
+/// on a grid of just the leaves around the change, so the cost follows the flush, not the band.
 void renormalize_local(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static,
                        const openvdb::MaskGrid& changed);
 

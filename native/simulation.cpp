@@ -238,7 +238,7 @@ void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceRes
             return (c - result.surface_point).length() < reach;
         });
         openvdb::Vec3d x_s = result.surface_point, n = result.normal;
-        DepositSite site{true, result.deposit_center, 0.0};
+        DepositSite site{true, result.deposit_center};
         if (touched) {
             const LevelSetSampler current(*m_phi_dynamic);
             x_s = current.closest_point(result.surface_point);
