@@ -11,6 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from conftest import box_mesh, make_simulation
+
 from snowpipe import depthmap
 
 
@@ -85,18 +87,12 @@ def test03_png_has_the_map_and_a_scale_bar(tmp_path):
 
 
 def test04_flat_ground_in_still_air_is_the_snowfall_depth():
-    from snowpipe import _native
-
     # A closed 4 x 4 x 0.2 m slab, top at z = 0; its edges shed snow (angle of repose), so only
     # the core is compared.
-    lo, hi = np.array([-2.0, -2.0, -0.2]), np.array([2.0, 2.0, 0.0])
-    corners = np.array([[x, y, z] for z in (lo[2], hi[2]) for y in (lo[1], hi[1]) for x in (lo[0], hi[0])])
-    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
-    tris = np.array([t for a, b, c, e in quads for t in ((a, b, c), (a, c, e))], np.int32)
-    s = _native.SimulationSettings()
-    s.voxel_size_m, s.package_radius_m, s.snowfall_depth_m = 4.0 / 64, 0.1, 0.15
-    s.frame_count, s.temperature_c = 1, -5.0
-    sim = _native.SnowSimulation(s, corners, tris, np.ones(len(tris), np.uint8), _native.ConstantWind(0, 0, 0))
+    lo, hi = (-2.0, -2.0, -0.2), (2.0, 2.0, 0.0)
+    points, triangles = box_mesh(lo, hi)
+    sim = make_simulation(points, triangles, voxel_size=4.0 / 64, radius=0.1, depth=0.15, frames=1,
+                          wind=(0, 0, 0))
     sim.simulate_frame()
     geo = _Geometry(tuple(lo), tuple(hi))
     d = depthmap.depth_map(sim, geo, resolution=64)

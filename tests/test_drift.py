@@ -31,6 +31,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import box_mesh, make_simulation
+
 from snowpipe import depthmap, simulate
 from snowpipe.config import load_shot
 from snowpipe.ingest import load_scene
@@ -116,16 +118,11 @@ def test03_calm_control_is_symmetric(calm):
 def test04_flat_ground_in_a_constant_wind_keeps_the_snowfall_depth():
     """2 m/s constant wind over a 4 x 4 m slab: the emission patch is shifted upwind by the
     drift (place_patch), so the core still gets snowfall_depth_m (within 15%)."""
-    from snowpipe import _native
 
-    lo, hi = np.array([-2.0, -2.0, -0.2]), np.array([2.0, 2.0, 0.0])
-    corners = np.array([[x, y, z] for z in (lo[2], hi[2]) for y in (lo[1], hi[1]) for x in (lo[0], hi[0])])
-    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
-    tris = np.array([t for a, b, c, e in quads for t in ((a, b, c), (a, c, e))], np.int32)
-    s = _native.SimulationSettings()
-    s.voxel_size_m, s.package_radius_m, s.snowfall_depth_m = 4.0 / 64, 0.1, 0.15
-    s.frame_count, s.temperature_c = 3, -5.0
-    sim = _native.SnowSimulation(s, corners, tris, np.ones(len(tris), np.uint8), _native.ConstantWind(2.0, 0, 0))
+    lo, hi = (-2.0, -2.0, -0.2), (2.0, 2.0, 0.0)
+    points, triangles = box_mesh(lo, hi)
+    sim = make_simulation(points, triangles, voxel_size=4.0 / 64, radius=0.1, depth=0.15, frames=3,
+                          wind=(2.0, 0, 0))
     for _ in range(3):
         sim.simulate_frame()
 
