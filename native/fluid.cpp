@@ -39,45 +39,41 @@ void parallel_range(int n, int grain, const F& f)
 
 constexpr size_t kReduceChunk = 4096;
 
-/// Sum of f(begin, end) over fixed chunks of [0, n), added in chunk order: thread-count independent.
+/// f(begin, end) for each fixed chunk of [0, n), in chunk order: the chunks, not the threads,
+/// decide the partial results, so reductions over them are thread-count independent.
+template <class F>
+std::vector<double> chunk_partials(size_t n, int grain, const F& f)
+{
+    const size_t chunks = (n + kReduceChunk - 1) / kReduceChunk;
+    std::vector<double> partial(chunks, 0.0);
+    auto body = [&](size_t c0, size_t c1) {
+        for (size_t c = c0; c < c1; ++c)
+            partial[c] = f(c * kReduceChunk, std::min(n, (c + 1) * kReduceChunk));
+    };
+    if (grain <= 0 || chunks <= 1) {
+        body(0, chunks);
+    } else {
+        tbb::parallel_for(tbb::blocked_range<size_t>(0, chunks, 1),
+                          [&](const tbb::blocked_range<size_t>& r) { body(r.begin(), r.end()); });
+    }
+    return partial;
+}
+
+/// Sum of f over the chunks, added in chunk order.
 template <class F>
 double parallel_sum(size_t n, int grain, const F& f)
 {
-    const size_t chunks = (n + kReduceChunk - 1) / kReduceChunk;
-    std::vector<double> partial(chunks, 0.0);
-    auto body = [&](size_t c0, size_t c1) {
-        for (size_t c = c0; c < c1; ++c)
-            partial[c] = f(c * kReduceChunk, std::min(n, (c + 1) * kReduceChunk));
-    };
-    if (grain <= 0 || chunks <= 1) {
-        body(0, chunks);
-    } else {
-        tbb::parallel_for(tbb::blocked_range<size_t>(0, chunks, 1),
-                          [&](const tbb::blocked_range<size_t>& r) { body(r.begin(), r.end()); });
-    }
     double s = 0.0;
-    for (double p : partial) s += p;
+    for (double p : chunk_partials(n, grain, f)) s += p;
     return s;
 }
 
-/// Max of f(begin, end) over fixed chunks (max is order independent).
+/// Max of f over the chunks (at least 0).
 template <class F>
 double parallel_max(size_t n, int grain, const F& f)
 {
-    const size_t chunks = (n + kReduceChunk - 1) / kReduceChunk;
-    std::vector<double> partial(chunks, 0.0);
-    auto body = [&](size_t c0, size_t c1) {
-        for (size_t c = c0; c < c1; ++c)
-            partial[c] = f(c * kReduceChunk, std::min(n, (c + 1) * kReduceChunk));
-    };
-    if (grain <= 0 || chunks <= 1) {
-        body(0, chunks);
-    } else {
-        tbb::parallel_for(tbb::blocked_range<size_t>(0, chunks, 1),
-                          [&](const tbb::blocked_range<size_t>& r) { body(r.begin(), r.end()); });
-    }
     double m = 0.0;
-    for (double p : partial) m = std::max(m, p);
+    for (double p : chunk_partials(n, grain, f)) m = std::max(m, p);
     return m;
 }
 
