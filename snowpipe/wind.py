@@ -104,7 +104,33 @@ def _settings(viscosity: float, advection: str, vorticity_epsilon: float, cfl: f
     }
 
 
-class FluidSolver:
+class _FluidGrid:
+    """The grid geometry both wrappers report, read from the native object in ``_grid``."""
+
+    _grid: Any
+
+    @property
+    def dims(self) -> tuple[int, int, int]:
+        return tuple(self._grid.dims)  # type: ignore[return-value]
+
+    @property
+    def cell_size(self) -> float:
+        return float(self._grid.cell_size)
+
+    @property
+    def origin(self) -> tuple[float, float, float]:
+        return tuple(self._grid.origin)  # type: ignore[return-value]
+
+    @property
+    def domain_max(self) -> tuple[float, float, float]:
+        return tuple(self._grid.domain_max)  # type: ignore[return-value]
+
+    @property
+    def max_speed(self) -> float:
+        return float(self._grid.max_speed)
+
+
+class FluidSolver(_FluidGrid):
     """A Stam stable-fluids solver on a MAC grid of cubic cells (``native/fluid.h``).
 
     ``origin``: minimum corner, metres; ``cell_size``: metres; ``dims``: cells per axis. Every face
@@ -119,30 +145,10 @@ class FluidSolver:
         d = tuple(int(x) for x in dims)
         if len(d) != 3 or min(d) < 1:
             raise ConfigError(f"dims must be three integers >= 1, got {dims!r}")
-        self._s = _native().FluidSolver(
+        self._s = self._grid = _native().FluidSolver(
             _vec3(origin, "origin"), _positive(cell_size, "cell_size"), d,
             **_settings(viscosity, advection, vorticity_epsilon, cfl, preconditioner,
                         pressure_tolerance, pressure_max_iterations, grain_size))
-
-    @property
-    def dims(self) -> tuple[int, int, int]:
-        return tuple(self._s.dims)  # type: ignore[return-value]
-
-    @property
-    def cell_size(self) -> float:
-        return float(self._s.cell_size)
-
-    @property
-    def origin(self) -> tuple[float, float, float]:
-        return tuple(self._s.origin)  # type: ignore[return-value]
-
-    @property
-    def domain_max(self) -> tuple[float, float, float]:
-        return tuple(self._s.domain_max)  # type: ignore[return-value]
-
-    @property
-    def max_speed(self) -> float:
-        return float(self._s.max_speed)
 
     def set_boundary(self, face: FaceName, kind: BoundaryKindName,
                      velocity: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
@@ -205,7 +211,7 @@ class FluidSolver:
         return self._s.stats()
 
 
-class FluidWind:
+class FluidWind(_FluidGrid):
     """``wind.mode = "fluid"``: the steady wind over the scene, solved at construction (with
     ``phi``) or at the first ``update_solids``. A solve that does not converge within its step
     cap (an unsteady wake) keeps the mean flow over ``average_steps`` further steps
@@ -234,7 +240,7 @@ class FluidWind:
         if int(resolution) != resolution or int(resolution) < 2:
             raise ConfigError(f"wind.fluid_resolution must be an integer >= 2, got {resolution!r}")
         dense = None if phi is None else _dense_phi(phi, "phi")
-        self._w = _native().FluidWind(
+        self._w = self._grid = _native().FluidWind(
             lo, hi, _vec3(wind, "wind.velocity_mps"), resolution=int(resolution),
             **_settings(viscosity, advection, vorticity_epsilon, cfl, preconditioner,
                         pressure_tolerance, pressure_max_iterations, grain_size),
@@ -251,26 +257,6 @@ class FluidWind:
     def native(self) -> Any:
         """The ``snowpipe._native.FluidWind`` behind this wrapper."""
         return self._w
-
-    @property
-    def dims(self) -> tuple[int, int, int]:
-        return tuple(self._w.dims)  # type: ignore[return-value]
-
-    @property
-    def cell_size(self) -> float:
-        return float(self._w.cell_size)
-
-    @property
-    def origin(self) -> tuple[float, float, float]:
-        return tuple(self._w.origin)  # type: ignore[return-value]
-
-    @property
-    def domain_max(self) -> tuple[float, float, float]:
-        return tuple(self._w.domain_max)  # type: ignore[return-value]
-
-    @property
-    def max_speed(self) -> float:
-        return float(self._w.max_speed)
 
     @property
     def initial_solve_pending(self) -> bool:

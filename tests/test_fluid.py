@@ -87,10 +87,11 @@ def test03_cavity_maccormack_matches_ghia_at_64(cavities):
     assert eu < 0.03 and ev < 0.03, (eu, ev)
 
 
-def _obstacle_solver(preconditioner: str, grain_size: int = 1, n: int = 24) -> _native.FluidSolver:
+def _obstacle_solver(preconditioner: str = "multigrid", grain_size: int = 1, n: int = 24,
+                     **settings) -> _native.FluidSolver:
     h = 1.0 / n
     s = _native.FluidSolver((0.0, 0.0, 0.0), h, (n, n // 2, n // 2), preconditioner=preconditioner,
-                            grain_size=grain_size)
+                            grain_size=grain_size, **settings)
     s.set_boundary("x_min", "velocity", (2.0, 0.0, 0.0))
     s.set_boundary("x_max", "outflow")
     for face in ("y_min", "y_max", "z_max"):
@@ -255,13 +256,7 @@ def test14_wrapper_fluid_wind_round_trip():
 
 def test15_vorticity_confinement_stays_divergence_free():
     plain = _obstacle_solver("multigrid")
-    s = _native.FluidSolver((0.0, 0.0, 0.0), 1.0 / 24, (24, 12, 12), vorticity_epsilon=2.0)
-    s.set_boundary("x_min", "velocity", (2.0, 0.0, 0.0))
-    s.set_boundary("x_max", "outflow")
-    for face in ("y_min", "y_max", "z_max"):
-        s.set_boundary(face, "velocity", (2.0, 0.0, 0.0))
-    s.set_solid_boxes(np.array([[0.3, 0.15, 0.0, 0.45, 0.3, 0.2], [0.6, 0.0, 0.0, 0.7, 0.5, 0.1]]))
-    s.fill_velocity((2.0, 0.3, -0.2))
+    s = _obstacle_solver(vorticity_epsilon=2.0)
     for solver in (plain, s):
         for _ in range(20):
             solver.step()
