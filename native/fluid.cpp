@@ -713,9 +713,10 @@ struct FluidSolver::Impl {
 
     // ---- one step ---------------------------------------------------------------------------
 
-    /// Calls f(id, x) for every free face of component c, x its position in cell units.
+    /// Calls f(id, ijk) for every free (not fixed) face of component c; every face field of
+    /// component c (vel, adv, a projection's target) shares vel[c]'s layout, so id indexes any.
     template <class F>
-    void for_free_faces(int c, const F& f) const
+    void for_free_face_indices(int c, const F& f) const
     {
         const FaceField& g = vel[c];
         const std::vector<uint8_t>& fx = fixed[c];
@@ -725,8 +726,18 @@ struct FluidSolver::Impl {
                     for (int k = 0; k < g.m[2]; ++k) {
                         const size_t id = g.idx(i, j, k);
                         if (fx[id]) continue;
-                        f(id, Vec3d(i + comp_offset(c, 0), j + comp_offset(c, 1), k + comp_offset(c, 2)));
+                        int ijk[3] = {i, j, k};
+                        f(id, ijk);
                     }
+        });
+    }
+
+    /// Calls f(id, x) for every free face of component c, x its position in cell units.
+    template <class F>
+    void for_free_faces(int c, const F& f) const
+    {
+        for_free_face_indices(c, [&](size_t id, const int* ijk) {
+            f(id, Vec3d(ijk[0] + comp_offset(c, 0), ijk[1] + comp_offset(c, 1), ijk[2] + comp_offset(c, 2)));
         });
     }
 
@@ -860,21 +871,14 @@ struct FluidSolver::Impl {
         });
         for (int c = 0; c < 3; ++c) {
             FaceField& F = adv[c];
-            const std::vector<uint8_t>& fx = fixed[c];
-            parallel_range(F.m[0], grain(), [&](int i0, int i1) {
-                for (int i = i0; i < i1; ++i)
-                    for (int j = 0; j < F.m[1]; ++j)
-                        for (int k = 0; k < F.m[2]; ++k) {
-                            const size_t id = F.idx(i, j, k);
-                            if (fx[id]) continue;
-                            int ijk[3] = {i, j, k};
-                            double s = 0.0;
-                            int cnt = 0;
-                            if (ijk[c] < n[c]) { s += f[cell(ijk[0], ijk[1], ijk[2])][c]; ++cnt; }
-                            ijk[c] -= 1;
-                            if (ijk[c] >= 0) { s += f[cell(ijk[0], ijk[1], ijk[2])][c]; ++cnt; }
-                            if (cnt) F.v[id] += dt * s / double(cnt);
-                        }
+            for_free_face_indices(c, [&](size_t id, const int* at) {
+                int ijk[3] = {at[0], at[1], at[2]};
+                double s = 0.0;
+                int cnt = 0;
+                if (ijk[c] < n[c]) { s += f[cell(ijk[0], ijk[1], ijk[2])][c]; ++cnt; }
+                ijk[c] -= 1;
+                if (ijk[c] >= 0) { s += f[cell(ijk[0], ijk[1], ijk[2])][c]; ++cnt; }
+                if (cnt) F.v[id] += dt * s / double(cnt);
             });
         }
     }
@@ -946,19 +950,12 @@ struct FluidSolver::Impl {
         const std::vector<double>& phi = ps.phi;
         for (int c = 0; c < 3; ++c) {
             FaceField& f = F[c];
-            const std::vector<uint8_t>& fx = fixed[c];
-            parallel_range(f.m[0], grain(), [&](int i0, int i1) {
-                for (int i = i0; i < i1; ++i)
-                    for (int j = 0; j < f.m[1]; ++j)
-                        for (int k = 0; k < f.m[2]; ++k) {
-                            const size_t id = f.idx(i, j, k);
-                            if (fx[id]) continue;
-                            int ijk[3] = {i, j, k};
-                            const double pr = ijk[c] < n[c] ? phi[cell(ijk[0], ijk[1], ijk[2])] : 0.0;
-                            ijk[c] -= 1;
-                            const double pl = ijk[c] >= 0 ? phi[cell(ijk[0], ijk[1], ijk[2])] : 0.0;
-                            f.v[id] -= (pr - pl) / h;
-                        }
+            for_free_face_indices(c, [&](size_t id, const int* at) {
+                int ijk[3] = {at[0], at[1], at[2]};
+                const double pr = ijk[c] < n[c] ? phi[cell(ijk[0], ijk[1], ijk[2])] : 0.0;
+                ijk[c] -= 1;
+                const double pl = ijk[c] >= 0 ? phi[cell(ijk[0], ijk[1], ijk[2])] : 0.0;
+                f.v[id] -= (pr - pl) / h;
             });
         }
         stats.max_divergence = parallel_max(size_t(n[0]), grain(), [&](size_t i0, size_t i1) {
