@@ -199,6 +199,14 @@ FrameTimings SnowSimulation::simulate_frame()
         timings.trace_s += seconds_since(t0);
         flush(batch, results, timings);
     }
+    // The wind sees the frame's snow once, at its end: a frame adds a small fraction of a fluid
+    // cell, and classifying all cells after every flush cost more than the deposits themselves.
+    if (m_solids_changed) {
+        const auto t0 = Clock::now();
+        m_wind->update_solids(*m_phi_dynamic);
+        m_solids_changed = false;
+        timings.wind_s += seconds_since(t0);
+    }
     ++m_frame;
     return timings;
 }
@@ -291,10 +299,7 @@ void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceRes
     ++m_accounting.flushes;
     timings.renormalize_s += seconds_since(t1);
 
-    const auto t2 = Clock::now();
-    if (!changed.tree().empty()) m_wind->update_solids(*m_phi_dynamic);
-    timings.wind_s += seconds_since(t2);
-
+    if (!changed.tree().empty()) m_solids_changed = true;
     for (auto& p : requeue) m_queue.push_back(p);
 }
 

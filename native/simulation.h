@@ -112,6 +112,7 @@ private:
     Accounting m_accounting;
     uint64_t m_next_id = 0;
     int m_frame = 0;
+    bool m_solids_changed = false;  ///< phi_dynamic changed since the wind last saw it
     mutable double m_static_volume = -1.0;
 };
 

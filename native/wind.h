@@ -23,9 +23,9 @@ public:
     virtual double max_speed() const = 0;
     /// The cell size the field varies on, in metres (infinity for a uniform field); bounds the step.
     virtual double cell_size() const = 0;
-    /// Called after each propagation-buffer flush with the new phi_dynamic (sim frame, metres).
-    /// A fluid field re-classifies its solid cells and re-solves when any changed (paper 4:
-    /// "recomputed whenever a change in internal fluid cell classification occurs").
+    /// Called at the end of each frame that changed phi_dynamic (sim frame, metres), and on
+    /// restore. A fluid field re-classifies its solid cells and re-solves when enough changed
+    /// (paper 4: "recomputed whenever a change in internal fluid cell classification occurs").
     /// Returns the number of cells whose classification changed. Not called concurrently.
     virtual size_t update_solids(const openvdb::FloatGrid& /*phi_dynamic*/) { return 0; }
 };
