@@ -5,24 +5,26 @@ Field observations of snow around a cube in wind (Beyers, Sundsbo & Harms 2004; 
 cube and a deposit in its lee. Much of that is *redistribution*: saltating snow eroded where the
 surface shear is high and dropped where it is low. The paper's method has no erosion: packages
 fall through the (steady, mean) wind and stay where they land. What it does reproduce, and
-what these tests check, is the shelter/interception part:
+what these tests check:
 
 * the windward wall intercepts the horizontal snow flux (concentration x wind x wall height);
-  those packages cannot rest on a vertical face and slide to its base, so the ground right at
-  the windward wall is deeper than the ground just upwind of it;
-* the near lee is NOT measurably shadowed in the fluid wind: the mean wake is slow, so flakes
-  fall nearly straight into it and the lee gets about the far-field depth (a constant 1 m/s wind
-  does shadow it, since nothing slows the drift there). test01 pins that down as what the model
-  does, not as field physics;
+  those packages cannot rest on a vertical face and slide to its base, so the ground just
+  upwind of each building is clearly deeper than the far field and than the calm control;
+* the lee is not shadowed: the wake is slow, so packages that cross the roof line fall nearly
+  straight into it, and the lee gets at least the far-field depth. A uniform 1 m/s wind, which
+  has no wake, leaves the same band at a third to a half of the far field. So the fluid clearly
+  changes the lee, in the direction of the observed lee deposit;
 * in calm air (the control) the two sides of each building get the same snow.
 
-Not reproduced: the lee deposit and the side erosion of the field data (both need erosion and
-saltation, not in the model). Known defect seen here: the emission patch is placed with the wind
-sampled at the scene's bounding-box centre (native/simulation.cpp place_patch), which for this
-scene lies in the tall building's wake, so the patch is barely shifted upwind and the upwind
-~1.5 m of the plane is starved; the tests avoid that strip.
+Not reproduced: the lee differs from the far field by less than the noise, and from the calm
+control not at all (measured at level set 128 / fluid 64 over three seeds, lee/far was 1.0-1.2
+in both, the excess being roof snow that slides off in calm air too); the side erosion is
+missing as well. Both need saltation and erosion, which the model does not have.
 
-Reduced size for a 2-core machine: level set 64, fluid 32, 4 frames, same geometry.
+Reduced size for a 2-core machine: level set 96, fluid 48, 6 frames, same geometry and snowfall
+(the lee of the 64 / 32 grid is shadowed by a too-weak wake, so that size does not stand in for
+the shot). Thresholds sit below the smallest ratio seen over three seeds at this size; the
+seed-to-seed spread of one building's band is about 10%.
 """
 from __future__ import annotations
 
@@ -38,18 +40,18 @@ from snowpipe.config import load_shot
 from snowpipe.ingest import load_scene
 
 SHOTS = Path(__file__).resolve().parents[1] / "shots"
-REDUCED = {"grid.resolution": 64, "wind.fluid_resolution": 32, "shot.frames": (1, 4)}
+REDUCED = {"grid.resolution": 96, "wind.fluid_resolution": 48, "shot.frames": (1, 6)}
 #: Building centres along y (all at x = -2, 1.5 m square, x from -2.75 to -1.25) and heights.
 BUILDINGS = {"low": (-3.0, 1.0), "tall": (0.0, 2.0), "mid": (3.0, 1.5)}
 X_WINDWARD_WALL, X_LEE_WALL = -2.75, -1.25
 
 
-def _run(shot: str):
-    cfg = load_shot(SHOTS / shot).replace(**REDUCED)
+def _run(shot: str, **overrides):
+    cfg = load_shot(SHOTS / shot).replace(**REDUCED, **overrides)
     simulate.set_threads(2)
     geometry = load_scene(cfg.scene_path)
     sim = simulate.build_simulation(cfg, geometry)
-    for _ in range(4):
+    for _ in range(cfg.shot.frames[1] - cfg.shot.frames[0] + 1):
         sim.simulate_frame()
     d = depthmap.depth_map(sim, geometry, 100)
     x, y = depthmap.map_axes(geometry, 100)
@@ -66,6 +68,12 @@ def calm():
     return _run("fig12_buildings_calm")
 
 
+@pytest.fixture(scope="module")
+def uniform_wind():
+    """The windy shot with the fluid replaced by its own 1 m/s boundary wind everywhere."""
+    return _run("fig12_buildings", **{"wind.mode": "constant"})
+
+
 def _band(m, x0, x1, yc, half=0.6):
     d, x, y = m
     return float(np.nanmean(d[np.ix_(np.abs(y - yc) <= half, (x >= x0) & (x <= x1))]))
@@ -73,10 +81,6 @@ def _band(m, x0, x1, yc, half=0.6):
 
 def _windward(m, yc):  # 0.1-0.5 m in front of the windward wall
     return _band(m, X_WINDWARD_WALL - 0.5, X_WINDWARD_WALL - 0.1, yc)
-
-
-def _upwind(m, yc):  # 0.5-0.9 m in front of it
-    return _band(m, X_WINDWARD_WALL - 0.9, X_WINDWARD_WALL - 0.5, yc)
 
 
 def _lee(m, yc):  # 0.1-1.0 m behind the lee wall
@@ -87,35 +91,52 @@ def _far(m, yc):  # 3.2-5.2 m behind the lee wall, before the plane's edge
     return _band(m, 2.0, 4.0, yc)
 
 
+def _summed(band, m):
+    return sum(band(m, yc) for yc, _ in BUILDINGS.values())
+
+
 @pytest.mark.parametrize("name", list(BUILDINGS))
-def test01_lee_is_never_deeper_than_the_far_field(windy, calm, name):
-    """Behind a building the packages fall through the slow wake: the model (paper 4.2, no
-    saltation or erosion, see the module doc) can shelter the lee but never build the deep lee
-    drift seen in the field, so the lee is at most the far-field depth (plus noise)."""
+def test01_windward_band_is_deeper_than_the_far_field(windy, name):
+    """Intercepted flux slides down the windward wall (module doc): seen 1.34-2.15x far."""
     yc, _ = BUILDINGS[name]
-    lee, far = _lee(windy, yc), _far(windy, yc)
-    assert lee < 1.15 * far, (lee, far)
+    assert _windward(windy, yc) > 1.25 * _far(windy, yc), (_windward(windy, yc), _far(windy, yc))
 
 
-@pytest.mark.parametrize("name", ["tall", "mid"])
-def test02_windward_wall_base_collects_intercepted_snow(windy, calm, name):
+def test02_windward_band_is_deeper_than_in_calm_air(windy, calm):
+    """Summed over the buildings (one band holds a few dozen packages): seen 1.33-1.42x calm,
+    while calm air's own front/back spread is within 15%."""
+    ww_windy, ww_calm = _summed(_windward, windy), _summed(_windward, calm)
+    assert ww_windy > 1.2 * ww_calm, (ww_windy, ww_calm)
+
+
+@pytest.mark.parametrize("name", list(BUILDINGS))
+def test03_the_wake_fills_the_lee_a_uniform_wind_shadows(windy, uniform_wind, name):
+    """A uniform wind carries every package a fall height downwind, so the lee within about one
+    building height gets only what clears the roof line (seen 0.31-0.60x far). In the fluid the
+    wake is slow and packages crossing the roof line drop into it (seen 1.01-1.15x far)."""
     yc, _ = BUILDINGS[name]
-    ww, up, lee = _windward(windy, yc), _upwind(windy, yc), _lee(windy, yc)
-    assert ww > 1.3 * up, (ww, up)
-    assert ww > lee, (ww, lee)  # the physics' direction: windward deeper than lee
+    assert _lee(windy, yc) > 0.85 * _far(windy, yc), (_lee(windy, yc), _far(windy, yc))
+    assert _lee(uniform_wind, yc) < 0.7 * _far(uniform_wind, yc), (_lee(uniform_wind, yc), _far(uniform_wind, yc))
 
 
-def test03_calm_control_is_symmetric(calm):
+@pytest.mark.parametrize("name", list(BUILDINGS))
+def test04_windward_is_deeper_than_lee(windy, name):
+    """The field's deepest drift is windward; the model agrees (seen 1.23-2.06x)."""
+    yc, _ = BUILDINGS[name]
+    assert _windward(windy, yc) > 1.15 * _lee(windy, yc), (_windward(windy, yc), _lee(windy, yc))
+
+
+def test05_calm_control_is_symmetric(calm):
     """With no wind nothing tells the two sides of a building apart: the ground just in front
     of and just behind each building gets the same snow. One building's bands hold only a few
     dozen packages, so the sides are compared summed over all three buildings (noise shrinks
     as 1/sqrt(packages))."""
-    front = sum(_windward(calm, yc) for yc, _ in BUILDINGS.values())
+    front = _summed(_windward, calm)
     back = sum(_band(calm, X_LEE_WALL + 0.1, X_LEE_WALL + 0.5, yc) for yc, _ in BUILDINGS.values())
     assert abs(front - back) < 0.2 * max(front, back), (front, back)
 
 
-def test04_flat_ground_in_a_constant_wind_keeps_the_snowfall_depth():
+def test06_flat_ground_in_a_constant_wind_keeps_the_snowfall_depth():
     """2 m/s constant wind over a 4 x 4 m slab: the emission patch is shifted upwind by the
     drift (place_patch), so the core still gets snowfall_depth_m (within 15%)."""
 
