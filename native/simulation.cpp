@@ -282,7 +282,8 @@ void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceRes
             rest.flake.position = lowest_boundary_point(
                 propagation, terrain, 2.0 * M_PI * uniform01(rest.rng_state));
             rest.flake.velocity = openvdb::Vec3d(0.0);
-            rest.steps = 0;
+            // The steps carry over: the whole lineage shares one step budget, so a remainder whose
+            // propagations gain nothing (its sites lie inside the snow) cannot cycle for ever.
             rest.must_move = 0;
             requeue.push_back(rest);
         } else {

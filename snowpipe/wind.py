@@ -323,8 +323,11 @@ SHOT_RESOLVE_FRACTION = 0.002
 #: Classification hysteresis, in phi voxels. A ground sheet's top can sit exactly on the first row
 #: of fluid cell centres (fig12_buildings: sheet top 1.5 level-set voxels up = half a fluid cell),
 #: where renormalization noise flipped thousands of cells per frame and forced a re-solve each.
-#: Off: with 0.25 the fig12 test setup (level set 64, fluid 32) hung in its 4th frame (not yet
-#: understood); the re-solve threshold alone already removes most re-solves.
+#: Off: with 0.25 the fig12 test setup (level set 64, fluid 32) once hung in its 4th frame. A
+#: likely cause is fixed (a remainder whose propagations gained nothing cycled between sites
+#: with its step count reset each time) and that setup now finishes, but the option has had no
+#: other testing. The re-solve threshold and the once-per-frame classification already remove
+#: most re-solves.
 SHOT_CLASSIFY_HYSTERESIS_VOXELS = 0.0
 
 
