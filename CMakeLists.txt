@@ -33,6 +33,9 @@ add_library(snowpipe_core STATIC
   native/deposit.cpp
   native/simulation.cpp
   native/fluid.cpp
+  native/fluid_advection.cpp
+  native/fluid_pressure.cpp
+  native/fluid_wind.cpp
   native/flake.cpp
   native/vdb_io.cpp
 )
