@@ -78,14 +78,6 @@ Vec3d FluidSolver::Impl::trace_face(int c, const Vec3d& x, double dt_cells) cons
     return clamp_to_domain(x + u2 * dt_cells);
 }
 
-Vec3d FluidSolver::Impl::trace(const Vec3d& x, double dt_cells) const
-{
-    const Vec3d u1 = sample_velocity(vel, x);
-    const Vec3d xm = clamp_to_domain(x + u1 * (0.5 * dt_cells));
-    const Vec3d u2 = sample_velocity(vel, xm);
-    return clamp_to_domain(x + u2 * dt_cells);
-}
-
 // ---- one step ---------------------------------------------------------------------------
 
 void FluidSolver::Impl::advect(double dt)
