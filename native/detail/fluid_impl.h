@@ -95,7 +95,6 @@ struct FluidSolver::Impl {
     /// RK2 trace from face x (cell units) of component c over dt_cells through the old field.
     Vec3d trace_face(int c, const Vec3d& x, double dt_cells) const;
 
-
     /// Re-fill vel's ghost layer (velocity() reads it) and the max-speed bound after a change.
     void refresh();
 
