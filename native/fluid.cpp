@@ -481,6 +481,40 @@ const BoundaryCondition& FluidSolver::boundary(Face face) const { return m_impl-
 
 size_t FluidSolver::set_solid_mask(const std::vector<uint8_t>& mask) { return m_impl->set_mask(mask); }
 
+FluidSolverState FluidSolver::state() const
+{
+    const Impl& I = *m_impl;
+    FluidSolverState s;
+    s.solid = I.solid;
+    for (int c = 0; c < 3; ++c) s.velocity.insert(s.velocity.end(), I.vel[c].v.begin(), I.vel[c].v.end());
+    s.potential = I.ps.phi;
+    s.stats = I.stats;
+    return s;
+}
+
+void FluidSolver::set_state(const FluidSolverState& s)
+{
+    Impl& I = *m_impl;
+    size_t faces = 0;
+    for (int c = 0; c < 3; ++c) faces += I.vel[c].v.size();
+    if (s.velocity.size() != faces)
+        throw std::invalid_argument("FluidSolver::set_state: " + std::to_string(s.velocity.size()) +
+                                    " face values, the grid has " + std::to_string(faces));
+    I.set_mask(s.solid);  // checks its size; rebuilds the pressure system for this mask
+    I.ensure_built();
+    if (s.potential.size() != I.ps.phi.size())
+        throw std::invalid_argument("FluidSolver::set_state: " + std::to_string(s.potential.size()) +
+                                    " potential values, the grid has " + std::to_string(I.ps.phi.size()));
+    size_t offset = 0;
+    for (int c = 0; c < 3; ++c) {
+        std::copy_n(s.velocity.begin() + std::ptrdiff_t(offset), I.vel[c].v.size(), I.vel[c].v.begin());
+        offset += I.vel[c].v.size();
+    }
+    I.ps.phi = s.potential;
+    I.stats = s.stats;
+    I.refresh();
+}
+
 size_t FluidSolver::classify_solids(const openvdb::FloatGrid& phi, double hysteresis_m)
 {
     Impl& I = *m_impl;

@@ -80,6 +80,14 @@ struct FluidStats {
     uint64_t projections_only = 0;         ///< update_solids changes below the re-solve threshold (FluidWind)
 };
 
+/// What a checkpoint needs for a solver to go on exactly as it would have (FluidSolver::state).
+struct FluidSolverState {
+    std::vector<uint8_t> solid;      ///< per cell, C order
+    std::vector<double> velocity;    ///< the three face fields one after another, ghost layers included
+    std::vector<double> potential;   ///< the pressure solve's warm start, per cell
+    FluidStats stats;
+};
+
 /// The velocity/pressure state and the stepping of one fluid domain.
 class FluidSolver {
 public:
@@ -152,6 +160,12 @@ public:
     /// Pressure-like potential phi (u -= grad phi) at cell (i, j, k), m^2/s.
     double potential(int i, int j, int k) const;
 
+    /// Everything later steps depend on, for a checkpoint (scratch fields are rebuilt).
+    FluidSolverState state() const;
+    /// Put back a state() of a solver with the same dimensions, settings and boundaries.
+    /// @throw std::invalid_argument when an array's size does not match this grid
+    void set_state(const FluidSolverState& state);
+
 private:
     struct Impl;
     std::unique_ptr<Impl> m_impl;
@@ -208,6 +222,22 @@ public:
     size_t update_solids(const openvdb::FloatGrid& phi_dynamic) override;
 
     bool contains(const openvdb::Vec3d& position_m) const;
+
+    /// The solver's state plus the re-solve bookkeeping, so that a resumed run re-solves when
+    /// the uninterrupted one would have.
+    struct State {
+        FluidSolverState solver;
+        uint64_t changed_since_solve = 0;
+        bool initial_solve_pending = false;
+    };
+    State state() const { return {m_solver.state(), m_changed_since_solve, m_initial_solve_pending}; }
+    void set_state(const State& state)
+    {
+        m_solver.set_state(state.solver);
+        m_changed_since_solve = state.changed_since_solve;
+        m_initial_solve_pending = state.initial_solve_pending;
+    }
+
     /// Whether the initial steady solve still waits for the first update_solids().
     bool initial_solve_pending() const { return m_initial_solve_pending; }
     const FluidWindParams& params() const { return m_params; }

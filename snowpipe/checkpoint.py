@@ -165,7 +165,8 @@ def _check_types(ckpt: Checkpoint) -> None:
     missing = [k for k in ACCOUNTING_KEYS if k not in ckpt.accounting]
     if missing:
         raise KeyError(f"accounting lacks {missing[0]}")
-    if ckpt.frames_done and set(ckpt.files) != {_phi_name(ckpt.frames_done), _packages_name(ckpt.frames_done)}:
+    required = {_phi_name(ckpt.frames_done), _packages_name(ckpt.frames_done)}
+    if ckpt.frames_done and not required <= set(ckpt.files) <= required | {_wind_name(ckpt.frames_done)}:
         raise ValueError(f"files {sorted(ckpt.files)} are not this checkpoint's")
 
 
@@ -177,11 +178,20 @@ def _packages_name(frames_done: int) -> str:
     return f"packages.{frames_done:04d}.npz"
 
 
-def save(out_dir: Path, ckpt: Checkpoint, sim: Any, native: Any) -> None:
+def _wind_name(frames_done: int) -> str:
+    return f"wind.{frames_done:04d}.npz"
+
+
+_WIND_ARRAYS = ("counters", "reals", "solid", "velocity", "potential")
+
+
+def save(out_dir: Path, ckpt: Checkpoint, sim: Any, native: Any, wind: Any = None) -> None:
     """Write ``sim``'s state after ``ckpt.frames_done`` frames as the checkpoint, atomically.
 
     ``ckpt`` carries everything but the grid and the packages, which come from ``sim`` (a
-    native SnowSimulation); ``native`` is ``snowpipe._native``. Updates ``ckpt.files``.
+    native SnowSimulation); ``native`` is ``snowpipe._native``. A ``wind`` with a solver
+    (``FluidWind``) adds its state, so that a resumed fluid shot matches an uninterrupted one.
+    Updates ``ckpt.files``.
     """
     folder = checkpoint_dir(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
@@ -199,6 +209,12 @@ def save(out_dir: Path, ckpt: Checkpoint, sim: Any, native: Any) -> None:
         data = buffer.getvalue()
         atomic_write_bytes(folder / _packages_name(ckpt.frames_done), data)
         files[_packages_name(ckpt.frames_done)] = hashlib.sha256(data).hexdigest()
+        if hasattr(wind, "state"):
+            buffer = io.BytesIO()
+            np.savez(buffer, **dict(zip(_WIND_ARRAYS, wind.state())))
+            data = buffer.getvalue()
+            atomic_write_bytes(folder / _wind_name(ckpt.frames_done), data)
+            files[_wind_name(ckpt.frames_done)] = hashlib.sha256(data).hexdigest()
     ckpt.files = files
     write_manifest(out_dir, ckpt)
 
@@ -216,22 +232,38 @@ def write_manifest(out_dir: Path, ckpt: Checkpoint) -> None:
             stale.unlink(missing_ok=True)
 
 
-def restore(sim: Any, ckpt: Checkpoint, out_dir: Path, native: Any) -> None:
-    """Put ``sim`` (freshly built for the same settings) into the checkpoint's state."""
+def has_wind_state(ckpt: Checkpoint) -> bool:
+    """Whether the checkpoint holds a fluid wind's state (older checkpoints do not)."""
+    return _wind_name(ckpt.frames_done) in ckpt.files
+
+
+def restore(sim: Any, ckpt: Checkpoint, out_dir: Path, native: Any, wind: Any = None) -> None:
+    """Put ``sim`` (freshly built for the same settings) and, when the checkpoint has its state,
+    ``wind`` (the FluidWind ``sim`` was built with) into the checkpoint's state."""
     if not ckpt.frames_done:
         return
     folder = checkpoint_dir(out_dir)
     phi_path = folder / _phi_name(ckpt.frames_done)
+    wind_arrays = None
     try:
         phi = native.read_vdb_grid(str(phi_path), "surface", ckpt.voxel_size_m, 1.0)
         with np.load(folder / _packages_name(ckpt.frames_done)) as data:
             ints = np.ascontiguousarray(data["ints"], dtype=np.uint64).reshape(-1, 4)
             reals = np.ascontiguousarray(data["reals"], dtype=np.float64).reshape(-1, 10)
+        if hasattr(wind, "set_state") and has_wind_state(ckpt):
+            with np.load(folder / _wind_name(ckpt.frames_done)) as data:
+                wind_arrays = [np.ascontiguousarray(data[k]) for k in _WIND_ARRAYS]
     except (RuntimeError, ValueError, OSError, KeyError) as exc:
         raise CheckpointError(f"{folder}: cannot read the checkpoint ({_short(exc)}); "
                               f"rerun with --restart to discard it") from None
     accounting = {k: ckpt.accounting[k] for k in ACCOUNTING_KEYS}
     sim.restore(phi, ints, reals, accounting, ckpt.frames_done, int(ckpt.next_package_id))
+    if wind_arrays is not None:
+        try:
+            wind.set_state(*wind_arrays)  # after sim.restore, whose update_solids it overrides
+        except (TypeError, ValueError) as exc:
+            raise CheckpointError(f"{folder / _wind_name(ckpt.frames_done)}: the wind state does not fit "
+                                  f"this shot's fluid grid ({_short(exc)}); rerun with --restart") from None
 
 
 def discard(out_dir: Path) -> None:

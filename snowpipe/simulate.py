@@ -283,12 +283,12 @@ def run_simulation(
     start = first
     if ckpt is not None and (not needed or needed[0] > ckpt.last_frame_done):
         with log_context(phase="resume"):
-            checkpoint.restore(sim, ckpt, out_dir, native())
+            checkpoint.restore(sim, ckpt, out_dir, native(), wind)
             records = list(ckpt.records)
             start = ckpt.last_frame_done + 1
             if ckpt.frames_done:
                 log.info("resuming after frame %d from %s", ckpt.last_frame_done, checkpoint.checkpoint_dir(out_dir))
-                if cfg.wind.mode == "fluid":
+                if cfg.wind.mode == "fluid" and not checkpoint.has_wind_state(ckpt):
                     log.warning("wind.mode = fluid: the checkpoint holds no fluid state; the resumed "
                                 "wind restarts from the restored surface, so frames after %d can differ "
                                 "from an uninterrupted run", ckpt.last_frame_done)
@@ -341,7 +341,7 @@ def run_simulation(
             state.accounting = dict(sim.accounting())
             state.records = records
             state.published = sorted(published)
-            checkpoint.save(out_dir, state, sim, native())
+            checkpoint.save(out_dir, state, sim, native(), wind)
         with log_context(frame=frame, phase="simulate"):
             a = record["packages"]
             log.info("frame %d: %d emitted, %d deposited, %d lost, %d in flight; snow %.4g m3 (%.2fs)",

@@ -306,3 +306,27 @@ def test11_edited_scene_is_refused_until_restart(tmp_path: Path) -> None:
     run = sim(out, "--restart", shot=shot, settings=settings)
     assert run.returncode == 0, run.stderr
     assert published_files(out)["frames/snow.0002.usdc"] != before["frames/snow.0002.usdc"]
+
+
+FLUID_SHOT = REPO / "shots" / "fig12_buildings"
+FLUID_SETTINGS = ["--set", "grid.resolution=48", "--set", "wind.fluid_resolution=24",
+                  "--set", "snow.snowfall_depth_m=1.2",  # deep enough to turn fluid cells solid
+                  "--set", "shot.frames=[1,3]", "--threads", "2"]
+
+
+def test12_fluid_shot_resumes_exactly(tmp_path: Path) -> None:
+    """The fluid wind's state (velocity, solid cells, pressure warm start, re-solve counters)
+    is part of the checkpoint, so a fluid shot killed after frame 2 and resumed publishes the
+    same bytes as an uninterrupted run, the wind VDBs and stats.json's re-solves included."""
+    reference = tmp_path / "reference"
+    run = sim(reference, shot=FLUID_SHOT, settings=FLUID_SETTINGS)
+    assert run.returncode == 0, run.stderr
+    assert (reference / "vdb" / "wind.0003.vdb").is_file()
+    out = tmp_path / "out"
+    killed = sim(out, shot=FLUID_SHOT, settings=FLUID_SETTINGS, env={"SNOWPIPE_TEST_KILL_AT": "trace:3"})
+    assert killed.returncode == -signal.SIGKILL, killed.stderr
+    resumed = sim(out, shot=FLUID_SHOT, settings=FLUID_SETTINGS)
+    assert resumed.returncode == 0, resumed.stderr
+    assert "resuming after frame 2" in resumed.stderr
+    assert "holds no fluid state" not in resumed.stderr
+    assert_same_outputs(reference, out)

@@ -66,6 +66,52 @@ nb::dict stats_dict(const snowpipe::FluidStats& s)
     return d;
 }
 
+// FluidWind::State as flat arrays for a checkpoint's npz: (counters, reals, solid, velocity,
+// potential). The counter and real orders are fixed here and nowhere else.
+using U64 = nb::ndarray<const uint64_t, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using F64 = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using U8 = nb::ndarray<const uint8_t, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+
+nb::tuple wind_state_arrays(const FluidWind& w)
+{
+    FluidWind::State st = w.state();
+    const snowpipe::FluidStats& s = st.solver.stats;
+    std::vector<uint64_t> counters{s.steps, s.steady_steps, s.steady_solves, uint64_t(s.steady_converged),
+                                   s.resolves, s.averaged_steps, uint64_t(s.pressure_iterations),
+                                   uint64_t(s.pressure_converged), s.pressure_iterations_total, s.fluid_cells,
+                                   s.solid_cells, s.reclassified_cells, s.projections_only,
+                                   st.changed_since_solve, uint64_t(st.initial_solve_pending)};
+    std::vector<double> reals{s.steady_change, s.pressure_residual, s.max_divergence, s.last_dt};
+    const size_t nc = counters.size(), nr = reals.size(), ns = st.solver.solid.size(),
+                 nv = st.solver.velocity.size(), np = st.solver.potential.size();
+    return nb::make_tuple(to_numpy(std::move(counters), {nc}), to_numpy(std::move(reals), {nr}),
+                          to_numpy(std::move(st.solver.solid), {ns}), to_numpy(std::move(st.solver.velocity), {nv}),
+                          to_numpy(std::move(st.solver.potential), {np}));
+}
+
+void set_wind_state_arrays(FluidWind& w, const U64& counters, const F64& reals, const U8& solid,
+                           const F64& velocity, const F64& potential)
+{
+    if (counters.shape(0) != 15 || reals.shape(0) != 4)
+        throw std::invalid_argument("FluidWind.set_state: expected 15 counters and 4 reals, got " +
+                                    std::to_string(counters.shape(0)) + " and " + std::to_string(reals.shape(0)));
+    const uint64_t* c = counters.data();
+    const double* r = reals.data();
+    FluidWind::State st;
+    snowpipe::FluidStats& s = st.solver.stats;
+    s.steps = c[0]; s.steady_steps = c[1]; s.steady_solves = c[2]; s.steady_converged = c[3] != 0;
+    s.resolves = c[4]; s.averaged_steps = c[5]; s.pressure_iterations = int(c[6]);
+    s.pressure_converged = c[7] != 0; s.pressure_iterations_total = c[8]; s.fluid_cells = c[9];
+    s.solid_cells = c[10]; s.reclassified_cells = c[11]; s.projections_only = c[12];
+    st.changed_since_solve = c[13];
+    st.initial_solve_pending = c[14] != 0;
+    s.steady_change = r[0]; s.pressure_residual = r[1]; s.max_divergence = r[2]; s.last_dt = r[3];
+    st.solver.solid.assign(solid.data(), solid.data() + solid.shape(0));
+    st.solver.velocity.assign(velocity.data(), velocity.data() + velocity.shape(0));
+    st.solver.potential.assign(potential.data(), potential.data() + potential.shape(0));
+    w.set_state(st);
+}
+
 snowpipe::FluidSettings make_settings(double viscosity, const std::string& advection, double vorticity_epsilon,
                                       double cfl, const std::string& preconditioner, double pressure_tolerance,
                                       int pressure_max_iterations, int grain_size)
@@ -371,6 +417,11 @@ void bind_fluid(nb::module_& m)
         .def("velocity_grid", [](const FluidWind& w) { return velocity_grid(w.solver()); })
         .def("solid_mask", [](const FluidWind& w) { return solid_grid(w.solver()); })
         .def("stats", [](const FluidWind& w) { return stats_dict(w.stats()); })
+        .def("state", &wind_state_arrays,
+             "(counters u64, reals f64, solid u8, velocity f64, potential f64): all a checkpoint needs "
+             "for the wind to go on as it would have")
+        .def("set_state", &set_wind_state_arrays, "counters"_a, "reals"_a, "solid"_a, "velocity"_a,
+             "potential"_a, "Put back a state() of a FluidWind built with the same parameters")
         .def("write_vdb", [](const FluidWind& w, const std::string& path, const Mat4& sim_to_stage,
                              const std::map<std::string, std::string>& metadata) {
                  write_wind_vdb(w.solver(), path, sim_to_stage, metadata);
