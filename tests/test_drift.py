@@ -17,9 +17,15 @@ what these tests check:
 * in calm air (the control) the two sides of each building get the same snow.
 
 Not reproduced: the lee differs from the far field by less than the noise, and from the calm
-control not at all (measured at level set 128 / fluid 64 over three seeds, lee/far was 1.0-1.2
-in both, the excess being roof snow that slides off in calm air too); the side erosion is
-missing as well. Both need saltation and erosion, which the model does not have.
+control not at all. Measured at level set 128 / fluid 64 over three seeds, lee/far was 1.0-1.2
+in both; the excess is roof snow that slides off in calm air too. The side erosion is missing
+as well. That follows from the method. Packages move with u + v_fall, which is divergence-free
+like the steady wind u, so the flake concentration is constant along their paths. Open ground
+therefore gets the far-field flux wherever the path traced back from it reaches the sky, and
+none where it hits a building (a shadow). A slow wake sends those paths straight up. The lee
+can then only gain at the lee wall, from snow that reverse flow blows against it; our reverse
+flow is about 0.1 U. A lee drift needs turbulent dispersion or saltation, neither of which is
+in the model.
 
 Reduced size for a 2-core machine: level set 96, fluid 48, 6 frames, same geometry and snowfall
 (the lee of the 64 / 32 grid is shadowed by a too-weak wake, so that size does not stand in for
