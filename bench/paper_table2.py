@@ -84,7 +84,7 @@ def _child_run(shot: str, out: str, frames: str | None, threads: int | None) -> 
         "lost": last["packages"]["lost"],
         "active_voxels": last["active_voxels"]["snow"],
         "snow_m3": last["volume_m3"]["measured"],
-        # Fluid: the initial steady solve plus every re-solve after a flush; level set: the rest.
+        # Fluid: the initial steady solve plus every frame's re-solves; level set: the rest.
         "fluid_s": stats["setup_time_s"].get("wind", 0.0) + sum(f["wall_time_s"].get("wind", 0.0) for f in stats["frames"]),
     }
 

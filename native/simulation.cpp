@@ -41,8 +41,10 @@ SnowSimulation::SnowSimulation(const SimulationSettings& settings,
     m_phi_dynamic = m_phi_static->deepCopy();
     m_phi_static->setName("phi_static");
     m_phi_dynamic->setName("surface");
-    // The wind must see the scene before the first package is emitted.
+    // The wind must see the scene before the first package is emitted (a fluid's initial solve).
+    const auto wind_start = Clock::now();
     m_wind->update_solids(*m_phi_dynamic);
+    m_initial_wind_s = seconds_since(wind_start);
 
     for (const auto& p : points_m) m_static_bounds.expand(p);
     const openvdb::Vec3d lo = m_static_bounds.min(), hi = m_static_bounds.max();

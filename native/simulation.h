@@ -66,6 +66,8 @@ public:
     FrameTimings simulate_frame();
 
     int frames_done() const { return m_frame; }
+    /// Seconds the constructor spent in the wind's first update_solids (a fluid's initial solve).
+    double initial_wind_s() const { return m_initial_wind_s; }
     const Accounting& accounting() const { return m_accounting; }
     double volume_in_flight() const;
     uint64_t packages_in_flight() const { return m_queue.size(); }
@@ -112,7 +114,8 @@ private:
     Accounting m_accounting;
     uint64_t m_next_id = 0;
     int m_frame = 0;
-    bool m_solids_changed = false;  ///< phi_dynamic changed since the wind last saw it
+    bool m_solids_changed = false;
+    double m_initial_wind_s = 0.0;  ///< phi_dynamic changed since the wind last saw it
     mutable double m_static_volume = -1.0;
 };
 

@@ -269,8 +269,9 @@ def run_simulation(
         t0 = time.perf_counter()
         dx = voxel_size(cfg, lo, hi)
         wind = make_wind_field(cfg, geometry, dx)
-        wind_s = time.perf_counter() - t0  # the fluid's initial steady solve, when it has one
         sim = build_simulation(cfg, geometry, wind=wind)
+        # The fluid's initial steady solve runs inside construction, once the scene is scanned.
+        wind_s = float(sim.initial_wind_s)
         scan_s = time.perf_counter() - t0 - wind_s
         log.info("voxel %.4g m, band %d voxels, theta_AOR %.3f deg, %d volume / %d sheet components (%.2fs)",
                  dx, sim.half_width_voxels, sim.angle_of_repose_deg, sim.volume_components,

@@ -130,6 +130,8 @@ void bind_simulation(nb::module_& m)
         }, "Emit this frame's packages and trace them all; returns wall seconds per phase")
         .def("accounting", &accounting_dict)
         .def_prop_ro("frames_done", &SnowSimulation::frames_done)
+        .def_prop_ro("initial_wind_s", &SnowSimulation::initial_wind_s,
+                     "seconds construction spent in the wind's first update_solids (a fluid's initial solve)")
         .def_prop_ro("angle_of_repose_deg", &SnowSimulation::angle_of_repose_deg)
         .def_prop_ro("half_width_voxels", &SnowSimulation::half_width_voxels)
         .def_prop_ro("volume_components", [](const SnowSimulation& s) { return s.scan().volume_components; })
