@@ -185,6 +185,15 @@ def _wind_name(frames_done: int) -> str:
 _WIND_ARRAYS = ("counters", "reals", "solid", "velocity", "potential")
 
 
+def _write_npz(path: Path, **arrays: np.ndarray) -> str:
+    """Write ``arrays`` to ``path`` as an npz, atomically; returns the file's sha256."""
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    data = buffer.getvalue()
+    atomic_write_bytes(path, data)
+    return hashlib.sha256(data).hexdigest()
+
+
 def save(out_dir: Path, ckpt: Checkpoint, sim: Any, native: Any, wind: Any = None) -> None:
     """Write ``sim``'s state after ``ckpt.frames_done`` frames as the checkpoint, atomically.
 
@@ -203,18 +212,12 @@ def save(out_dir: Path, ckpt: Checkpoint, sim: Any, native: Any, wind: Any = Non
                              _IDENTITY, 1.0)
         files[phi.name] = sha256_file(phi)
         ints, reals = sim.packages()
-        buffer = io.BytesIO()
-        np.savez(buffer, ints=np.ascontiguousarray(ints, dtype=np.uint64),
-                 reals=np.ascontiguousarray(reals, dtype=np.float64))
-        data = buffer.getvalue()
-        atomic_write_bytes(folder / _packages_name(ckpt.frames_done), data)
-        files[_packages_name(ckpt.frames_done)] = hashlib.sha256(data).hexdigest()
+        name = _packages_name(ckpt.frames_done)
+        files[name] = _write_npz(folder / name, ints=np.ascontiguousarray(ints, dtype=np.uint64),
+                                 reals=np.ascontiguousarray(reals, dtype=np.float64))
         if hasattr(wind, "state"):
-            buffer = io.BytesIO()
-            np.savez(buffer, **dict(zip(_WIND_ARRAYS, wind.state())))
-            data = buffer.getvalue()
-            atomic_write_bytes(folder / _wind_name(ckpt.frames_done), data)
-            files[_wind_name(ckpt.frames_done)] = hashlib.sha256(data).hexdigest()
+            name = _wind_name(ckpt.frames_done)
+            files[name] = _write_npz(folder / name, **dict(zip(_WIND_ARRAYS, wind.state())))
     ckpt.files = files
     write_manifest(out_dir, ckpt)
 
