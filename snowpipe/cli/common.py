@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import os
+from typing import Any
 
 
 class _Parser(argparse.ArgumentParser):
@@ -18,6 +19,18 @@ def make_parser(verb: str, description: str) -> argparse.ArgumentParser:
     parser.add_argument("-q", "--quiet", action="count", default=0, help="less log output")
     parser.add_argument("--log-json", action="store_true", help="log JSON lines for log shippers")
     return parser
+
+
+def add_shot(parser: argparse.ArgumentParser, **kwargs: Any) -> None:
+    """The positional ``SHOT`` (``args.shot``)."""
+    parser.add_argument("shot", metavar="SHOT", help="shot folder or its shot.toml", **kwargs)
+
+
+def add_overrides(parser: argparse.ArgumentParser, example: str = "", note: str = "") -> None:
+    """``--set KEY=VALUE`` (repeatable), collected in ``args.overrides``."""
+    example = f", e.g. --set {example}" if example else ""
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help=f"override a shot.toml key{example} (repeatable){note}")
 
 
 def add_threads(parser: argparse.ArgumentParser) -> None:

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import add_threads, make_parser
+from snowpipe.cli.common import add_overrides, add_shot, add_threads, make_parser
 from snowpipe.log import setup_logging
 
 
@@ -29,7 +29,7 @@ def _positive_int(text: str) -> int:
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = make_parser("farm", "Write an OpenJD or OpenCue job (Sim -> Render -> Dailies) for a shot.")
-    parser.add_argument("shot", type=Path, metavar="SHOT", help="shot folder or its shot.toml")
+    add_shot(parser, type=Path)
     parser.add_argument("--engine", required=True, choices=("openjd", "opencue"), help="job format")
     parser.add_argument("--out", required=True, type=Path, metavar="FILE",
                         help="job file to write (OpenJD: .yaml or .json; OpenCue: XML spec)")
@@ -38,8 +38,7 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     add_threads(parser)
     parser.add_argument("--sim-out", type=Path, default=None, metavar="DIR",
                         help="output folder the job publishes to (default out/<shot name>)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="shot.toml override, e.g. snow.temperature_c=-8; passed on to sim (render takes no --set)")
+    add_overrides(parser, "snow.temperature_c=-8", "; passed on to the job's sim and render")
     parser.add_argument("--snowpipe", default="snowpipe", metavar="EXE",
                         help="the snowpipe executable on the farm (default: snowpipe on PATH)")
     args = parser.parse_args(argv)

@@ -8,14 +8,13 @@ import sys
 from typing import Any, Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import make_parser
+from snowpipe.cli.common import add_overrides, add_shot, make_parser
 
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = make_parser("info", __doc__.splitlines()[0])
-    parser.add_argument("shot", metavar="SHOT", help="shot folder or its shot.toml")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a shot.toml key (repeatable)")
+    add_shot(parser)
+    add_overrides(parser)
     parser.add_argument("--json", action="store_true", help="print JSON instead of text")
     return parser.parse_args(argv)
 

@@ -15,14 +15,14 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import add_threads, make_parser, parse_frame_range
+from snowpipe.cli.common import add_overrides, add_shot, add_threads, make_parser, parse_frame_range
 
 log = logging.getLogger(__name__)
 
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = make_parser("render", __doc__.splitlines()[0])
-    parser.add_argument("shot", metavar="SHOT", help="shot folder or its shot.toml")
+    add_shot(parser)
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
                         help="the published output folder (default: out/<shot name>)")
     parser.add_argument("--frames", type=parse_frame_range, default=None, metavar="A-B",
@@ -33,8 +33,7 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--spp", type=int, default=None, metavar="S", help="samples per pixel")
     parser.add_argument("--variant", default=None, choices=("auto", "cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb"),
                         help="Mitsuba variant (default: the shot's render.variant)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a shot.toml key, e.g. --set render.spp=16 (repeatable)")
+    add_overrides(parser, "render.spp=16")
     add_threads(parser)
     args = parser.parse_args(argv)
     for name in ("turntable", "res", "spp", "threads"):

@@ -7,16 +7,15 @@ from pathlib import Path
 from typing import Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import add_threads, make_parser
+from snowpipe.cli.common import add_overrides, add_shot, add_threads, make_parser
 
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = make_parser("run", __doc__.splitlines()[0])
-    parser.add_argument("shot", metavar="SHOT", help="shot folder or its shot.toml")
+    add_shot(parser)
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
                         help="output folder (default: out/<shot name>)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a shot.toml key (repeatable)")
+    add_overrides(parser)
     parser.add_argument("--no-render", action="store_true", help="stop after the published USD")
     parser.add_argument("--restart", action="store_true",
                         help="discard OUT/checkpoint and simulate from the first frame")

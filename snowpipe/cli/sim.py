@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import add_threads, make_parser, parse_frame_range
+from snowpipe.cli.common import add_overrides, add_shot, add_threads, make_parser, parse_frame_range
 
 
 def _memory_size(text: str) -> int:
@@ -28,13 +28,12 @@ def _memory_size(text: str) -> int:
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = make_parser("sim", __doc__.splitlines()[0])
-    parser.add_argument("shot", metavar="SHOT", help="shot folder or its shot.toml")
+    add_shot(parser)
     parser.add_argument("--frames", type=parse_frame_range, default=None, metavar="A-B",
                         help="publish only frames A..B (earlier frames are simulated, not published)")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
                         help="output folder (default: out/<shot name>)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a shot.toml key, e.g. --set grid.resolution=64 (repeatable)")
+    add_overrides(parser, "grid.resolution=64")
     resume = parser.add_mutually_exclusive_group()
     resume.add_argument("--resume", dest="restart", action="store_false", default=False,
                         help="continue from OUT/checkpoint when it matches the shot and settings (default)")
