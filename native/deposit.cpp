@@ -17,6 +17,9 @@ constexpr int kMaxInwardIterations = 16; // d_max iterations before giving up on
 constexpr double kInsideTolerance = 0.02;  // voxels: the boundary circle counts as inside
 constexpr int kNormalizeIterations = 2;  // Eikonal iterations per flush (tracker default: 3)
 
+double degrees_to_radians(double deg) { return deg * M_PI / 180.0; }
+} // namespace
+
 void tangent_basis(const openvdb::Vec3d& n, openvdb::Vec3d& u, openvdb::Vec3d& v)
 {
     const openvdb::Vec3d helper = std::abs(n[0]) < 0.9 ? openvdb::Vec3d(1, 0, 0) : openvdb::Vec3d(0, 1, 0);
@@ -24,9 +27,6 @@ void tangent_basis(const openvdb::Vec3d& n, openvdb::Vec3d& u, openvdb::Vec3d& v
     u.normalize();
     v = n.cross(u);
 }
-
-double degrees_to_radians(double deg) { return deg * M_PI / 180.0; }
-} // namespace
 
 double angle_of_repose(double temperature_c)
 {

@@ -31,6 +31,9 @@ double stable_height(double theta_deg, double theta_aor_deg, double r);
 /// Volume V_s between F_s and the tangent plane (paper 4.5).
 double shape_volume(double h, double r, double alpha);
 
+/// Unit vectors @a u, @a v spanning the plane perpendicular to the unit normal @a n.
+void tangent_basis(const openvdb::Vec3d& n, openvdb::Vec3d& u, openvdb::Vec3d& v);
+
 /// One buffered level set propagation: the shape function placed at x_i with normal n.
 struct Propagation {
     openvdb::Vec3d center{0.0};  ///< x_i, metres

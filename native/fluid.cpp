@@ -500,8 +500,7 @@ void FluidSolver::set_state(const FluidSolverState& s)
     if (s.velocity.size() != faces)
         throw std::invalid_argument("FluidSolver::set_state: " + std::to_string(s.velocity.size()) +
                                     " face values, the grid has " + std::to_string(faces));
-    I.set_mask(s.solid);  // checks its size; rebuilds the pressure system for this mask
-    I.ensure_built();
+    I.set_mask(s.solid);  // checks its size; rebuilds the pressure system unless it is current
     if (s.potential.size() != I.ps.phi.size())
         throw std::invalid_argument("FluidSolver::set_state: " + std::to_string(s.potential.size()) +
                                     " potential values, the grid has " + std::to_string(I.ps.phi.size()));

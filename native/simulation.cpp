@@ -122,10 +122,8 @@ openvdb::Vec3d SnowSimulation::terrain_normal(const openvdb::Vec3d& x, double r)
     const LevelSetSampler phi(*m_phi_dynamic);
     const openvdb::Vec3d n0 = phi.normal(x);
     if (n0.lengthSqr() == 0.0) return n0;
-    const openvdb::Vec3d helper = std::abs(n0[0]) < 0.9 ? openvdb::Vec3d(1, 0, 0) : openvdb::Vec3d(0, 1, 0);
-    openvdb::Vec3d u = n0.cross(helper);
-    u.normalize();
-    const openvdb::Vec3d v = n0.cross(u);
+    openvdb::Vec3d u, v;
+    tangent_basis(n0, u, v);
     openvdb::Vec3d sum = n0;
     constexpr int kSamples = 8;
     for (int k = 0; k < kSamples; ++k) {
@@ -259,7 +257,7 @@ void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceRes
                 site = find_deposit_site(current, x_s, n, r);
         }
         const double h = stable_height(surface_angle_deg(n), m_angle_of_repose, r);
-        if (!site_raises_surface(site, x_s, h, r, s.alpha) || h <= 0.0) {
+        if (!site_raises_surface(site, x_s, h, r, s.alpha)) {
             package.kind = PackageKind::slide_package;
             package.flake.position = x_s;
             package.must_move = 1;

@@ -114,8 +114,8 @@ private:
     Accounting m_accounting;
     uint64_t m_next_id = 0;
     int m_frame = 0;
-    bool m_solids_changed = false;
-    double m_initial_wind_s = 0.0;  ///< phi_dynamic changed since the wind last saw it
+    bool m_solids_changed = false;  ///< phi_dynamic changed since the wind last saw it
+    double m_initial_wind_s = 0.0;
     mutable double m_static_volume = -1.0;
 };
 

@@ -15,13 +15,6 @@ bool outside(const openvdb::Vec3d& x, const TraceSettings& s)
            x[0] > s.domain_hi[0] || x[1] > s.domain_hi[1] || x[2] > s.domain_hi[2];
 }
 
-openvdb::Vec3d any_perpendicular(const openvdb::Vec3d& n)
-{
-    const openvdb::Vec3d helper = std::abs(n[0]) < 0.9 ? openvdb::Vec3d(1, 0, 0) : openvdb::Vec3d(0, 1, 0);
-    openvdb::Vec3d u = n.cross(helper);
-    u.normalize();
-    return u;
-}
 } // namespace
 
 double package_volume(double r) { return 4.0 / 3.0 * M_PI * r * r * r; }
@@ -126,7 +119,8 @@ TraceResult trace_package(SnowPackage& package, const LevelSetSampler& phi_dynam
         // rejected (near an edge) or may not keep snow, wander in a seeded random direction.
         openvdb::Vec3d tangent = openvdb::Vec3d(0, 0, -1) + n[2] * n;
         if (tangent.length() < 1e-3) {
-            const openvdb::Vec3d u = any_perpendicular(n), v = n.cross(u);
+            openvdb::Vec3d u, v;
+            tangent_basis(n, u, v);
             const double angle = 2.0 * M_PI * uniform01(package.rng_state);
             tangent = std::cos(angle) * u + std::sin(angle) * v;
         }

@@ -61,13 +61,19 @@ void write_vdb(const std::string& path, const std::vector<openvdb::FloatGrid::Co
         }
         out.push_back(copy);
     }
+    write_grids(path, out, metadata);
+}
+
+void write_grids(const std::string& path, const openvdb::GridPtrVec& grids,
+                 const std::map<std::string, std::string>& metadata)
+{
     openvdb::MetaMap file_meta;
     for (const auto& [key, value] : metadata) file_meta.insertMeta(key, openvdb::StringMetadata(value));
     openvdb::io::File file(path);
     file.setCompression(openvdb::io::COMPRESS_BLOSC | openvdb::io::COMPRESS_ACTIVE_MASK);
     if (!openvdb::io::Archive::hasBloscCompression())
         file.setCompression(openvdb::io::COMPRESS_ZIP | openvdb::io::COMPRESS_ACTIVE_MASK);
-    file.write(out, file_meta);
+    file.write(grids, file_meta);
     file.close();
     make_uuid_deterministic(path);
 }

@@ -19,6 +19,12 @@ void write_vdb(const std::string& path, const std::vector<openvdb::FloatGrid::Co
                const std::map<std::string, std::string>& metadata,
                const openvdb::Mat4d& sim_to_stage, double value_scale);
 
+/// Write @a grids as they are to @a path with @a metadata (file-level strings): Blosc when the
+/// library has it, else Zip, and a content-derived file UUID, so the same grids give the same
+/// bytes. Both write_vdb and the fluid's wind writer end here. @throw openvdb::IoError
+void write_grids(const std::string& path, const openvdb::GridPtrVec& grids,
+                 const std::map<std::string, std::string>& metadata);
+
 /// Read the float grid @a name from @a path, undoing write_vdb's stage mapping so the grid is
 /// back in the sim frame with transform @a sim_transform. @throw openvdb::IoError, KeyError.
 openvdb::FloatGrid::Ptr read_vdb_grid(const std::string& path, const std::string& name,

@@ -5,6 +5,7 @@
 /// Every call that steps, solves or classifies releases the GIL.
 #include "fluid.h"
 #include "flake.h"
+#include "vdb_io.h"
 
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
@@ -13,7 +14,6 @@
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/string.h>
 
-#include <openvdb/io/File.h>
 
 #include <cmath>
 #include <limits>
@@ -264,15 +264,7 @@ void write_wind_vdb(const FluidSolver& s, const std::string& path, const Mat4& s
                     acc.setValue(openvdb::Coord(i, j, k), openvdb::Vec3f(float(v[0]), float(v[1]), float(v[2])));
                 }
     }
-    openvdb::MetaMap file_meta;
-    for (const auto& [key, value] : metadata) file_meta.insertMeta(key, openvdb::StringMetadata(value));
-    openvdb::io::File file(path);
-    file.setCompression(openvdb::io::Archive::hasBloscCompression()
-                            ? openvdb::io::COMPRESS_BLOSC | openvdb::io::COMPRESS_ACTIVE_MASK
-                            : openvdb::io::COMPRESS_ZIP | openvdb::io::COMPRESS_ACTIVE_MASK);
-    openvdb::GridPtrVec grids{grid};
-    file.write(grids, file_meta);
-    file.close();
+    snowpipe::write_grids(path, openvdb::GridPtrVec{grid}, metadata);
 }
 
 } // namespace
