@@ -60,30 +60,45 @@ def map_axes(geometry: Any, resolution: int = 256) -> tuple[np.ndarray, np.ndarr
     return x, y
 
 
-def column_depths(sim: Any, xy: np.ndarray, z_low: float, z_high: float) -> np.ndarray:
+def column_depths(sim: Any, xy: np.ndarray, z_low: float, z_high: float,
+                  ground: np.ndarray | None = None) -> np.ndarray:
     """Snow depth (metres) on the columns ``xy`` ((N, 2) metres, sim frame) between ``z_low`` and
     ``z_high``: top of ``sim.phi_dynamic`` minus top of ``sim.phi_static``, clipped at 0 (a
     negative value is renormalization noise of a voxel's fraction). NaN where a column meets
-    no solid."""
+    no solid. ``ground``: the static tops of these columns when already known (they never
+    change during a shot)."""
     pts = np.ascontiguousarray(np.asarray(xy, dtype=np.float64).reshape(-1, 2))
     top = np.asarray(sim.phi_dynamic.top_heights(pts, float(z_low), float(z_high)))
-    ground = np.asarray(sim.phi_static.top_heights(pts, float(z_low), float(z_high)))
-    depth = top - ground
-    return np.where(np.isnan(depth), np.nan, np.maximum(depth, 0.0))
+    if ground is None:
+        ground = np.asarray(sim.phi_static.top_heights(pts, float(z_low), float(z_high)))
+    return np.maximum(top - ground, 0.0)  # NaN stays NaN
 
 
-def depth_map(sim: Any, geometry: Any, resolution: int = 256) -> np.ndarray:
-    """Top-view snow depth in metres, ``(ny, nx)`` float64 over the scene footprint (module doc
-    for the layout); ``sim``: a SnowSimulation (its ``phi_dynamic`` and ``phi_static``);
-    ``geometry``: the SceneGeometry it was built from."""
+def _map_columns(geometry: Any, resolution: int) -> tuple[np.ndarray, float, float, tuple[int, int]]:
+    """The map's column centres ``(N, 2)``, the z range to search and the map's shape."""
     x, y = map_axes(geometry, resolution)
     lo, hi = (np.asarray(b, dtype=np.float64) for b in geometry.bounds())
     # Above the highest roof: room for any drift (snow can pile up to the scene's height).
     z_high = float(hi[2] + max(1.0, hi[2] - lo[2]))
     z_low = float(lo[2] - 1.0)
     xx, yy = np.meshgrid(x, y)
-    xy = np.stack([xx.ravel(), yy.ravel()], axis=1)
-    return column_depths(sim, xy, z_low, z_high).reshape(len(y), len(x))
+    return np.stack([xx.ravel(), yy.ravel()], axis=1), z_low, z_high, (len(y), len(x))
+
+
+def ground_heights(sim: Any, geometry: Any, resolution: int = 256) -> np.ndarray:
+    """Top of the bare scene (``sim.phi_static``) on every column of the map, for
+    :func:`depth_map`'s ``ground`` (computed once per shot, not once per frame)."""
+    xy, z_low, z_high, _ = _map_columns(geometry, resolution)
+    return np.asarray(sim.phi_static.top_heights(np.ascontiguousarray(xy), z_low, z_high))
+
+
+def depth_map(sim: Any, geometry: Any, resolution: int = 256, ground: np.ndarray | None = None) -> np.ndarray:
+    """Top-view snow depth in metres, ``(ny, nx)`` float64 over the scene footprint (module doc
+    for the layout); ``sim``: a SnowSimulation (its ``phi_dynamic`` and ``phi_static``);
+    ``geometry``: the SceneGeometry it was built from; ``ground``: :func:`ground_heights` for
+    the same resolution, if the caller keeps it."""
+    xy, z_low, z_high, shape = _map_columns(geometry, resolution)
+    return column_depths(sim, xy, z_low, z_high, ground).reshape(shape)
 
 
 def colorize(depth: np.ndarray, depth_max: float) -> np.ndarray:
@@ -167,9 +182,11 @@ def write_depth_png(depth: np.ndarray, path: Path | str, depth_max: float | None
 
 
 def write_frame_depth(out_dir: Path | str, frame: int, sim: Any, geometry: Any,
-                      resolution: int = 256, depth_max: float | None = None) -> Path:
-    """The per-frame call: ``OUT/depth/depth.NNNN.png`` of ``depth_map(sim, geometry)``."""
-    depth = depth_map(sim, geometry, resolution)
+                      resolution: int = 256, depth_max: float | None = None,
+                      ground: np.ndarray | None = None) -> Path:
+    """The per-frame call: ``OUT/depth/depth.NNNN.png`` of ``depth_map(sim, geometry)``;
+    ``ground``: :func:`ground_heights` at ``resolution``, kept by the caller across frames."""
+    depth = depth_map(sim, geometry, resolution, ground)
     path = write_depth_png(depth, depth_png_path(out_dir, frame), depth_max)
     finite = depth[np.isfinite(depth)]
     log.debug("depth map %s: mean %.4g m, max %.4g m", path, float(finite.mean()) if finite.size else 0.0,

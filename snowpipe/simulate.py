@@ -26,7 +26,7 @@ from snowpipe.ingest import SceneGeometry, load_scene
 from snowpipe.log import log_context, progress_enabled
 from snowpipe.publish import (STATS_NAME, SnowMesh, StageInfo, assemble, publish_frame, shot_layer_path, vdb_path,
                               write_stats)
-from snowpipe.depthmap import write_frame_depth
+from snowpipe.depthmap import ground_heights, write_frame_depth
 from snowpipe.resources import estimate, voxel_size
 from snowpipe.signals import kill_point
 from snowpipe.wind import wind_stats, write_wind_vdb
@@ -282,6 +282,7 @@ def run_simulation(
     records: list[dict[str, Any]] = []
     published: set[int] = set(ckpt.published) if ckpt is not None else set()
     start = first
+    ground: np.ndarray | None = None  # the depth maps' bare-scene heights, once per shot
     if ckpt is not None and (not needed or needed[0] > ckpt.last_frame_done):
         with log_context(phase="resume"):
             checkpoint.restore(sim, ckpt, out_dir, native(), wind)
@@ -325,7 +326,9 @@ def run_simulation(
                 t0 = time.perf_counter()
                 write_frame_vdb(out_dir, frame, cfg, geometry, snow, sim.phi_dynamic, dx)
                 wind_vdb = write_wind_vdb(out_dir, frame, wind, geometry, {"snowpipe:shot": cfg.shot.name})
-                write_frame_depth(out_dir, frame, sim, geometry)
+                if ground is None:
+                    ground = ground_heights(sim, geometry)
+                write_frame_depth(out_dir, frame, sim, geometry, ground=ground)
                 kill_point("publish", frame)
                 publish_frame(out_dir, frame, info, snow_mesh(snow, geometry), wind_vdb=wind_vdb)
                 result.frames_published.append(frame)

@@ -283,8 +283,9 @@ class FluidWind(_FluidGrid):
         return self._w.stats()
 
 
-#: Horizontal margin of the fluid domain around the scene, as a fraction of its largest
-#: horizontal extent (each side); the top margin is the larger of that and half the scene height.
+#: Margin of the fluid domain around the scene, as a fraction of its largest extent, height
+#: included (a tall tower's wake needs room too), on each side; the top margin is the larger of
+#: that and half the scene height.
 DOMAIN_MARGIN = 0.25
 
 
@@ -298,8 +299,8 @@ def fluid_domain(scene_min: Sequence[float], scene_max: Sequence[float],
     lo = np.asarray(_vec3(scene_min, "scene_min"))
     hi = np.asarray(_vec3(scene_max, "scene_max"))
     ext = np.maximum(hi - lo, 0.0)
-    horizontal = max(float(ext[0]), float(ext[1]), float(ext[2]), 1e-3)
-    m = float(margin) * horizontal
+    largest = max(float(ext[0]), float(ext[1]), float(ext[2]), 1e-3)
+    m = float(margin) * largest
     top = max(m, 0.5 * float(ext[2]))
     dmin = (float(lo[0] - m), float(lo[1] - m), float(lo[2]))
     dmax = (float(hi[0] + m), float(hi[1] + m), float(hi[2] + top))

@@ -21,9 +21,10 @@ def test01_angle_of_repose_table(temperature: float, expected: float) -> None:
 
 
 def test02_angle_of_repose_branches_meet_and_formula() -> None:
-    # Both branches at T = -8.5: 50 - 30 * 2.5^-0.25 and 26.1418 (the paper's constant).
+    # Both branches at T = -8.5: 50 - 30 * 2.5^-0.25 = 26.1418 (the paper's constant), so the
+    # implemented curve is continuous there.
     assert _native.angle_of_repose(-8.5) == pytest.approx(50 - 30 * 2.5 ** -0.25, abs=1e-9)
-    assert 50 - 30 * 2.5 ** -0.25 == pytest.approx(26.1418, abs=1e-3)
+    assert _native.angle_of_repose(-8.5 + 1e-9) == pytest.approx(_native.angle_of_repose(-8.5 - 1e-9), abs=1e-3)
     assert _native.angle_of_repose(-4.0) == pytest.approx(26.1418 / 8.5 * 4.0, abs=1e-12)
 
 

@@ -100,3 +100,6 @@ def test04_flat_ground_in_still_air_is_the_snowfall_depth():
     core = d[np.ix_(np.abs(y) < 0.6, np.abs(x) < 0.6)]
     assert np.all(np.isfinite(core))
     assert abs(core.mean() - 0.15) < 0.15 * 0.15, core.mean()
+    # The shot keeps the bare-scene heights across frames; the map must not change for it.
+    kept = depthmap.depth_map(sim, geo, resolution=64, ground=depthmap.ground_heights(sim, geo, 64))
+    np.testing.assert_array_equal(kept, d)
