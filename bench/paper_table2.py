@@ -30,6 +30,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from snowpipe.cli.common import parse_frame_range
+
 REPO = Path(__file__).resolve().parents[1]
 SHOTS = REPO / "shots"
 
@@ -52,11 +54,7 @@ WIND_TARGET_SHOT, WIND_TARGET_S = "fig12_buildings", 60.0  # the wind issue: und
 
 
 def _frames(cfg, text: str | None) -> tuple[int, int]:
-    first, last = cfg.shot.frames
-    if not text:
-        return first, last
-    a, _, b = text.partition("-")
-    return int(a), int(b or a)
+    return parse_frame_range(text) if text else tuple(cfg.shot.frames)
 
 
 def _child_run(shot: str, out: str, frames: str | None, threads: int | None) -> dict:
@@ -97,7 +95,7 @@ def _child_renorm(shot: str, frames: str | None, threads: int | None, localized:
 
     cfg = load_shot(SHOTS / shot)
     set_threads(threads)
-    first, last = _frames(cfg, frames)
+    _, last = _frames(cfg, frames)
     geometry = load_scene(cfg.scene_path)
     sim = build_simulation(cfg, geometry, localized_renormalization=localized)
     phases: dict[str, float] = {}
@@ -143,9 +141,10 @@ def _parsed_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--child-shot", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.frames is not None:
-        a, _, b = args.frames.partition("-")
-        if not (a.isdigit() and (b == "" or b.isdigit())):
-            p.error(f"--frames {args.frames!r}: expected A-B, e.g. 1-4")
+        try:
+            parse_frame_range(args.frames)
+        except argparse.ArgumentTypeError as exc:
+            p.error(str(exc))
     if args.threads is not None and args.threads < 1:
         p.error("--threads must be >= 1")
     return args
