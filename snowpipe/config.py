@@ -547,23 +547,29 @@ def load_shot(path: Path | str, overrides: Sequence[str] = ()) -> ShotConfig:
     return _build(raw, sources, toml_path)
 
 
-def config_hash(cfg: ShotConfig, extra: bytes = b"") -> str:
-    """sha256 hex over the settings that change the simulation, plus ``extra`` (the scene bytes).
-
-    Covers the first frame, fps and the snow, grid and wind sections. Render settings and the
-    last frame are left out: re-rendering keeps a checkpoint. (The checkpoint key adds the whole
-    frame range, since the snowfall per frame depends on the frame count.)
-    """
+def hashed_settings(cfg: ShotConfig) -> dict[str, Any]:
+    """The settings that change the simulation, as plain values: the shot's frame range and fps
+    and the snow, grid and wind sections. Render settings and the shot's name are left out, so
+    re-rendering keeps a checkpoint."""
     plain = cfg.to_dict()
-    payload = {
-        "hash_format": _HASH_FORMAT,
-        "schema": CURRENT_SCHEMA,
-        "first_frame": cfg.shot.frames[0],
-        "fps": cfg.shot.fps,
+    return {
+        "shot": {"frames": list(cfg.shot.frames), "fps": cfg.shot.fps},
         "snow": plain["snow"],
         "grid": {"resolution": cfg.grid.resolution, "voxel_size_m": cfg.grid.voxel_size_m},
         "wind": plain["wind"],
     }
+
+
+def config_hash(cfg: ShotConfig, extra: bytes = b"") -> str:
+    """sha256 hex over hashed_settings, less the last frame, plus ``extra`` (the scene bytes).
+
+    The last frame is left out here; the checkpoint key adds it, since the snowfall per frame
+    depends on the frame count.
+    """
+    settings = hashed_settings(cfg)
+    shot = settings.pop("shot")
+    payload = {"hash_format": _HASH_FORMAT, "schema": CURRENT_SCHEMA, "first_frame": shot["frames"][0],
+               "fps": shot["fps"], **settings}
     digest = hashlib.sha256(json.dumps(payload, sort_keys=True, separators=(",", ":")).encode())
     digest.update(b"\0")
     digest.update(extra)

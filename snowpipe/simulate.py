@@ -19,7 +19,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from snowpipe import __version__, checkpoint, units
-from snowpipe.config import ShotConfig, config_hash
+from snowpipe.config import ShotConfig, config_hash, hashed_settings
 from snowpipe.exceptions import CheckpointError, Interrupted, OutputError, ResourceError, SnowpipeError
 from snowpipe.fsutil import atomic_path
 from snowpipe.ingest import SceneGeometry, load_scene
@@ -128,20 +128,27 @@ def snow_mesh(snow_level_set: Any, geometry: SceneGeometry) -> SnowMesh:
     )
 
 
+def vdb_metadata(cfg: ShotConfig, geometry: SceneGeometry, frame: int) -> dict[str, str]:
+    """File metadata every frame VDB (snow and wind) carries: shot, frame, version, stage axes."""
+    return {
+        "snowpipe:shot": cfg.shot.name,
+        "snowpipe:frame": str(int(frame)),
+        "snowpipe:version": __version__,
+        "snowpipe:up_axis": geometry.up_axis,
+        "snowpipe:meters_per_unit": repr(geometry.meters_per_unit),
+    }
+
+
 def write_frame_vdb(out_dir: Path, frame: int, cfg: ShotConfig, geometry: SceneGeometry,
                     snow: Any, surface: Any, voxel_size_m: float) -> Path:
     """vdb/snow.NNNN.vdb with grids ``snow`` (phi_snow) and ``surface`` (phi_dynamic), in stage space."""
     final = vdb_path(out_dir, frame)
-    sim_to_stage = np.linalg.inv(units.stage_to_sim_matrix(geometry.up_axis, geometry.meters_per_unit))
+    sim_to_stage = units.sim_to_stage_matrix(geometry.up_axis, geometry.meters_per_unit)
     metadata = {
-        "snowpipe:shot": cfg.shot.name,
-        "snowpipe:frame": str(frame),
-        "snowpipe:version": __version__,
+        **vdb_metadata(cfg, geometry, frame),
         "snowpipe:temperature_c": repr(cfg.snow.temperature_c),
         "snowpipe:package_radius_m": repr(cfg.snow.package_radius_m),
         "snowpipe:voxel_size_m": repr(voxel_size_m),
-        "snowpipe:up_axis": geometry.up_axis,
-        "snowpipe:meters_per_unit": repr(geometry.meters_per_unit),
     }
     with atomic_path(final) as tmp:
         native().write_vdb(str(tmp), [snow, surface], ["snow", "surface"], metadata,
@@ -298,7 +305,7 @@ def run_simulation(
         log.info("frame %d is not published and lies before the checkpoint (frame %d): simulating "
                  "from frame %d", needed[0], ckpt.last_frame_done, first)
     state = checkpoint.Checkpoint(
-        config_hash=fingerprint, settings=_hashed_settings(cfg), frames=[first, last], frames_done=0,
+        config_hash=fingerprint, settings=hashed_settings(cfg), frames=[first, last], frames_done=0,
         next_package_id=0, voxel_size_m=float(dx), accounting={}, records=records,
         published=sorted(published), assembled=list(ckpt.assembled) if ckpt is not None else [],
         version=__version__,
@@ -325,7 +332,7 @@ def run_simulation(
             with log_context(frame=frame, phase="publish"):
                 t0 = time.perf_counter()
                 write_frame_vdb(out_dir, frame, cfg, geometry, snow, sim.phi_dynamic, dx)
-                wind_vdb = write_wind_vdb(out_dir, frame, wind, geometry, {"snowpipe:shot": cfg.shot.name})
+                wind_vdb = write_wind_vdb(out_dir, frame, wind, geometry, vdb_metadata(cfg, geometry, frame))
                 if ground is None:
                     ground = ground_heights(sim, geometry)
                 write_frame_depth(out_dir, frame, sim, geometry, ground=ground)
@@ -400,14 +407,14 @@ def usd_diagnostics_as_log() -> Iterator[None]:
 
 
 def shot_hash(cfg: ShotConfig) -> str:
-    """The checkpoint key: settings (config_hash), the shot's whole frame range, the scene
-    fingerprint (scene file and the layers it uses), the snowpipe version and the native build.
+    """The checkpoint key: settings (config_hash), the shot's last frame, the scene fingerprint
+    (scene file and the layers it uses), the snowpipe version and the native build.
 
     The last frame is included because the per-frame snowfall is the shot's total over its frame
     count (``SimulationSettings.frame_count``): extending a shot changes every frame.
     """
-    first, last = cfg.shot.frames
-    extra = (f"frames={first}-{last}\0snowpipe={__version__}\0native={native_build_id()}\0".encode()
+    last = cfg.shot.frames[1]
+    extra = (f"last_frame={last}\0snowpipe={__version__}\0native={native_build_id()}\0".encode()
              + checkpoint.scene_fingerprint(cfg.scene_path))
     return config_hash(cfg, extra=extra)
 
@@ -418,19 +425,8 @@ def native_build_id() -> str:
     return checkpoint.sha256_file(Path(native().__file__))
 
 
-def _hashed_settings(cfg: ShotConfig) -> dict[str, Any]:
-    """The settings a checkpoint depends on, as plain values (what config_hash covers + frames)."""
-    plain = cfg.to_dict()
-    return {
-        "shot": {"frames": list(cfg.shot.frames), "fps": cfg.shot.fps},
-        "snow": plain["snow"],
-        "grid": {"resolution": cfg.grid.resolution, "voxel_size_m": cfg.grid.voxel_size_m},
-        "wind": plain["wind"],
-    }
-
-
 def _check_settings(cfg: ShotConfig, ckpt: checkpoint.Checkpoint, out_dir: Path) -> None:
-    changed = checkpoint.changed_setting(ckpt.settings, json.loads(json.dumps(_hashed_settings(cfg))))
+    changed = checkpoint.changed_setting(ckpt.settings, json.loads(json.dumps(hashed_settings(cfg))))
     if changed is not None:
         raise CheckpointError(
             f"{checkpoint.manifest_path(out_dir)}: the checkpoint was written with other settings: "

@@ -28,6 +28,11 @@ def stage_to_sim_matrix(up_axis: str, meters_per_unit: float) -> np.ndarray:
     return m
 
 
+def sim_to_stage_matrix(up_axis: str, meters_per_unit: float) -> np.ndarray:
+    """4x4 matrix from sim metres (Z up) to stage units and axes: what the VDB grids carry."""
+    return np.linalg.inv(stage_to_sim_matrix(up_axis, meters_per_unit))
+
+
 def stage_to_sim(points: np.ndarray, up_axis: str, meters_per_unit: float) -> np.ndarray:
     """(N,3) stage-space points -> (N,3) float64 sim-space metres."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)

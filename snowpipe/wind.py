@@ -341,22 +341,19 @@ def make_fluid_wind(cfg: Any, geometry: Any, wind_sim: Sequence[float]) -> Any:
     Step caps and the re-solve threshold are the ``SHOT_*`` constants above.
     """
     w = cfg.wind
-    lo, hi = geometry.bounds()
-    dmin, dmax = fluid_domain(lo, hi)
-    resolution = int(w.fluid_resolution)
-    if resolution < 2:
-        raise ConfigError(f"wind.fluid_resolution must be an integer >= 2, got {resolution!r}")
+    dmin, dmax = fluid_domain(*geometry.bounds())
+    resolution = w.fluid_resolution
     ext = np.asarray(dmax) - np.asarray(dmin)
-    h = max(float(ext[0]), float(ext[1])) / resolution
+    h = max(float(ext[0]), float(ext[1])) / max(int(resolution), 1)
     cells = float(np.prod(np.ceil(ext / h - 1e-9)))
-    return _native().FluidWind(
-        dmin, dmax, _vec3(wind_sim, "wind.velocity_mps"), resolution=resolution,
-        **_settings(w.viscosity_m2ps, w.advection, w.vorticity_confinement, SHOT_CFL, "multigrid",
-                    SHOT_PRESSURE_TOLERANCE, 1000, 1),
-        max_steady_steps=SHOT_MAX_STEADY_STEPS, average_steps=SHOT_AVERAGE_STEPS,
-        resolve_max_steps=SHOT_RESOLVE_MAX_STEPS, resolve_average_steps=SHOT_RESOLVE_AVERAGE_STEPS,
+    return FluidWind(
+        dmin, dmax, wind_sim, resolution=resolution, viscosity=w.viscosity_m2ps,
+        advection=w.advection, vorticity_epsilon=w.vorticity_confinement, cfl=SHOT_CFL,
+        pressure_tolerance=SHOT_PRESSURE_TOLERANCE, max_steady_steps=SHOT_MAX_STEADY_STEPS,
+        average_steps=SHOT_AVERAGE_STEPS, resolve_max_steps=SHOT_RESOLVE_MAX_STEPS,
+        resolve_average_steps=SHOT_RESOLVE_AVERAGE_STEPS,
         resolve_min_changed_cells=max(64, int(SHOT_RESOLVE_FRACTION * cells)),
-        classify_hysteresis_voxels=SHOT_CLASSIFY_HYSTERESIS_VOXELS)
+        classify_hysteresis_voxels=SHOT_CLASSIFY_HYSTERESIS_VOXELS).native
 
 
 def wind_stats(wind: Any) -> FluidStats | None:
@@ -377,7 +374,8 @@ def write_wind_vdb(out_dir: Any, frame: int, wind: Any, geometry: Any,
                    metadata: dict[str, str] | None = None) -> Any:
     """Write ``OUT/vdb/wind.NNNN.vdb``: grid ``wind`` (Vec3f, cell-centred, stage units per
     second in the stage's axes and space) of a ``FluidWind``; atomic (temp file, then rename).
-    Returns the path, or None when ``wind`` has no solver (no file is written)."""
+    ``metadata``: the frame's file metadata (shot, frame, axes), to which the fluid cell size is
+    added. Returns the path, or None when ``wind`` has no solver (no file is written)."""
     if not hasattr(wind, "write_vdb"):
         return None
     from snowpipe import units
@@ -385,11 +383,8 @@ def write_wind_vdb(out_dir: Any, frame: int, wind: Any, geometry: Any,
 
     final = wind_vdb_path(out_dir, frame)
     final.parent.mkdir(parents=True, exist_ok=True)
-    sim_to_stage = np.linalg.inv(units.stage_to_sim_matrix(geometry.up_axis, geometry.meters_per_unit))
-    meta = {"snowpipe:frame": str(int(frame)), "snowpipe:up_axis": geometry.up_axis,
-            "snowpipe:meters_per_unit": repr(geometry.meters_per_unit),
-            "snowpipe:fluid_cell_size_m": repr(float(wind.cell_size))}
-    meta.update(metadata or {})
+    sim_to_stage = units.sim_to_stage_matrix(geometry.up_axis, geometry.meters_per_unit)
+    meta = {**(metadata or {}), "snowpipe:fluid_cell_size_m": repr(float(wind.cell_size))}
     with atomic_path(final) as tmp:
         wind.write_vdb(str(tmp), np.ascontiguousarray(sim_to_stage, dtype=np.float64), meta)
     return final
