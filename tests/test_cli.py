@@ -79,3 +79,13 @@ def test06_run_without_render_stops_at_the_published_usd(tmp_path: Path) -> None
     out = tmp_path / "run"
     assert main(["run", str(REPO / "shots/demo"), "--out", str(out), "--no-render", *SMALL]) == 0
     assert (out / "shot_snow.usda").is_file() and not (out / "render").exists()
+
+
+@pytest.mark.parametrize("verb", ["sim", "run", "render", "farm"])
+def test07_threads_below_one_is_a_usage_error(verb: str, tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main([verb, str(REPO / "shots/demo"), "--out", str(tmp_path / "o"), "--threads", "0"])
+    assert exit_info.value.code == 2
+    assert "--threads: must be an integer >= 1, got '0'" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

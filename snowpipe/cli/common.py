@@ -33,9 +33,20 @@ def add_overrides(parser: argparse.ArgumentParser, example: str = "", note: str 
                         help=f"override a shot.toml key{example} (repeatable){note}")
 
 
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1; argparse reports anything else as a usage error (exit 2)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return value
+
+
 def add_threads(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--threads", type=int, default=None, metavar="N",
+        "--threads", type=positive_int, default=None, metavar="N",
         help="cap TBB, drjit and thread pools at N (default: the CPU affinity count)",
     )
 

@@ -42,8 +42,6 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--snowpipe", default="snowpipe", metavar="EXE",
                         help="the snowpipe executable on the farm (default: snowpipe on PATH)")
     args = parser.parse_args(argv)
-    if args.threads is not None and args.threads < 1:
-        parser.error(f"--threads must be >= 1, got {args.threads}")
     return args
 
 

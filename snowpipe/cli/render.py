@@ -36,7 +36,7 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     add_overrides(parser, "render.spp=16")
     add_threads(parser)
     args = parser.parse_args(argv)
-    for name in ("turntable", "res", "spp", "threads"):
+    for name in ("turntable", "res", "spp"):
         value = getattr(args, name)
         if value is not None and value < 1:
             parser.error(f"--{name} must be >= 1, got {value}")

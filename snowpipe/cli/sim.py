@@ -44,8 +44,6 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
                              "the machine's available memory is always a limit")
     add_threads(parser)
     args = parser.parse_args(argv)
-    if args.threads is not None and args.threads < 1:
-        parser.error(f"--threads must be >= 1, got {args.threads}")
     return args
 
 
