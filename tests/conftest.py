@@ -52,10 +52,3 @@ def make_simulation(points: np.ndarray, triangles: np.ndarray, *, voxel_size: fl
     return _native.SnowSimulation(s, np.ascontiguousarray(points, np.float64),
                                   np.ascontiguousarray(triangles, np.int32),
                                   np.ascontiguousarray(receive, np.uint8), _native.ConstantWind(*wind))
-
-
-def snow_depth(sim: Any, xy: np.ndarray, z_low: float, z_high: float) -> np.ndarray:
-    """Snow thickness along vertical columns: top of phi_dynamic minus top of phi_static."""
-    top = sim.phi_dynamic.top_heights(np.ascontiguousarray(xy, np.float64), z_low, z_high)
-    ground = sim.phi_static.top_heights(np.ascontiguousarray(xy, np.float64), z_low, z_high)
-    return top - ground

@@ -86,14 +86,17 @@ def test03_png_has_the_map_and_a_scale_bar(tmp_path):
     assert bar[0].max() < 60 and bar[-1].min() > 240
 
 
-def test04_flat_ground_in_still_air_is_the_snowfall_depth():
-    # A closed 4 x 4 x 0.2 m slab, top at z = 0; its edges shed snow (angle of repose), so only
-    # the core is compared.
+@pytest.mark.parametrize("wind, frames", [((0.0, 0.0, 0.0), 1), ((2.0, 0.0, 0.0), 3)])
+def test04_flat_ground_gets_the_snowfall_depth_in_still_air_and_in_wind(wind, frames):
+    """A closed 4 x 4 x 0.2 m slab, top at z = 0; its edges shed snow (angle of repose), so only
+    the core is compared (within 15%). In a 2 m/s constant wind the emission patch is shifted
+    upwind by the drift over the fall height (place_patch), so the core gets the same depth."""
     lo, hi = (-2.0, -2.0, -0.2), (2.0, 2.0, 0.0)
     points, triangles = box_mesh(lo, hi)
-    sim = make_simulation(points, triangles, voxel_size=4.0 / 64, radius=0.1, depth=0.15, frames=1,
-                          wind=(0, 0, 0))
-    sim.simulate_frame()
+    sim = make_simulation(points, triangles, voxel_size=4.0 / 64, radius=0.1, depth=0.15, frames=frames,
+                          wind=wind)
+    for _ in range(frames):
+        sim.simulate_frame()
     geo = _Geometry(tuple(lo), tuple(hi))
     d = depthmap.depth_map(sim, geo, resolution=64)
     x, y = depthmap.map_axes(geo, 64)

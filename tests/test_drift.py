@@ -16,6 +16,8 @@ what these tests check:
   changes the lee, in the direction of the observed lee deposit;
 * in calm air (the control) the two sides of each building get the same snow.
 
+(Flat open ground in a constant wind keeps the asked depth: test_depthmap.py::test04.)
+
 Not reproduced: the lee differs from the far field by less than the noise, and from the calm
 control not at all. Measured at level set 128 / fluid 64 over three seeds, lee/far was 1.0-1.2
 in both; the excess is roof snow that slides off in calm air too. The side erosion is missing
@@ -24,8 +26,10 @@ like the steady wind u, so the flake concentration is constant along their paths
 therefore gets the far-field flux wherever the path traced back from it reaches the sky, and
 none where it hits a building (a shadow). A slow wake sends those paths straight up. The lee
 can then only gain at the lee wall, from snow that reverse flow blows against it; our reverse
-flow is about 0.1 U. A lee drift needs turbulent dispersion or saltation, neither of which is
-in the model.
+flow is about 0.1 U. Vorticity confinement (wind.vorticity_confinement = 1) raises it to about
+0.5 U, close to wind-tunnel cubes, but moved only the tall building's lee (to 1.4x far; the
+others stayed at 1.0-1.1x). A lee drift needs turbulent dispersion or saltation, neither of
+which is in the model.
 
 Reduced size for a 2-core machine: level set 96, fluid 48, 6 frames, same geometry and snowfall
 (the lee of the 64 / 32 grid is shadowed by a too-weak wake, so that size does not stand in for
@@ -38,8 +42,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from conftest import box_mesh, make_simulation
 
 from snowpipe import depthmap, simulate
 from snowpipe.config import load_shot
@@ -140,25 +142,3 @@ def test05_calm_control_is_symmetric(calm):
     front = _summed(_windward, calm)
     back = sum(_band(calm, X_LEE_WALL + 0.1, X_LEE_WALL + 0.5, yc) for yc, _ in BUILDINGS.values())
     assert abs(front - back) < 0.2 * max(front, back), (front, back)
-
-
-def test06_flat_ground_in_a_constant_wind_keeps_the_snowfall_depth():
-    """2 m/s constant wind over a 4 x 4 m slab: the emission patch is shifted upwind by the
-    drift (place_patch), so the core still gets snowfall_depth_m (within 15%)."""
-
-    lo, hi = (-2.0, -2.0, -0.2), (2.0, 2.0, 0.0)
-    points, triangles = box_mesh(lo, hi)
-    sim = make_simulation(points, triangles, voxel_size=4.0 / 64, radius=0.1, depth=0.15, frames=3,
-                          wind=(2.0, 0, 0))
-    for _ in range(3):
-        sim.simulate_frame()
-
-    class _G:
-        def bounds(self):
-            return lo, hi
-
-    d = depthmap.depth_map(sim, _G(), 64)
-    x, y = depthmap.map_axes(_G(), 64)
-    core = d[np.ix_(np.abs(y) < 0.6, np.abs(x) < 0.6)]
-    assert np.all(np.isfinite(core))
-    assert abs(core.mean() - 0.15) < 0.15 * 0.15, core.mean()

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from snowpipe import _native
+from snowpipe.depthmap import column_depths
 from snowpipe.tessellate import sphere
 
-from conftest import box_mesh, make_simulation, rotate_x, snow_depth
+from conftest import box_mesh, make_simulation, rotate_x
 
 
 def _radial_growth(sim, radius: float, directions: np.ndarray, voxel: float) -> np.ndarray:
@@ -60,7 +61,7 @@ def test02_flat_slab_gets_the_requested_depth() -> None:
     sim.simulate_frame()
     grid = np.linspace(-0.35, 0.35, 15)  # away from the edges, where snow slides off
     xy = np.array([[x, y] for x in grid for y in grid])
-    measured = snow_depth(sim, xy, -0.2, 0.5)
+    measured = column_depths(sim, xy, -0.2, 0.5)
     assert np.all(np.isfinite(measured))
     assert np.mean(measured) == pytest.approx(depth, rel=0.15)
 
@@ -107,7 +108,7 @@ def test05_snow_rises_above_the_initial_bound() -> None:
     voxel = 0.8 / 64
     top = sim.phi_dynamic.world_bounds()[1][2] - sim.half_width_voxels * voxel
     assert top > 0.05  # the scene ends at z = 0
-    centre = snow_depth(sim, np.array([[0.0, 0.0]]), -0.2, 0.5)[0]
+    centre = column_depths(sim, np.array([[0.0, 0.0]]), -0.2, 0.5)[0]
     assert centre > 0.05
 
 
@@ -145,6 +146,6 @@ def test08_single_quad_ground_plane_gets_the_requested_depth_too() -> None:
     sim.simulate_frame()
     sim.simulate_frame()
     grid = np.linspace(-0.4, 0.4, 17)
-    measured = snow_depth(sim, np.array([[x, y] for x in grid for y in grid]), -0.2, 0.6)
+    measured = column_depths(sim, np.array([[x, y] for x in grid for y in grid]), -0.2, 0.6)
     assert np.all(np.isfinite(measured))
     assert np.mean(measured) == pytest.approx(depth, rel=0.15)
