@@ -223,6 +223,7 @@ void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceRes
     const double min_radius = std::max(s.min_package_radius_fraction * s.package_radius_m, 0.5 * s.voxel_size_m);
     LevelSetSampler solid(*m_phi_static);
     auto closest = m_scan.closest_triangle->getConstAccessor();
+    const ReceiveTest receive = [&](const openvdb::Vec3d& x) { return can_receive(x, solid, closest); };
     // Carried out in sequence (paper 4.4): each propagation sees the ones before it.
     for (size_t i = 0; i < batch.size(); ++i) {
         SnowPackage& package = batch[i];
@@ -246,18 +247,14 @@ void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceRes
             return (c - result.surface_point).length() < reach;
         });
         openvdb::Vec3d x_s = result.surface_point, n = result.normal;
-        DepositSite site{true, result.deposit_center};
+        DepositSite site{true, result.deposit_center};  // the trace accepted it: nothing came near
         if (touched) {
             const LevelSetSampler current(*m_phi_dynamic);
             x_s = current.closest_point(result.surface_point);
             n = current.normal(x_s);
-            site = DepositSite{};
-            if (n.lengthSqr() > 0.0 && surface_angle_deg(n) >= m_angle_of_repose &&
-                can_receive(x_s, solid, closest))
-                site = find_deposit_site(current, x_s, n, r);
+            site = stable_deposit_site(current, x_s, n, receive, m_angle_of_repose, r, s.alpha);
         }
-        const double h = stable_height(surface_angle_deg(n), m_angle_of_repose, r);
-        if (!site_raises_surface(site, x_s, h, r, s.alpha)) {
+        if (!site.accepted) {
             package.kind = PackageKind::slide_package;
             package.flake.position = x_s;
             package.must_move = 1;
@@ -265,6 +262,7 @@ void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceRes
             continue;
         }
         applied.push_back(site.center);
+        const double h = stable_height(surface_angle_deg(n), m_angle_of_repose, r);
         const Propagation propagation{site.center, n, r, h};
         // Read the slope before the cap is added: afterwards x_s lies inside it, where the
         // nearest surface may be the underside of a thin sheet.

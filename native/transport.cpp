@@ -1,7 +1,5 @@
 #include "transport.h"
 
-#include "deposit.h"
-
 #include <cmath>
 
 namespace snowpipe {
@@ -58,11 +56,16 @@ double surface_angle_deg(const openvdb::Vec3d& n)
     return std::asin(openvdb::math::Clamp(n[2], -1.0, 1.0)) * 180.0 / M_PI;
 }
 
-bool is_stable_point(const LevelSetSampler& phi_dynamic, const openvdb::Vec3d& x,
-                     const ReceiveTest& can_receive, double angle_of_repose_deg)
+DepositSite stable_deposit_site(const LevelSetSampler& phi_dynamic, const openvdb::Vec3d& x_s,
+                                const openvdb::Vec3d& n, const ReceiveTest& can_receive,
+                                double angle_of_repose_deg, double r, double alpha)
 {
-    const openvdb::Vec3d n = phi_dynamic.normal(x);
-    return n.lengthSqr() > 0.0 && surface_angle_deg(n) >= angle_of_repose_deg && can_receive(x);
+    if (!(n.lengthSqr() > 0.0 && surface_angle_deg(n) >= angle_of_repose_deg && can_receive(x_s)))
+        return DepositSite{};
+    DepositSite site = find_deposit_site(phi_dynamic, x_s, n, r);
+    const double h = stable_height(surface_angle_deg(n), angle_of_repose_deg, r);
+    if (!site_raises_surface(site, x_s, h, r, alpha)) site.accepted = false;
+    return site;
 }
 
 TraceResult trace_package(SnowPackage& package, const LevelSetSampler& phi_dynamic,
@@ -107,10 +110,10 @@ TraceResult trace_package(SnowPackage& package, const LevelSetSampler& phi_dynam
         }
         if (package.must_move) {
             package.must_move = 0;
-        } else if (surface_angle_deg(n) >= settings.angle_of_repose_deg && can_receive(x)) {
-            const DepositSite site = find_deposit_site(phi_dynamic, x, n, r);
-            const double h = stable_height(surface_angle_deg(n), settings.angle_of_repose_deg, r);
-            if (site_raises_surface(site, x, h, r, settings.alpha)) {
+        } else {
+            const DepositSite site = stable_deposit_site(phi_dynamic, x, n, can_receive,
+                                                         settings.angle_of_repose_deg, r, settings.alpha);
+            if (site.accepted) {
                 ++package.steps;
                 return {TraceOutcome::stable, x, n, site.center};
             }

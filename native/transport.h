@@ -7,6 +7,7 @@
 /// nothing but the package's own state (deterministic for any thread count).
 #pragma once
 
+#include "deposit.h"
 #include "flake.h"
 #include "levelset.h"
 #include "wind.h"
@@ -80,8 +81,13 @@ TraceResult trace_package(SnowPackage& package, const LevelSetSampler& phi_dynam
                           const WindField& wind, const ReceiveTest& can_receive,
                           const TraceSettings& settings);
 
-/// Whether a slide package at surface point @a x is stable and may deposit there.
-bool is_stable_point(const LevelSetSampler& phi_dynamic, const openvdb::Vec3d& x,
-                     const ReceiveTest& can_receive, double angle_of_repose_deg);
+/// Where a slide package of radius @a r at surface point @a x_s (unit normal @a n) deposits: the
+/// surface there is stable (4.1), may keep snow, and a site is found (4.4) whose shape reaches
+/// past x_s (site_raises_surface); otherwise the site is not accepted. The trace and the flush
+/// (re-examining a site an earlier propagation changed) both call it, so that they accept the
+/// same sites.
+DepositSite stable_deposit_site(const LevelSetSampler& phi_dynamic, const openvdb::Vec3d& x_s,
+                                const openvdb::Vec3d& n, const ReceiveTest& can_receive,
+                                double angle_of_repose_deg, double r, double alpha);
 
 } // namespace snowpipe
