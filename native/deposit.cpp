@@ -175,6 +175,13 @@ double apply_propagation(openvdb::FloatGrid& phi_dynamic, const Propagation& p, 
 }
 
 namespace {
+// Renormalization may push phi_D above phi_S by a fraction of a voxel; phi_D <= phi_S holds by
+// construction (paper 4), so clamp it back (and into the band).
+float solid_bounded(float phi_d, float phi_s, float band)
+{
+    return openvdb::math::Clamp(std::min(phi_d, phi_s), -band, band);
+}
+
 void restore_solid_bound(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static)
 {
     openvdb::tree::LeafManager<openvdb::FloatTree> leaves(phi_dynamic.tree());
@@ -183,7 +190,7 @@ void restore_solid_bound(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGr
         auto solid = phi_static.getConstAccessor();
         for (auto leaf = range.begin(); leaf; ++leaf)
             for (auto it = leaf->beginValueOn(); it; ++it)
-                it.setValue(openvdb::math::Clamp(std::min(*it, solid.getValue(it.getCoord())), -band, band));
+                it.setValue(solid_bounded(*it, solid.getValue(it.getCoord()), band));
     });
 }
 } // namespace
@@ -224,13 +231,10 @@ void renormalize_local(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid
         auto solid = phi_static.getConstAccessor();
         const auto from = local->getConstAccessor();
         const float band = phi_dynamic.background();
+        // region lies within phi_dynamic's active voxels (the intersection above).
         for (auto it = region.tree().cbeginValueOn(); it; ++it) {
             const openvdb::Coord ijk = it.getCoord();
-            if (!target.isValueOn(ijk)) continue;
-            // Renormalization may push phi_D above phi_S by a fraction of a voxel; phi_D <= phi_S
-            // holds by construction (paper 4), so clamp it back.
-            const float value = std::min(from.getValue(ijk), solid.getValue(ijk));
-            target.setValue(ijk, openvdb::math::Clamp(value, -band, band));
+            target.setValue(ijk, solid_bounded(from.getValue(ijk), solid.getValue(ijk), band));
         }
     }
 }
