@@ -28,8 +28,8 @@ using Vec3d = openvdb::Vec3d;
 using detail::FaceField;
 using detail::PLevel;
 using detail::build_pressure_system;
-using detail::kReduceChunk;
 using detail::level_apply;
+using detail::parallel_chunks;
 using detail::parallel_max;
 using detail::parallel_range;
 using detail::parallel_sum;
@@ -270,8 +270,8 @@ void FluidSolver::Impl::solve_pressure()
         const double pq = dot(p, q);
         if (!(pq > 0.0)) break;
         const double alpha = rz / pq;
-        parallel_range(int((N + kReduceChunk - 1) / kReduceChunk), grain(), [&](int c0, int c1) {
-            for (size_t c = size_t(c0) * kReduceChunk; c < std::min(N, size_t(c1) * kReduceChunk); ++c) {
+        parallel_chunks(N, grain(), [&](size_t c0, size_t c1) {
+            for (size_t c = c0; c < c1; ++c) {
                 x[c] += alpha * p[c];
                 r[c] -= alpha * q[c];
             }
@@ -283,9 +283,8 @@ void FluidSolver::Impl::solve_pressure()
         const double rz_new = dot(r, z);
         const double beta = rz_new / rz;
         rz = rz_new;
-        parallel_range(int((N + kReduceChunk - 1) / kReduceChunk), grain(), [&](int c0, int c1) {
-            for (size_t c = size_t(c0) * kReduceChunk; c < std::min(N, size_t(c1) * kReduceChunk); ++c)
-                p[c] = z[c] + beta * p[c];
+        parallel_chunks(N, grain(), [&](size_t c0, size_t c1) {
+            for (size_t c = c0; c < c1; ++c) p[c] = z[c] + beta * p[c];
         });
     }
     stats.pressure_iterations = it;
@@ -395,9 +394,8 @@ uint64_t FluidSolver::Impl::average(uint64_t steps)
         for (int c = 0; c < 3; ++c) {
             std::vector<double>& a = sum[c];
             const std::vector<double>& v = vel[c].v;
-            parallel_range(int((a.size() + kReduceChunk - 1) / kReduceChunk), grain(), [&](int c0, int c1) {
-                for (size_t i = size_t(c0) * kReduceChunk; i < std::min(a.size(), size_t(c1) * kReduceChunk); ++i)
-                    a[i] += v[i];
+            parallel_chunks(a.size(), grain(), [&](size_t i0, size_t i1) {
+                for (size_t i = i0; i < i1; ++i) a[i] += v[i];
             });
         }
     }

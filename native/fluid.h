@@ -246,7 +246,7 @@ public:
     FluidSolver& solver() { return m_solver; }
 
 private:
-    bool solve(uint64_t max_steps, uint64_t average_steps);
+    void solve(uint64_t max_steps, uint64_t average_steps);
 
     FluidWindParams m_params;
     FluidSolver m_solver;

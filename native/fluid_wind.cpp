@@ -63,13 +63,12 @@ FluidWind::FluidWind(const FluidWindParams& params, const openvdb::FloatGrid* ph
     }
 }
 
-bool FluidWind::solve(uint64_t max_steps, uint64_t average_steps)
+void FluidWind::solve(uint64_t max_steps, uint64_t average_steps)
 {
     m_solver.stats().averaged_steps = 0;
-    if (m_solver.solve_steady(m_params.steady_tolerance, max_steps)) return true;
+    if (m_solver.solve_steady(m_params.steady_tolerance, max_steps)) return;
     // No steady state (an unsteady wake): use the mean flow over a window instead of a snapshot.
     m_solver.average(average_steps);
-    return false;
 }
 
 bool FluidWind::contains(const openvdb::Vec3d& p) const
@@ -94,20 +93,20 @@ size_t FluidWind::update_solids(const openvdb::FloatGrid& phi_dynamic)
         phi_dynamic, m_params.classify_hysteresis_voxels * phi_dynamic.voxelSize()[0]);
     m_solver.stats().reclassified_cells += changed;
     m_changed_since_solve += changed;
+    if (!m_initial_solve_pending && !changed) return changed;
+    // Changed cells' faces are walls now: keep the flow divergence-free around them, and start
+    // any solve from a divergence-free field.
+    m_solver.project();
     if (m_initial_solve_pending) {
         m_initial_solve_pending = false;
         m_changed_since_solve = 0;
-        m_solver.project();
         solve(m_params.max_steady_steps, m_params.average_steps);
-    } else if (changed && m_changed_since_solve >= std::max<uint64_t>(1, m_params.resolve_min_changed_cells)) {
+    } else if (m_changed_since_solve >= std::max<uint64_t>(1, m_params.resolve_min_changed_cells)) {
         m_changed_since_solve = 0;
         m_solver.stats().resolves += 1;
-        m_solver.project();
         solve(m_params.resolve_max_steps, m_params.resolve_average_steps);
-    } else if (changed) {
-        // A few cells: their faces are walls now; keep the flow divergence-free around them.
-        m_solver.stats().projections_only += 1;
-        m_solver.project();
+    } else {
+        m_solver.stats().projections_only += 1;  // a few cells: not worth a re-solve
     }
     return changed;
 }

@@ -34,23 +34,27 @@ void parallel_range(int n, int grain, const F& f)
 
 inline constexpr size_t kReduceChunk = 4096;
 
+/// Calls f(begin, end) over [0, n) in whole chunks of kReduceChunk items, @a grain chunks or more
+/// a task (grain <= 0: one serial call).
+template <class F>
+void parallel_chunks(size_t n, int grain, const F& f)
+{
+    parallel_range(int((n + kReduceChunk - 1) / kReduceChunk), grain, [&](int c0, int c1) {
+        f(size_t(c0) * kReduceChunk, std::min(n, size_t(c1) * kReduceChunk));
+    });
+}
+
 /// f(begin, end) for each fixed chunk of [0, n), in chunk order: the chunks, not the threads,
 /// decide the partial results, so reductions over them are thread-count independent.
 template <class F>
 std::vector<double> chunk_partials(size_t n, int grain, const F& f)
 {
-    const size_t chunks = (n + kReduceChunk - 1) / kReduceChunk;
-    std::vector<double> partial(chunks, 0.0);
-    auto body = [&](size_t c0, size_t c1) {
-        for (size_t c = c0; c < c1; ++c)
-            partial[c] = f(c * kReduceChunk, std::min(n, (c + 1) * kReduceChunk));
-    };
-    if (grain <= 0 || chunks <= 1) {
-        body(0, chunks);
-    } else {
-        tbb::parallel_for(tbb::blocked_range<size_t>(0, chunks, 1),
-                          [&](const tbb::blocked_range<size_t>& r) { body(r.begin(), r.end()); });
-    }
+    std::vector<double> partial((n + kReduceChunk - 1) / kReduceChunk, 0.0);
+    // Down to one chunk a task: each chunk is a whole reduction's worth of work.
+    parallel_chunks(n, std::min(grain, 1), [&](size_t b, size_t e) {
+        for (size_t s = b; s < e; s += kReduceChunk)
+            partial[s / kReduceChunk] = f(s, std::min(e, s + kReduceChunk));
+    });
     return partial;
 }
 
