@@ -155,8 +155,14 @@ void FluidSolver::Impl::confine_vorticity(double dt)
     const double eps = set.vorticity_epsilon;
     if (!(eps > 0.0)) return;
     const size_t N = cell_count();
-    std::vector<Vec3d> uc(N), w(N), f(N, Vec3d(0.0));
-    std::vector<double> wm(N);
+    std::vector<Vec3d>& uc = vort_uc;
+    std::vector<Vec3d>& w = vort_w;
+    std::vector<Vec3d>& f = vort_f;
+    std::vector<double>& wm = vort_wm;
+    uc.resize(N);  // uc, w and wm are written in full below
+    w.resize(N);
+    wm.resize(N);
+    f.assign(N, Vec3d(0.0));  // cells that get no force keep zero
     auto face = [&](int c, int i, int j, int k) { return adv[c].at(i, j, k); };
     parallel_range(n[0], grain(), [&](int i0, int i1) {
         for (int i = i0; i < i1; ++i)

@@ -33,6 +33,10 @@ struct FluidSolver::Impl {
     std::vector<uint8_t> solid;
     std::array<FaceField, 3> vel, adv, scratch, lo, hi;
     std::array<std::vector<uint8_t>, 3> fixed;  ///< per face: 0 free, 1 fixed 0, 2 fixed to the boundary value
+    /// confine_vorticity's per-cell fields (centred velocity, vorticity, its magnitude, force),
+    /// kept so that a step does not allocate them anew.
+    std::vector<Vec3d> vort_uc, vort_w, vort_f;
+    std::vector<double> vort_wm;
     PressureSystem ps;
     bool dirty = true;
     double max_speed = 0.0;
