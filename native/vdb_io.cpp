@@ -1,5 +1,7 @@
 #include "vdb_io.h"
 
+#include "fluid.h"
+
 #include <openvdb/tools/LevelSetSphere.h>
 
 #include <cstdio>
@@ -39,7 +41,8 @@ void make_uuid_deterministic(const std::string& path)
 
 void write_vdb(const std::string& path, const std::vector<openvdb::FloatGrid::ConstPtr>& grids,
                const std::map<std::string, std::string>& metadata,
-               const openvdb::Mat4d& sim_to_stage, double value_scale)
+               const openvdb::Mat4d& sim_to_stage, double value_scale,
+               const openvdb::GridPtrVec& stage_grids)
 {
     openvdb::GridPtrVec out;
     // OpenVDB maps row vectors (p' = p M), so the column-vector matrix goes in transposed.
@@ -61,7 +64,35 @@ void write_vdb(const std::string& path, const std::vector<openvdb::FloatGrid::Co
         }
         out.push_back(copy);
     }
+    out.insert(out.end(), stage_grids.begin(), stage_grids.end());
     write_grids(path, out, metadata);
+}
+
+openvdb::Vec3fGrid::Ptr stage_wind_grid(const FluidSolver& fluid, const openvdb::Mat4d& sim_to_stage)
+{
+    const openvdb::Mat3d linear = sim_to_stage.getMat3();
+    const auto n = fluid.dims();
+    const double h = fluid.cell_size();
+    const std::vector<uint8_t>& solid = fluid.solid_mask();
+    auto grid = openvdb::Vec3fGrid::create(openvdb::Vec3f(0.0f));
+    auto xform = openvdb::math::Transform::createLinearTransform(h);
+    xform->postTranslate(fluid.origin() + openvdb::Vec3d(0.5 * h));
+    xform->postMult(sim_to_stage.transpose());  // OpenVDB maps row vectors
+    grid->setTransform(xform);
+    grid->setName("wind");
+    grid->setGridClass(openvdb::GRID_UNKNOWN);
+    grid->setVectorType(openvdb::VEC_INVARIANT);
+    grid->insertMeta("snowpipe:units", openvdb::StringMetadata("stage units per second, stage axes"));
+    auto acc = grid->getAccessor();
+    size_t c = 0;
+    for (int i = 0; i < n[0]; ++i)
+        for (int j = 0; j < n[1]; ++j)
+            for (int k = 0; k < n[2]; ++k, ++c) {
+                if (solid[c]) continue;
+                const openvdb::Vec3d v = linear * fluid.cell_velocity(i, j, k);
+                acc.setValue(openvdb::Coord(i, j, k), openvdb::Vec3f(float(v[0]), float(v[1]), float(v[2])));
+            }
+    return grid;
 }
 
 void write_grids(const std::string& path, const openvdb::GridPtrVec& grids,

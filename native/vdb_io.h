@@ -10,18 +10,29 @@
 
 namespace snowpipe {
 
+class FluidSolver;
+
 /// Write @a grids to @a path (the caller renames it into place). Each grid is written in stage
 /// space: its transform is post-multiplied by @a sim_to_stage (4x4, column-vector convention,
 /// metres Z-up -> stage units and axes) and level set values are multiplied by @a value_scale
 /// (1 / metersPerUnit) so distances stay consistent with the stage's units. File metadata holds
-/// @a metadata as strings. @throw openvdb::IoError when the file cannot be written.
+/// @a metadata as strings. @a stage_grids (already in stage space, e.g. stage_wind_grid) are
+/// written after them. @throw openvdb::IoError when the file cannot be written.
 void write_vdb(const std::string& path, const std::vector<openvdb::FloatGrid::ConstPtr>& grids,
                const std::map<std::string, std::string>& metadata,
-               const openvdb::Mat4d& sim_to_stage, double value_scale);
+               const openvdb::Mat4d& sim_to_stage, double value_scale,
+               const openvdb::GridPtrVec& stage_grids = {});
+
+/// The cell-centred wind of @a fluid as a Vec3f grid named "wind" in stage space: voxel
+/// (i, j, k) is cell (i, j, k) (centre origin + h (i + 1/2, j + 1/2, k + 1/2) in the sim frame),
+/// the transform is post-multiplied by @a sim_to_stage (as in write_vdb) and each velocity is
+/// mapped by its 3x3 part, so values are stage units per second in the stage's axes. Solid
+/// cells hold zero and are inactive, so a reader sees where the snow and scene block the air.
+openvdb::Vec3fGrid::Ptr stage_wind_grid(const FluidSolver& fluid, const openvdb::Mat4d& sim_to_stage);
 
 /// Write @a grids as they are to @a path with @a metadata (file-level strings): Blosc when the
 /// library has it, else Zip, and a content-derived file UUID, so the same grids give the same
-/// bytes. Both write_vdb and the fluid's wind writer end here. @throw openvdb::IoError
+/// bytes. write_vdb ends here. @throw openvdb::IoError
 void write_grids(const std::string& path, const openvdb::GridPtrVec& grids,
                  const std::map<std::string, std::string>& metadata);
 

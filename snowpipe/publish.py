@@ -138,14 +138,15 @@ def mesh_problems(
 
 
 def publish_frame(out_dir: Path, frame: int, info: StageInfo, mesh: SnowMesh,
-                  wind_vdb: Path | None = None) -> Path:
+                  wind: bool = False) -> Path:
     """Write ``frames/snow.NNNN.usdc`` for one frame atomically and return its path.
 
     The mesh topology changes every frame, so points, counts, indices, normals and extent are
     all time samples at ``frame``; the layer's own start/end time code is ``frame`` too, which
     ``UsdUtils.StitchClips`` needs to place it. The frame's VDB is expected at ``vdb_path``
     (written by the native core); the layer points at it with a relative asset path. With
-    ``wind_vdb`` (fluid wind), /Snow/Volume also gets a ``wind`` field (a Vec3f grid).
+    ``wind`` (a fluid shot, whose VDB holds the wind grid too), /Snow/Volume also gets a
+    ``wind`` field (a Vec3f grid) in the same file.
 
     @throw OutputError  the mesh is malformed or the layer cannot be written (names the path).
     """
@@ -164,9 +165,10 @@ def publish_frame(out_dir: Path, frame: int, info: StageInfo, mesh: SnowMesh,
     time = Usd.TimeCode(frame)
     UsdGeom.Xform.Define(stage, SNOW_PRIM_PATH)
     _author_mesh(stage, time, points, counts, indices, normals)
-    _author_volume(stage, time, relative_asset_path(vdb_path(out_dir, frame), final.parent))
-    if wind_vdb is not None:
-        _author_wind_field(stage, time, relative_asset_path(Path(wind_vdb), final.parent))
+    vdb_asset = relative_asset_path(vdb_path(out_dir, frame), final.parent)
+    _author_volume(stage, time, vdb_asset)
+    if wind:
+        _author_wind_field(stage, time, vdb_asset)
     _set_layer_metadata(layer, info, frame, frame, SNOW_PRIM_PATH.name)
     _export(layer, final)
     log.debug("published frame %d: %d points, %d faces -> %s", frame, len(points), len(counts), final)

@@ -29,7 +29,7 @@ from snowpipe.publish import (STATS_NAME, SnowMesh, StageInfo, assemble, publish
 from snowpipe.depthmap import ground_heights, write_frame_depth
 from snowpipe.resources import estimate, voxel_size
 from snowpipe.signals import kill_point
-from snowpipe.wind import wind_stats, write_wind_vdb
+from snowpipe.wind import is_fluid, wind_stats
 
 log = logging.getLogger(__name__)
 
@@ -128,31 +128,29 @@ def snow_mesh(snow_level_set: Any, geometry: SceneGeometry) -> SnowMesh:
     )
 
 
-def vdb_metadata(cfg: ShotConfig, geometry: SceneGeometry, frame: int) -> dict[str, str]:
-    """File metadata every frame VDB (snow and wind) carries: shot, frame, version, stage axes."""
-    return {
+def write_frame_vdb(out_dir: Path, frame: int, cfg: ShotConfig, geometry: SceneGeometry,
+                    snow: Any, surface: Any, voxel_size_m: float, wind: Any = None) -> Path:
+    """vdb/snow.NNNN.vdb with grids ``snow`` (phi_snow) and ``surface`` (phi_dynamic), in stage
+    space. With a fluid ``wind`` (``_native.FluidWind``) also the Vec3f grid ``wind``: the
+    cell-centred air velocity in stage units per second and stage axes, solid cells inactive."""
+    final = vdb_path(out_dir, frame)
+    sim_to_stage = units.sim_to_stage_matrix(geometry.up_axis, geometry.meters_per_unit)
+    metadata = {
         "snowpipe:shot": cfg.shot.name,
         "snowpipe:frame": str(int(frame)),
         "snowpipe:version": __version__,
         "snowpipe:up_axis": geometry.up_axis,
         "snowpipe:meters_per_unit": repr(geometry.meters_per_unit),
-    }
-
-
-def write_frame_vdb(out_dir: Path, frame: int, cfg: ShotConfig, geometry: SceneGeometry,
-                    snow: Any, surface: Any, voxel_size_m: float) -> Path:
-    """vdb/snow.NNNN.vdb with grids ``snow`` (phi_snow) and ``surface`` (phi_dynamic), in stage space."""
-    final = vdb_path(out_dir, frame)
-    sim_to_stage = units.sim_to_stage_matrix(geometry.up_axis, geometry.meters_per_unit)
-    metadata = {
-        **vdb_metadata(cfg, geometry, frame),
         "snowpipe:temperature_c": repr(cfg.snow.temperature_c),
         "snowpipe:package_radius_m": repr(cfg.snow.package_radius_m),
         "snowpipe:voxel_size_m": repr(voxel_size_m),
     }
+    fluid = wind if is_fluid(wind) else None
+    if fluid is not None:
+        metadata["snowpipe:fluid_cell_size_m"] = repr(float(fluid.cell_size))
     with atomic_path(final) as tmp:
         native().write_vdb(str(tmp), [snow, surface], ["snow", "surface"], metadata,
-                           np.ascontiguousarray(sim_to_stage), 1.0 / geometry.meters_per_unit)
+                           np.ascontiguousarray(sim_to_stage), 1.0 / geometry.meters_per_unit, fluid)
     return final
 
 
@@ -331,13 +329,12 @@ def run_simulation(
         if frame >= publish_from:
             with log_context(frame=frame, phase="publish"):
                 t0 = time.perf_counter()
-                write_frame_vdb(out_dir, frame, cfg, geometry, snow, sim.phi_dynamic, dx)
-                wind_vdb = write_wind_vdb(out_dir, frame, wind, geometry, vdb_metadata(cfg, geometry, frame))
+                write_frame_vdb(out_dir, frame, cfg, geometry, snow, sim.phi_dynamic, dx, wind)
                 if ground is None:
                     ground = ground_heights(sim, geometry)
                 write_frame_depth(out_dir, frame, sim, geometry, ground=ground)
                 kill_point("publish", frame)
-                publish_frame(out_dir, frame, info, snow_mesh(snow, geometry), wind_vdb=wind_vdb)
+                publish_frame(out_dir, frame, info, snow_mesh(snow, geometry), wind=is_fluid(wind))
                 result.frames_published.append(frame)
                 published.add(frame)
                 timings["publish"] = time.perf_counter() - t0

@@ -356,38 +356,16 @@ def make_fluid_wind(cfg: Any, geometry: Any, wind_sim: Sequence[float]) -> Any:
         classify_hysteresis_voxels=SHOT_CLASSIFY_HYSTERESIS_VOXELS).native
 
 
+def is_fluid(wind: Any) -> bool:
+    """True for the native ``FluidWind`` a ``wind.mode = "fluid"`` shot traces through."""
+    return isinstance(wind, _native().FluidWind)
+
+
 def wind_stats(wind: Any) -> FluidStats | None:
     """``FluidWind.stats()`` for stats.json (initial solve, re-solves, pressure residuals), or
     None for a wind without a solver (``ConstantWind``)."""
     stats = getattr(wind, "stats", None)
     return None if stats is None else dict(stats())  # type: ignore[return-value]
-
-
-def wind_vdb_path(out_dir: Any, frame: int) -> Any:
-    """``OUT/vdb/wind.NNNN.vdb``: one frame's fluid wind."""
-    from pathlib import Path
-
-    return Path(out_dir) / "vdb" / f"wind.{int(frame):04d}.vdb"
-
-
-def write_wind_vdb(out_dir: Any, frame: int, wind: Any, geometry: Any,
-                   metadata: dict[str, str] | None = None) -> Any:
-    """Write ``OUT/vdb/wind.NNNN.vdb``: grid ``wind`` (Vec3f, cell-centred, stage units per
-    second in the stage's axes and space) of a ``FluidWind``; atomic (temp file, then rename).
-    ``metadata``: the frame's file metadata (shot, frame, axes), to which the fluid cell size is
-    added. Returns the path, or None when ``wind`` has no solver (no file is written)."""
-    if not hasattr(wind, "write_vdb"):
-        return None
-    from snowpipe import units
-    from snowpipe.fsutil import atomic_path
-
-    final = wind_vdb_path(out_dir, frame)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    sim_to_stage = units.sim_to_stage_matrix(geometry.up_axis, geometry.meters_per_unit)
-    meta = {**(metadata or {}), "snowpipe:fluid_cell_size_m": repr(float(wind.cell_size))}
-    with atomic_path(final) as tmp:
-        wind.write_vdb(str(tmp), np.ascontiguousarray(sim_to_stage, dtype=np.float64), meta)
-    return final
 
 
 def still_air_fall_speed(t: Any, fall_speed: float = 1.0, gravity: float = GRAVITY_MPS2) -> Any:

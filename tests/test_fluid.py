@@ -6,13 +6,15 @@ qualitative flow features. Sizes are kept small enough for a 2-core machine.
 """
 from __future__ import annotations
 
+import re
+import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from snowpipe import _native
-from snowpipe import wind
+from snowpipe import units, wind
 from snowpipe.exceptions import ConfigError
 
 _REPO = Path(__file__).resolve().parents[1]
@@ -315,3 +317,30 @@ def test20_unconverged_solve_keeps_the_mean_flow():
                        phi_voxel_size=PHI_VOXEL)
     st = w.stats()
     assert not st["steady_converged"] and st["averaged_steps"] == 7 and st["steps"] == 12
+
+
+def _vdb_print_grid(path: Path, name: str) -> dict[str, str]:
+    """``vdb_print -l`` facts of grid ``name`` (type, value range, voxel size, active count)."""
+    text = subprocess.run(["vdb_print", "-l", str(path)], check=True, capture_output=True, text=True).stdout
+    section = text.split(f"Name: {name}\n", 1)[1].split("\nName: ", 1)[0]
+    keys = ("Type", "Min value", "Max value", "Number of active voxels", "voxel size")
+    return {k: re.search(rf"{k}:\s*(.+)", section).group(1).strip() for k in keys}
+
+
+def test21_frame_vdb_carries_the_wind_in_stage_units_and_axes(tmp_path: Path):
+    """The published wind grid (issue: a Vec3f ``wind`` grid in each frame's VDB) maps sim
+    velocities to the stage: a Y-up centimetre stage gets (x, y, z)_sim m/s as (x, z, -y) / 0.01."""
+    w = wind.FluidWind((0, 0, 0), (4, 2, 2), (2.0, 1.0, 0.0), resolution=8, viscosity=0.05,
+                       ground_slip=True)
+    sim_to_stage = np.ascontiguousarray(units.sim_to_stage_matrix("Y", 0.01))
+    path = tmp_path / "frame.vdb"
+    _native.write_vdb(str(path), [], [], {"snowpipe:frame": "1"}, sim_to_stage, 100.0, w.native)
+    facts = _vdb_print_grid(path, "wind")
+    expected = units.sim_to_stage_vectors(np.array([2.0, 1.0, 0.0]), "Y")[0] / 0.01
+    assert np.allclose(expected, (200.0, 0.0, -100.0))  # the stage axes the doc promises
+    assert facts["Type"] == "Tree_vec3s_5_4_3"
+    for key in ("Min value", "Max value"):
+        value = np.array([float(v) for v in facts[key].strip("[]").split(",")])
+        np.testing.assert_allclose(value, expected, atol=0.05, err_msg=key)
+    assert facts["Number of active voxels"].replace(",", "") == str(8 * 4 * 4)  # no solid cells
+    assert float(facts["voxel size"]) == pytest.approx(0.5 / 0.01)

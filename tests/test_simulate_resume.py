@@ -22,8 +22,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from pxr import Usd, UsdVol
 
 from snowpipe import checkpoint
+from snowpipe.validate import validate_output, vdb_grid_names
 
 REPO = Path(__file__).resolve().parents[1]
 DEMO = REPO / "shots" / "demo"
@@ -317,11 +319,17 @@ FLUID_SETTINGS = ["--set", "grid.resolution=48", "--set", "wind.fluid_resolution
 def test12_fluid_shot_resumes_exactly(tmp_path: Path) -> None:
     """The fluid wind's state (velocity, solid cells, pressure warm start, re-solve counters)
     is part of the checkpoint, so a fluid shot killed after frame 2 and resumed publishes the
-    same bytes as an uninterrupted run, the wind VDBs and stats.json's re-solves included."""
+    same bytes as an uninterrupted run, the wind grids and stats.json's re-solves included."""
     reference = tmp_path / "reference"
     run = sim(reference, shot=FLUID_SHOT, settings=FLUID_SETTINGS)
     assert run.returncode == 0, run.stderr
-    assert (reference / "vdb" / "wind.0003.vdb").is_file()
+    # Each frame's VDB holds the wind grid, and /Snow/Volume has a wind field pointing at it.
+    assert vdb_grid_names(reference / "vdb" / "snow.0003.vdb") == ["snow", "surface", "wind"]
+    stage = Usd.Stage.Open(str(reference / "shot_snow.usda"))
+    wind_field = UsdVol.OpenVDBAsset(stage.GetPrimAtPath("/Snow/Volume/wind"))
+    assert wind_field.GetFieldNameAttr().Get() == "wind"
+    assert wind_field.GetFilePathAttr().Get(3).path == "../vdb/snow.0003.vdb"
+    assert validate_output(reference).problems == []
     out = tmp_path / "out"
     killed = sim(out, shot=FLUID_SHOT, settings=FLUID_SETTINGS, env={"SNOWPIPE_TEST_KILL_AT": "trace:3"})
     assert killed.returncode == -signal.SIGKILL, killed.stderr

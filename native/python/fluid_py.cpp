@@ -5,7 +5,6 @@
 /// Every call that steps, solves or classifies releases the GIL.
 #include "fluid.h"
 #include "flake.h"
-#include "vdb_io.h"
 
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
@@ -225,48 +224,6 @@ private:
     double m_cell;
 };
 
-using Mat4 = nb::ndarray<const double, nb::shape<4, 4>, nb::c_contig, nb::device::cpu>;
-
-/// The cell-centred wind of @a s as a dense Vec3f grid named "wind" in stage space, written to
-/// @a path: voxel (i, j, k) is cell (i, j, k) (centre origin + h (i + 1/2, j + 1/2, k + 1/2) in
-/// the sim frame); the transform is post-multiplied by @a sim_to_stage (4x4, column vectors,
-/// metres Z-up -> stage units and axes), and each velocity is mapped by its 3x3 part, so values
-/// are stage units per second in the stage's axes. Solid cells hold zero and are inactive.
-/// @throw openvdb::IoError when the file cannot be written
-void write_wind_vdb(const FluidSolver& s, const std::string& path, const Mat4& sim_to_stage,
-                    const std::map<std::string, std::string>& metadata)
-{
-    openvdb::Mat4d col;
-    for (int r = 0; r < 4; ++r)
-        for (int c = 0; c < 4; ++c) col(r, c) = sim_to_stage(size_t(r), size_t(c));
-    const openvdb::Mat3d linear = col.getMat3();
-    const auto n = s.dims();
-    const double h = s.cell_size();
-    const std::vector<uint8_t>& solid = s.solid_mask();
-    auto grid = openvdb::Vec3fGrid::create(openvdb::Vec3f(0.0f));
-    auto xform = openvdb::math::Transform::createLinearTransform(h);
-    xform->postTranslate(s.origin() + Vec3d(0.5 * h));
-    xform->postMult(col.transpose());  // OpenVDB maps row vectors
-    grid->setTransform(xform);
-    grid->setName("wind");
-    grid->setGridClass(openvdb::GRID_UNKNOWN);
-    grid->setVectorType(openvdb::VEC_INVARIANT);
-    grid->insertMeta("snowpipe:units", openvdb::StringMetadata("stage units per second, stage axes"));
-    {
-        nb::gil_scoped_release release;
-        auto acc = grid->getAccessor();
-        size_t c = 0;
-        for (int i = 0; i < n[0]; ++i)
-            for (int j = 0; j < n[1]; ++j)
-                for (int k = 0; k < n[2]; ++k, ++c) {
-                    if (solid[c]) continue;
-                    const Vec3d v = linear * s.cell_velocity(i, j, k);
-                    acc.setValue(openvdb::Coord(i, j, k), openvdb::Vec3f(float(v[0]), float(v[1]), float(v[2])));
-                }
-    }
-    snowpipe::write_grids(path, openvdb::GridPtrVec{grid}, metadata);
-}
-
 } // namespace
 
 void bind_fluid(nb::module_& m)
@@ -414,13 +371,6 @@ void bind_fluid(nb::module_& m)
              "for the wind to go on as it would have")
         .def("set_state", &set_wind_state_arrays, "counters"_a, "reals"_a, "solid"_a, "velocity"_a,
              "potential"_a, "Put back a state() of a FluidWind built with the same parameters")
-        .def("write_vdb", [](const FluidWind& w, const std::string& path, const Mat4& sim_to_stage,
-                             const std::map<std::string, std::string>& metadata) {
-                 write_wind_vdb(w.solver(), path, sim_to_stage, metadata);
-             },
-             "path"_a, "sim_to_stage"_a, "metadata"_a = std::map<std::string, std::string>{},
-             "Write the cell-centred wind as a Vec3f grid 'wind' to path (stage space: the transform "
-             "post-multiplied by sim_to_stage, values mapped by its 3x3 part; solid cells inactive).")
         .def_prop_ro("max_speed", &FluidWind::max_speed)
         .def_prop_ro("cell_size", &FluidWind::cell_size)
         .def_prop_ro("initial_solve_pending", &FluidWind::initial_solve_pending)

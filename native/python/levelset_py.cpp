@@ -2,6 +2,7 @@
 #include "arrays.h"
 
 #include "deposit.h"
+#include "fluid.h"
 #include "levelset.h"
 #include "scan_convert.h"
 #include "vdb_io.h"
@@ -157,7 +158,7 @@ void bind_levelset(nb::module_& m)
     m.def("write_vdb", [](const std::string& path, std::vector<std::shared_ptr<openvdb::FloatGrid>> grids,
                           std::vector<std::string> names, std::map<std::string, std::string> metadata,
                           nb::ndarray<const double, nb::shape<4, 4>, nb::c_contig> sim_to_stage,
-                          double value_scale) {
+                          double value_scale, const FluidWind* wind) {
         if (grids.size() != names.size()) throw nb::value_error("one name per grid");
         std::vector<openvdb::FloatGrid::ConstPtr> renamed;
         for (size_t i = 0; i < grids.size(); ++i) {
@@ -168,8 +169,13 @@ void bind_levelset(nb::module_& m)
         }
         const openvdb::Mat4d matrix = to_mat4(sim_to_stage);
         nb::gil_scoped_release release;
-        write_vdb(path, renamed, metadata, matrix, value_scale);
-    }, "path"_a, "grids"_a, "names"_a, "metadata"_a, "sim_to_stage"_a, "value_scale"_a);
+        openvdb::GridPtrVec stage_grids;
+        if (wind) stage_grids.push_back(stage_wind_grid(wind->solver(), matrix));
+        write_vdb(path, renamed, metadata, matrix, value_scale, stage_grids);
+    }, "path"_a, "grids"_a, "names"_a, "metadata"_a, "sim_to_stage"_a, "value_scale"_a,
+       "wind"_a.none() = nb::none(),
+       "Write level-set grids (renamed to names) in stage space, and with a FluidWind its "
+       "cell-centred velocity as the Vec3f grid 'wind'.");
 
     m.def("read_vdb_grid", [](const std::string& path, const std::string& name, double voxel_size_m,
                               double value_scale) {
