@@ -30,7 +30,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from snowpipe.cli.common import parse_frame_range
+from snowpipe.cli.common import parse_frame_range, positive_int
 
 REPO = Path(__file__).resolve().parents[1]
 SHOTS = REPO / "shots"
@@ -132,7 +132,7 @@ def _parsed_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--shots", default=",".join(DEFAULT_SHOTS),
                    help="comma-separated shot folders under shots/ (default: %(default)s)")
-    p.add_argument("--threads", type=int, default=None, help="native threads (default: the CPU count)")
+    p.add_argument("--threads", type=positive_int, default=None, help="native threads (default: the CPU count)")
     p.add_argument("--frames", default=None, help="A-B: publish A..B and stop after B (default: each shot's range)")
     p.add_argument("--out", default=None, help="output folder (default: a temporary folder, removed after)")
     p.add_argument("--no-renorm", action="store_true", help="skip the localized vs full renormalization timing")
@@ -145,8 +145,6 @@ def _parsed_args(argv: list[str] | None) -> argparse.Namespace:
             parse_frame_range(args.frames)
         except argparse.ArgumentTypeError as exc:
             p.error(str(exc))
-    if args.threads is not None and args.threads < 1:
-        p.error("--threads must be >= 1")
     return args
 
 

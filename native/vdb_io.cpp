@@ -37,6 +37,22 @@ void make_uuid_deterministic(const std::string& path)
     file.seekp(kUuidOffset);
     file.write(uuid, kUuidLength);
 }
+
+// Blosc when the library has it, else Zip, and a content-derived file UUID, so the same grids
+// give the same bytes.
+void write_grids(const std::string& path, const openvdb::GridPtrVec& grids,
+                 const std::map<std::string, std::string>& metadata)
+{
+    openvdb::MetaMap file_meta;
+    for (const auto& [key, value] : metadata) file_meta.insertMeta(key, openvdb::StringMetadata(value));
+    openvdb::io::File file(path);
+    file.setCompression(openvdb::io::COMPRESS_BLOSC | openvdb::io::COMPRESS_ACTIVE_MASK);
+    if (!openvdb::io::Archive::hasBloscCompression())
+        file.setCompression(openvdb::io::COMPRESS_ZIP | openvdb::io::COMPRESS_ACTIVE_MASK);
+    file.write(grids, file_meta);
+    file.close();
+    make_uuid_deterministic(path);
+}
 } // namespace
 
 void write_vdb(const std::string& path, const std::vector<openvdb::FloatGrid::ConstPtr>& grids,
@@ -93,20 +109,6 @@ openvdb::Vec3fGrid::Ptr stage_wind_grid(const FluidSolver& fluid, const openvdb:
                 acc.setValue(openvdb::Coord(i, j, k), openvdb::Vec3f(float(v[0]), float(v[1]), float(v[2])));
             }
     return grid;
-}
-
-void write_grids(const std::string& path, const openvdb::GridPtrVec& grids,
-                 const std::map<std::string, std::string>& metadata)
-{
-    openvdb::MetaMap file_meta;
-    for (const auto& [key, value] : metadata) file_meta.insertMeta(key, openvdb::StringMetadata(value));
-    openvdb::io::File file(path);
-    file.setCompression(openvdb::io::COMPRESS_BLOSC | openvdb::io::COMPRESS_ACTIVE_MASK);
-    if (!openvdb::io::Archive::hasBloscCompression())
-        file.setCompression(openvdb::io::COMPRESS_ZIP | openvdb::io::COMPRESS_ACTIVE_MASK);
-    file.write(grids, file_meta);
-    file.close();
-    make_uuid_deterministic(path);
 }
 
 openvdb::FloatGrid::Ptr read_vdb_grid(const std::string& path, const std::string& name,

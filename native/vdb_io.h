@@ -30,12 +30,6 @@ void write_vdb(const std::string& path, const std::vector<openvdb::FloatGrid::Co
 /// cells hold zero and are inactive, so a reader sees where the snow and scene block the air.
 openvdb::Vec3fGrid::Ptr stage_wind_grid(const FluidSolver& fluid, const openvdb::Mat4d& sim_to_stage);
 
-/// Write @a grids as they are to @a path with @a metadata (file-level strings): Blosc when the
-/// library has it, else Zip, and a content-derived file UUID, so the same grids give the same
-/// bytes. write_vdb ends here. @throw openvdb::IoError
-void write_grids(const std::string& path, const openvdb::GridPtrVec& grids,
-                 const std::map<std::string, std::string>& metadata);
-
 /// Read the float grid @a name from @a path, undoing write_vdb's stage mapping so the grid is
 /// back in the sim frame with transform @a sim_transform. @throw openvdb::IoError, KeyError.
 openvdb::FloatGrid::Ptr read_vdb_grid(const std::string& path, const std::string& name,

@@ -3,10 +3,9 @@ from __future__ import annotations
 
 import os
 import tempfile
-from typing import Any
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator
 
 
 def fsync_path(path: Path) -> None:

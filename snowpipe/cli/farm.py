@@ -13,18 +13,8 @@ from pathlib import Path
 from typing import Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import add_overrides, add_shot, add_threads, make_parser
+from snowpipe.cli.common import add_overrides, add_shot, add_threads, make_parser, positive_int
 from snowpipe.log import setup_logging
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
-    return value
 
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -33,7 +23,7 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--engine", required=True, choices=("openjd", "opencue"), help="job format")
     parser.add_argument("--out", required=True, type=Path, metavar="FILE",
                         help="job file to write (OpenJD: .yaml or .json; OpenCue: XML spec)")
-    parser.add_argument("--chunk", type=_positive_int, default=8, metavar="N",
+    parser.add_argument("--chunk", type=positive_int, default=8, metavar="N",
                         help="frames per Render task (default 8)")
     add_threads(parser)
     parser.add_argument("--sim-out", type=Path, default=None, metavar="DIR",
