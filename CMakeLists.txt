@@ -31,6 +31,7 @@ add_library(snowpipe_core STATIC
   native/winding_number.cpp
   native/transport.cpp
   native/deposit.cpp
+  native/renormalize.cpp
   native/simulation.cpp
   native/fluid.cpp
   native/fluid_advection.cpp

@@ -1,24 +1,28 @@
 #include "deposit.h"
 
-#include <openvdb/tools/LevelSetTracker.h>
-#include <openvdb/tools/Morphology.h>
-#include <openvdb/tree/LeafManager.h>
-
-#include <tbb/parallel_for.h>
-
 #include <cmath>
 #include <stdexcept>
+#include <vector>
 
 namespace snowpipe {
 
 namespace {
-constexpr int kBoundarySamples = 16;     // points on the boundary circle of the domain
-constexpr int kMaxInwardIterations = 16; // d_max iterations before giving up on a site
-constexpr double kInsideTolerance = 0.02;  // voxels: the boundary circle counts as inside
-constexpr int kNormalizeIterations = 2;  // Eikonal iterations per flush (tracker default: 3)
+/// A footprint voxel whose closest surface point turns more than this from the site's normal
+/// belongs to another surface: the underside of a thin sheet, or a wall beyond an edge.
+const double kSameSurfaceCos = std::cos(60.0 * M_PI / 180.0);
+/// A propagation that gains less than this share of what it was offered: the site is full.
+constexpr double kFullSiteGain = 0.25;
+/// Terrain flatter than this (sine of 2 degrees) has no downhill for a remainder to follow.
+constexpr double kLevelSine = 0.0348994967025;
+constexpr int kHeightSearchSteps = 8;
+/// Beyond this many degrees from theta_AOR a voxel's normal decides stability on its own.
+constexpr double kNormalNoiseDeg = 10.0;
+constexpr int kNormalSamples = 8;
 
 double degrees_to_radians(double deg) { return deg * M_PI / 180.0; }
 } // namespace
+
+// --- Paper 4.1 and 4.5: the closed forms ---------------------------------------------------
 
 void tangent_basis(const openvdb::Vec3d& n, openvdb::Vec3d& u, openvdb::Vec3d& v)
 {
@@ -50,13 +54,6 @@ double shape_function(double d, double h, double r, double alpha)
     return -(h / r) * d + h;
 }
 
-double shape_function_slope(double d, double h, double r, double alpha)
-{
-    if (d > r) return 0.0;
-    if (d <= alpha * r) return -h * d / (alpha * r * r);
-    return -h / r;
-}
-
 double stable_height(double theta_deg, double theta_aor_deg, double r)
 {
     const double psi = degrees_to_radians(theta_deg - theta_aor_deg);
@@ -70,180 +67,233 @@ double shape_volume(double h, double r, double alpha)
     return M_PI * h * r * r * shape_volume_coefficient(alpha);
 }
 
-DepositSite find_deposit_site(const LevelSetSampler& phi_dynamic, const openvdb::Vec3d& x_s,
-                              const openvdb::Vec3d& n, double r)
+double surface_angle_deg(const openvdb::Vec3d& n)
+{
+    return std::asin(openvdb::math::Clamp(n[2], -1.0, 1.0)) * 180.0 / M_PI;
+}
+
+// --- Stability and the site ----------------------------------------------------------------
+
+SnowDeposition::SnowDeposition(const DepositSettings& settings) : m_settings(settings)
+{
+    if (!(settings.package_radius_m > 0.0)) throw std::invalid_argument("package radius must be > 0");
+    if (!(settings.deposit_height_m > 0.0)) throw std::invalid_argument("deposit height must be > 0");
+    if (!(settings.alpha > 0.0 && settings.alpha <= 1.0)) throw std::invalid_argument("alpha must lie in (0, 1]");
+    const double h = std::min(settings.deposit_height_m, settings.package_radius_m);
+    m_package_volume = shape_volume(h, settings.package_radius_m, settings.alpha);
+}
+
+bool SnowDeposition::is_stable(const openvdb::Vec3d& n) const
+{
+    return n.lengthSqr() > 0.0 && surface_angle_deg(n) >= m_settings.angle_of_repose_deg;
+}
+
+openvdb::Vec3d SnowDeposition::site_normal(const LevelSetSampler& phi_dynamic, const openvdb::Vec3d& x_s) const
+{
+    const openvdb::Vec3d n0 = phi_dynamic.normal(x_s);
+    if (n0.lengthSqr() == 0.0) return n0;
+    // A voxel's normal wanders by several degrees where the grid resolves the surface poorly (a
+    // thin slab, a staircase of a tilted plane). Close to theta_AOR that decides stability, so
+    // there the site's normal is the mean over two rings of the footprint (r/2 and r), CPT'd onto
+    // the surface: the slope at the package's scale.
+    if (std::abs(surface_angle_deg(n0) - m_settings.angle_of_repose_deg) > kNormalNoiseDeg) return n0;
+    openvdb::Vec3d u, v;
+    tangent_basis(n0, u, v);
+    openvdb::Vec3d sum = n0;
+    for (double rho : {0.5 * m_settings.package_radius_m, m_settings.package_radius_m}) {
+        for (int k = 0; k < kNormalSamples; ++k) {
+            const double t = 2.0 * M_PI * (k + 0.5 * (rho < m_settings.package_radius_m)) / kNormalSamples;
+            sum += phi_dynamic.normal(phi_dynamic.closest_point(x_s + rho * (std::cos(t) * u + std::sin(t) * v)));
+        }
+    }
+    const double len = sum.length();
+    return len > 1e-12 ? sum / len : n0;
+}
+
+DepositSite SnowDeposition::find_site(const LevelSetSampler& phi_dynamic, const openvdb::Vec3d& x_s,
+                                      const ReceiveTest& can_receive) const
 {
     DepositSite site;
-    openvdb::Vec3d u, v;
-    tangent_basis(n, u, v);
-    openvdb::Vec3d x_i = x_s;
-    bool converged = false;
-    for (int iteration = 0; iteration < kMaxInwardIterations; ++iteration) {
-        double d_max = -std::numeric_limits<double>::max();
-        for (int k = 0; k < kBoundarySamples; ++k) {
-            const double t = 2.0 * M_PI * k / kBoundarySamples;
-            d_max = std::max(d_max, phi_dynamic.value(x_i + r * (std::cos(t) * u + std::sin(t) * v)));
-        }
-        // On a curved surface the iteration approaches its fixed point from outside, so d_max
-        // only tends to zero; within a fiftieth of a voxel it is zero for the grid.
-        if (d_max <= kInsideTolerance * phi_dynamic.voxel_size()) { converged = true; break; }
-        x_i -= d_max * n;
-        if ((x_i - x_s).length() >= r) break;
-    }
-    // Paper 4.4: x_i must be inside phi_D, and the domain (radius r around x_i) must still hold
-    // the original surface point x_s. The paper prints the second test as
-    // |phi_D(x_i)| >= |x_s - x_i|, which an exact distance field meets with equality whenever x_s
-    // is the closest point; we test what the sentence states, that x_s lies in the domain.
-    if (!converged || phi_dynamic.value(x_i) > kInsideTolerance * phi_dynamic.voxel_size() ||
-        (x_s - x_i).length() >= r)
-        return site;
-    site.accepted = true;
-    site.center = x_i;
+    const openvdb::Vec3d n = site_normal(phi_dynamic, x_s);
+    if (!is_stable(n) || (can_receive && !can_receive(x_s))) return site;
+    site.stable_height = stable_height(surface_angle_deg(n), m_settings.angle_of_repose_deg,
+                                       m_settings.package_radius_m);
+    site.accepted = site.stable_height > 0.0;
+    site.point = x_s;
+    site.normal = n;
     return site;
 }
 
-bool site_raises_surface(const DepositSite& site, const openvdb::Vec3d& x_s, double h, double r,
-                         double alpha)
-{
-    return site.accepted && (x_s - site.center).length() < shape_function(0.0, h, r, alpha);
-}
+// --- The propagation -----------------------------------------------------------------------
 
-openvdb::Vec3d lowest_boundary_point(const Propagation& p, const openvdb::Vec3d& terrain_normal,
-                                     double level_angle_rad)
-{
-    constexpr double kLevelSine = 0.17364817766693033;  // sin(10 deg)
-    const openvdb::Vec3d up = terrain_normal.lengthSqr() > 0.0 ? terrain_normal : p.normal;
-    openvdb::Vec3d u, v;
-    tangent_basis(up, u, v);
-    // Downhill within the terrain's tangent plane. The propagation's own plane can be tilted
-    // (a site on the flank of an earlier cap), and a point r along it may lie under a thin
-    // sheet, where the closest point is the sheet's underside.
-    openvdb::Vec3d downhill = openvdb::Vec3d(0, 0, -1) + up[2] * up;
-    if (downhill.length() < kLevelSine)
-        downhill = std::cos(level_angle_rad) * u + std::sin(level_angle_rad) * v;
-    downhill.normalize();
-    // A little above the surface, so that the closest point transform lands on this side of it.
-    return p.center + p.radius * downhill + 0.25 * p.radius * up;
-}
+/// The band voxels a deposit at one site may lower, with what each one may take: its value
+/// drops by min(h, cap) * shape, shape = F_s(d) / h at its closest point's distance d.
+struct SnowDeposition::Footprint {
+    struct Cell {
+        openvdb::Coord ijk;
+        float old_value;
+        float shape;
+        float cap;  ///< h_AOR of the voxel's own closest surface point
+    };
+    std::vector<Cell> cells;
+    /// Cells whose inside fraction can change: only these count towards the volume gained.
+    std::vector<size_t> ramp;
+    double inv_dx = 0.0, dx3 = 0.0;
+    float band = 0.0f;
 
-double apply_propagation(openvdb::FloatGrid& phi_dynamic, const Propagation& p, double alpha,
-                         openvdb::MaskGrid& changed)
+    static double inside(double phi, double inv_dx) { return openvdb::math::Clamp(0.5 - phi * inv_dx, 0.0, 1.0); }
+    float lowered(const Cell& c, double h) const {
+        return std::max(c.old_value - static_cast<float>(std::min<double>(h, c.cap) * c.shape), -band);
+    }
+    /// The volume (m^3) the grid gains from a deposit of height h, from the voxels' inside
+    /// fractions (a linear ramp one voxel wide; exact on average for a unit-gradient field).
+    double gained(double h) const {
+        double sum = 0.0;
+        for (size_t i : ramp) {
+            const Cell& c = cells[i];
+            sum += inside(lowered(c, h), inv_dx) - inside(c.old_value, inv_dx);
+        }
+        return sum * dx3;
+    }
+};
+
+double SnowDeposition::propagate(openvdb::FloatGrid& phi_dynamic, const DepositSite& site, double volume_m3,
+                                 const ReceiveTest* can_receive, openvdb::MaskGrid& changed,
+                                 openvdb::Vec3d& terrain_normal) const
 {
-    // Inside fraction of a voxel from its signed distance: a linear ramp one voxel wide.
-    const double inv_dx = 1.0 / phi_dynamic.voxelSize()[0];
-    const auto inside = [inv_dx](double phi) { return openvdb::math::Clamp(0.5 - phi * inv_dx, 0.0, 1.0); };
-    double gained = 0.0;
-    const float band = phi_dynamic.background();
     const double dx = phi_dynamic.voxelSize()[0];
-    const double reach = p.radius + band;
+    const double r = m_settings.package_radius_m, alpha = m_settings.alpha;
+    const float band = phi_dynamic.background();
+    const double h_max = std::min(site.stable_height, r);
+    if (!(h_max > 0.0) || !(volume_m3 > 0.0)) return 0.0;
+
+    Footprint fp;
+    fp.inv_dx = 1.0 / dx;
+    fp.dx3 = dx * dx * dx;
+    fp.band = band;
     const openvdb::math::Transform& xform = phi_dynamic.transform();
-    const openvdb::Vec3d c = xform.worldToIndex(p.center);
-    const double reach_voxels = reach / dx;
-    const openvdb::Coord lo(openvdb::Coord::floor(c - openvdb::Vec3d(reach_voxels)));
-    const openvdb::Coord hi(openvdb::Coord::ceil(c + openvdb::Vec3d(reach_voxels)));
+    const openvdb::Vec3d& c = site.point;
+    const openvdb::Vec3d& n_s = site.normal;
+    const double lateral = r + 2.0 * dx;           // closest points can sit off the voxel's column
+    const double along = band + dx;
+    // The bounding box of the cylinder (radius lateral, half height along, axis n_s).
+    openvdb::Vec3d reach;
+    for (int a = 0; a < 3; ++a)
+        reach[a] = lateral * std::sqrt(std::max(0.0, 1.0 - n_s[a] * n_s[a])) + along * std::abs(n_s[a]);
+    const openvdb::Coord lo = openvdb::Coord::floor(xform.worldToIndex(c - reach));
+    const openvdb::Coord hi = openvdb::Coord::ceil(xform.worldToIndex(c + reach));
+    const float edge = band - static_cast<float>(1.5 * dx);  // beyond: neighbours sit at the band's clamp
     auto acc = phi_dynamic.getAccessor();
-    auto mask = changed.getAccessor();
+    openvdb::Vec3d normal_sum(0.0);
     openvdb::Coord ijk;
     for (ijk[0] = lo[0]; ijk[0] <= hi[0]; ++ijk[0]) {
         for (ijk[1] = lo[1]; ijk[1] <= hi[1]; ++ijk[1]) {
             for (ijk[2] = lo[2]; ijk[2] <= hi[2]; ++ijk[2]) {
-                const openvdb::Vec3d offset = xform.indexToWorld(ijk) - p.center;
-                const double dist = offset.length();
-                if (dist > reach) continue;
-                // Shape solid: under F_s over the tangent plane, inside the spherical domain.
-                const double z = offset.dot(p.normal);
-                const double d = (offset - z * p.normal).length();
-                const double slope = shape_function_slope(d, p.height, p.radius, alpha);
-                const double top = (z - shape_function(d, p.height, p.radius, alpha)) /
-                                   std::sqrt(1.0 + slope * slope);
-                // Bounded below one voxel under the tangent plane: the surface there is inside
-                // already (d_max <= 0), and an unbounded lower half-ball would poke out of thin
-                // solids (a one-quad ground plane) and hang snow underneath them.
-                const double below = -z - dx;
-                const float shape = static_cast<float>(std::max({top, dist - p.radius, below}));
-                const float old_value = acc.getValue(ijk);
-                if (shape < old_value) {
-                    const float new_value = std::max(shape, -band);
-                    gained += inside(new_value) - inside(old_value);
-                    acc.setValue(ijk, new_value);
-                    mask.setValueOn(ijk);
+                const openvdb::Vec3d x = xform.indexToWorld(ijk);
+                const openvdb::Vec3d o = x - c;
+                const double zn = o.dot(n_s);
+                if (std::abs(zn) > along || o.lengthSqr() - zn * zn > lateral * lateral) continue;
+                float phi = 0.0f;
+                const bool on = acc.probeValue(ijk, phi);
+                if (phi <= -band + 1e-6f) continue;  // deep inside: stays at the clamp
+                openvdb::Vec3d n = n_s, cp = x - zn * n_s;
+                if (on && std::abs(phi) < edge) {
+                    const openvdb::Vec3d g(acc.getValue(ijk.offsetBy(1, 0, 0)) - acc.getValue(ijk.offsetBy(-1, 0, 0)),
+                                           acc.getValue(ijk.offsetBy(0, 1, 0)) - acc.getValue(ijk.offsetBy(0, -1, 0)),
+                                           acc.getValue(ijk.offsetBy(0, 0, 1)) - acc.getValue(ijk.offsetBy(0, 0, -1)));
+                    const double len = g.length() / (2.0 * dx);
+                    if (len > 0.5) {
+                        n = g / (2.0 * dx * len);
+                        cp = x - double(phi) * n;
+                    }
+                } else if (zn <= 0.0) {
+                    continue;  // the band only needs to grow on the snow's side of the site
                 }
+                if (n.dot(n_s) < kSameSurfaceCos) continue;
+                const double d = (cp - c).length();
+                if (d >= r) continue;
+                const double cap = stable_height(surface_angle_deg(n), m_settings.angle_of_repose_deg, r);
+                if (cap <= 0.0) continue;
+                if (can_receive && !(*can_receive)(cp)) continue;
+                const float shape = static_cast<float>(shape_function(d, 1.0, r, alpha));
+                if (shape <= 0.0f) continue;
+                if (std::abs(phi) < dx) normal_sum += n;
+                const Footprint::Cell cell{ijk, phi, shape, static_cast<float>(cap)};
+                if (phi > -0.5 * dx && fp.lowered(cell, h_max) < 0.5 * dx)
+                    fp.ramp.push_back(fp.cells.size());
+                fp.cells.push_back(cell);
             }
         }
     }
-    return gained * dx * dx * dx;
-}
+    if (normal_sum.lengthSqr() > 0.0) terrain_normal = normal_sum.unit();
+    if (fp.ramp.empty()) return 0.0;
 
-namespace {
-// Renormalization may push phi_D above phi_S by a fraction of a voxel; phi_D <= phi_S holds by
-// construction (paper 4), so clamp it back (and into the band).
-float solid_bounded(float phi_d, float phi_s, float band)
-{
-    return openvdb::math::Clamp(std::min(phi_d, phi_s), -band, band);
-}
+    // The largest h <= h_max whose gain does not exceed the volume offered, by regula falsi on
+    // gained(h), which rises monotonically and almost linearly. Never more than offered: the
+    // package's accounting must stay exact.
+    double h_lo = 0.0, g_lo = 0.0, h_hi = h_max;
+    double h = std::min(h_max, volume_m3 / (M_PI * r * r * shape_volume_coefficient(alpha)));
+    for (int step = 0; step < kHeightSearchSteps; ++step) {
+        const double g = fp.gained(h);
+        if (g <= volume_m3) {
+            h_lo = h;
+            g_lo = g;
+            if (h >= h_max || g >= (1.0 - 1e-3) * volume_m3 || g <= 0.0) break;
+            h = std::min(h_hi, h * volume_m3 / g);
+        } else {
+            h_hi = h;
+            h = h_lo + (h_hi - h_lo) * (volume_m3 - g_lo) / (g - g_lo);
+        }
+        if (!(h > h_lo)) break;
+    }
+    if (!(g_lo > 0.0)) return 0.0;
 
-void restore_solid_bound(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static)
-{
-    openvdb::tree::LeafManager<openvdb::FloatTree> leaves(phi_dynamic.tree());
-    const float band = phi_dynamic.background();
-    tbb::parallel_for(leaves.leafRange(), [&](const auto& range) {
-        auto solid = phi_static.getConstAccessor();
-        for (auto leaf = range.begin(); leaf; ++leaf)
-            for (auto it = leaf->beginValueOn(); it; ++it)
-                it.setValue(solid_bounded(*it, solid.getValue(it.getCoord()), band));
-    });
-}
-} // namespace
-
-void renormalize_local(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static,
-                       const openvdb::MaskGrid& changed)
-{
-    if (changed.tree().empty()) return;
-    constexpr int kStencil = 3;  // the WENO5 stencil reads three voxels around each updated one
-    // The union min(phi, phi_shape) is already a distance field away from the crease where the
-    // shape meets the old surface, so the changed voxels plus one layer are what needs fixing.
-    openvdb::MaskGrid region(changed);
-    openvdb::tools::dilateActiveValues(region.tree(), 1, openvdb::tools::NN_FACE_EDGE_VERTEX,
-                                       openvdb::tools::IGNORE_TILES);
-    region.tree().topologyIntersection(phi_dynamic.tree());
-    // LevelSetTracker visits every leaf of the grid it is given, so hand it a grid made of just
-    // the leaves around the change: the cost then follows the flush, not the whole band.
-    openvdb::MaskGrid support(region);
-    openvdb::tools::dilateActiveValues(support.tree(), kStencil, openvdb::tools::NN_FACE_EDGE_VERTEX,
-                                       openvdb::tools::IGNORE_TILES);
-    openvdb::FloatGrid::Ptr local = openvdb::FloatGrid::create(phi_dynamic.background());
-    local->setTransform(phi_dynamic.transform().copy());
-    local->setGridClass(openvdb::GRID_LEVEL_SET);
-    {
-        auto source = phi_dynamic.getConstAccessor();
-        auto target = local->getAccessor();
-        for (auto leaf = support.tree().cbeginLeaf(); leaf; ++leaf) {
-            const openvdb::FloatTree::LeafNodeType* from = source.probeConstLeaf(leaf->origin());
-            if (from) target.addLeaf(new openvdb::FloatTree::LeafNodeType(*from));
-            else target.addTile(1, leaf->origin(), source.getValue(leaf->origin()), false);
+    auto mask = changed.getAccessor();
+    for (const auto& cell : fp.cells) {
+        const float value = fp.lowered(cell, h_lo);
+        if (value < cell.old_value) {
+            acc.setValue(cell.ijk, value);
+            mask.setValueOn(cell.ijk);
         }
     }
-    openvdb::tools::LevelSetTracker<openvdb::FloatGrid> tracker(*local);
-    tracker.setNormCount(kNormalizeIterations);
-    tracker.normalize(&region.tree());
-    {
-        auto target = phi_dynamic.getAccessor();
-        auto solid = phi_static.getConstAccessor();
-        const auto from = local->getConstAccessor();
-        const float band = phi_dynamic.background();
-        // region lies within phi_dynamic's active voxels (the intersection above).
-        for (auto it = region.tree().cbeginValueOn(); it; ++it) {
-            const openvdb::Coord ijk = it.getCoord();
-            target.setValue(ijk, solid_bounded(from.getValue(ijk), solid.getValue(ijk), band));
-        }
-    }
+    return g_lo;
 }
 
-void renormalize_full(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static)
+// --- A package's deposit and its remainder -----------------------------------------------------
+
+DepositOutcome SnowDeposition::deposit(openvdb::FloatGrid& phi_dynamic, const DepositSite& site,
+                                       double volume_m3, const ReceiveTest* can_receive,
+                                       openvdb::MaskGrid& changed) const
 {
-    openvdb::tools::LevelSetTracker<openvdb::FloatGrid> tracker(phi_dynamic);
-    tracker.normalize();
-    restore_solid_bound(phi_dynamic, phi_static);
+    DepositOutcome out;
+    out.remainder_m3 = volume_m3;
+    const double negligible = m_settings.min_remainder_fraction * m_package_volume;
+    openvdb::Vec3d terrain = site.normal;
+    DepositSite current = site;
+    while (current.accepted && out.propagations < m_settings.max_propagations_per_site) {
+        const double offered = out.remainder_m3;
+        const double gained = propagate(phi_dynamic, current, offered, can_receive, changed, terrain);
+        ++out.propagations;
+        out.deposited_m3 += gained;
+        out.remainder_m3 = volume_m3 - out.deposited_m3;
+        if (out.remainder_m3 <= negligible || gained < kFullSiteGain * offered) break;
+        // The site rose under its own deposit: look at it again before the next propagation.
+        const LevelSetSampler raised(phi_dynamic);
+        current = find_site(raised, raised.closest_point(current.point), can_receive ? *can_receive : ReceiveTest());
+    }
+    out.remainder_m3 = std::max(0.0, out.remainder_m3);
+    if (out.remainder_m3 > negligible) {
+        // Downhill along the terrain at the package's scale, not along the bumps of earlier deposits.
+        openvdb::Vec3d downhill = openvdb::Vec3d(0, 0, -1) + terrain[2] * terrain;
+        const double len = downhill.length();
+        if (len > kLevelSine) {
+            const double r = m_settings.package_radius_m;
+            out.remainder_moves = true;
+            // A little above the surface, so that the closest point lands on this side of it.
+            out.next_position = site.point + r * downhill / len + 0.25 * r * terrain;
+        }
+    }
+    return out;
 }
 
 } // namespace snowpipe

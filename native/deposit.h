@@ -1,13 +1,26 @@
 /// @file deposit.h
-/// @brief Snow stability and stable deposition: paper sections 4.1, 4.4 and 4.5.
+/// @brief Stable deposition, paper sections 4.1, 4.4 and 4.5: snow stability, the site search,
+/// the shape function, the propagation of phi_dynamic and what a site cannot hold.
 ///
-/// Angles are in degrees, lengths in metres (sim frame, Z up), volumes in cubic metres.
+/// Angles are in degrees, lengths in metres (sim frame, Z up, gravity along -Z), volumes in
+/// cubic metres.
+///
+/// Two departures from the paper, both so that the snow stays where it lands:
+/// - **Conforming deposits.** The paper places F_s over the tangent plane at x_i and unions it
+///   into phi_dynamic. We raise phi_dynamic along its own normal by F_s(d), d the distance from
+///   the site to each surface point (phi -= F_s(d) at every band voxel, evaluated at the voxel's
+///   closest surface point). On level ground that is the paper's cap; on a curved or bumpy surface
+///   the grid gains what the deposit says instead of a cap half buried in the surface.
+/// - **Thin deposits.** A package carries V = pi r^2 C_alpha h (the paper's V_s for a deposit of
+///   height h = snow.deposit_height_voxels), not a sphere of radius r: r stays the footprint and
+///   the radius in the wind, and one propagation adds a layer about a voxel thick, so that many
+///   overlapping deposits average to a smooth surface.
 #pragma once
 
 #include "levelset.h"
 
 #include <cstdint>
-#include <vector>
+#include <functional>
 
 namespace snowpipe {
 
@@ -18,74 +31,90 @@ double angle_of_repose(double temperature_c);
 /// C_alpha of the shape-function volume V_s = pi h r^2 C_alpha (paper 4.5); alpha in [0, 1].
 double shape_volume_coefficient(double alpha);
 
-/// F_s(d): the stable snow height above the tangent plane at in-plane distance @a d from x_i,
-/// for height @a h, slide package radius @a r and smoothing @a alpha (paper 4.5).
+/// F_s(d): the stable snow height at distance @a d from the deposit's centre, for height @a h,
+/// radius @a r and smoothing @a alpha (paper 4.5).
 double shape_function(double d, double h, double r, double alpha);
-
-/// dF_s/dd, used to turn the height field into an approximate signed distance.
-double shape_function_slope(double d, double h, double r, double alpha);
 
 /// h_AOR = r tan(theta - theta_AOR), clamped to [0, r] so the shape fits the domain (paper 4.5).
 double stable_height(double theta_deg, double theta_aor_deg, double r);
 
-/// Volume V_s between F_s and the tangent plane (paper 4.5).
+/// Volume V_s under F_s on a plane (paper 4.5).
 double shape_volume(double h, double r, double alpha);
+
+/// theta: the angle between the unit normal @a n and the horizontal plane, degrees (paper 4.1).
+double surface_angle_deg(const openvdb::Vec3d& n);
 
 /// Unit vectors @a u, @a v spanning the plane perpendicular to the unit normal @a n.
 void tangent_basis(const openvdb::Vec3d& n, openvdb::Vec3d& u, openvdb::Vec3d& v);
 
-/// One buffered level set propagation: the shape function placed at x_i with normal n.
-struct Propagation {
-    openvdb::Vec3d center{0.0};  ///< x_i, metres
-    openvdb::Vec3d normal{0.0};  ///< unit surface normal at x_s
-    double radius = 0.0;     ///< r_sp, metres
-    double height = 0.0;     ///< h_AOR, metres
+/// Whether surface point x may keep snow (art direction: snowpipe:receive = false refuses it).
+using ReceiveTest = std::function<bool(const openvdb::Vec3d&)>;
+
+struct DepositSettings {
+    double angle_of_repose_deg = 0.0;  ///< theta_AOR (paper 4.1)
+    double package_radius_m = 0.05;    ///< r_wp: the deposit's footprint radius
+    double deposit_height_m = 0.01;    ///< h of one package's deposit on level ground
+    double alpha = 0.8;                ///< shape-function smoothing (paper 4.5)
+    /// What a site could not hold is dropped as unresolved below this fraction of a package.
+    double min_remainder_fraction = 0.01;
+    int max_propagations_per_site = 8;
 };
 
-/// Where a stable slide package would deposit, after moving inwards to x_i (paper 4.4).
+/// A stable surface point where a slide package deposits (paper 4.4).
 struct DepositSite {
     bool accepted = false;
-    openvdb::Vec3d center{0.0};  ///< x_i
+    openvdb::Vec3d point{0.0};   ///< x_s on the zero level set
+    openvdb::Vec3d normal{0.0};  ///< unit normal at x_s
+    double stable_height = 0.0;  ///< h_AOR at x_s
 };
 
-/// Move a slide package at surface point @a x_s (normal @a n) inwards by the largest positive
-/// phi_dynamic on its boundary circle until that is <= 0, then apply both rejection checks of
-/// paper 4.4. Rejected sites leave the package to slide on.
-DepositSite find_deposit_site(const LevelSetSampler& phi_dynamic, const openvdb::Vec3d& x_s,
-                              const openvdb::Vec3d& n, double r);
+/// What one package's deposit did.
+struct DepositOutcome {
+    double deposited_m3 = 0.0;   ///< the volume phi_dynamic gained (never more than offered)
+    double remainder_m3 = 0.0;   ///< what the site could not hold
+    int propagations = 0;
+    /// The remainder is worth moving on: it starts as a slide package at @a next_position, one
+    /// footprint radius downhill along the terrain. Otherwise it is dropped (unresolved, or no
+    /// surface around the site runs downhill).
+    bool remainder_moves = false;
+    openvdb::Vec3d next_position{0.0};
+};
 
-/// Whether the shape function placed at the site reaches back out past x_s: when x_i had to move
-/// in further than the shape's peak F_s(0) = h (1 - alpha/2), the propagation would be buried in
-/// the surface it is meant to build on (paper 4.5 notes the tangent plane may lie inside), add
-/// next to no snow, and the package should move on instead.
-bool site_raises_surface(const DepositSite& site, const openvdb::Vec3d& x_s, double h, double r,
-                         double alpha);
+/// Stability, the site search and the propagation for one shot's settings. Stateless beyond
+/// them: every method is const and safe to call from many threads on distinct grids.
+class SnowDeposition {
+public:
+    /// @throw std::invalid_argument for a non-positive radius or height, or alpha outside (0, 1].
+    explicit SnowDeposition(const DepositSettings& settings);
 
-/// The lowest point of the boundary circle of a propagation (where a remainder package starts).
-/// "Lowest" follows @a terrain_normal, the surface normal at the scale of the package rather
-/// than of the bumps earlier packages left (each cap's flank would otherwise steer every
-/// remainder straight away from it, and a package's snow would march off in a line). Where the
-/// terrain is level (under 10 degrees) every boundary point is lowest; @a level_angle_rad then
-/// picks one, so that a seeded random angle spreads remainders evenly.
-openvdb::Vec3d lowest_boundary_point(const Propagation& p, const openvdb::Vec3d& terrain_normal,
-                                     double level_angle_rad);
+    /// The snow one wind package carries, m^3: V_s of a deposit of deposit_height_m (paper 4.5).
+    double package_volume() const { return m_package_volume; }
+    const DepositSettings& settings() const { return m_settings; }
 
-/// Union the shape-function solid of @a p into @a phi_dynamic (phi = min(phi, phi_shape)) inside
-/// the propagation domain (sphere of radius r around x_i, grown by the narrow band so the band
-/// follows the new surface). Voxels whose value changed are added to @a changed.
-/// @return the volume (m^3) the grid gained, from the voxels' inside fractions. It is less than
-/// V_s where the tangent plane already lies inside the surface (paper 4.5), and the caller keeps
-/// the difference in the package so that no snow is created or destroyed.
-double apply_propagation(openvdb::FloatGrid& phi_dynamic, const Propagation& p, double alpha,
-                       openvdb::MaskGrid& changed);
+    /// A point with unit normal @a n is stable when theta >= theta_AOR (paper 4.1).
+    bool is_stable(const openvdb::Vec3d& n) const;
 
-/// Renormalize phi_dynamic only where @a changed (plus one voxel) says the last flush touched it
-/// (the paper's suggested future work, section 6), then restore phi_D <= phi_S. The tracker runs
-/// on a grid of just the leaves around the change, so the cost follows the flush, not the band.
-void renormalize_local(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static,
-                       const openvdb::MaskGrid& changed);
+    /// The site for a slide package at surface point @a x_s: stable (4.1), allowed to keep snow
+    /// and with a positive h_AOR (4.5); otherwise not accepted and the package moves on.
+    DepositSite find_site(const LevelSetSampler& phi_dynamic, const openvdb::Vec3d& x_s,
+                          const ReceiveTest& can_receive) const;
 
-/// Full-band LevelSetTracker::normalize, as the paper does; kept for the benchmark comparison.
-void renormalize_full(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static);
+    /// Deposit @a volume_m3 at @a site: as many conforming propagations as it takes, up to what
+    /// the site holds stably. Every surface point in the footprint rises by at most its own
+    /// h_AOR (so no deposit leaves a slope steeper than theta_AOR allows), and points that are
+    /// unstable or may not keep snow do not rise. Voxels that changed are added to @a changed.
+    DepositOutcome deposit(openvdb::FloatGrid& phi_dynamic, const DepositSite& site, double volume_m3,
+                           const ReceiveTest* can_receive, openvdb::MaskGrid& changed) const;
+
+private:
+    struct Footprint;
+    openvdb::Vec3d site_normal(const LevelSetSampler& phi_dynamic, const openvdb::Vec3d& x_s) const;
+    double propagate(openvdb::FloatGrid& phi_dynamic, const DepositSite& site, double volume_m3,
+                     const ReceiveTest* can_receive, openvdb::MaskGrid& changed,
+                     openvdb::Vec3d& terrain_normal) const;
+
+    DepositSettings m_settings;
+    double m_package_volume = 0.0;
+};
 
 } // namespace snowpipe

@@ -1,6 +1,7 @@
 #include "levelset.h"
 
 #include <openvdb/tools/LevelSetMeasure.h>
+#include <openvdb/tools/Morphology.h>
 #include <openvdb/tools/VolumeToMesh.h>
 #include <openvdb/tree/LeafManager.h>
 
@@ -23,19 +24,40 @@ int narrow_band_half_width(double package_radius_m, double voxel_size_m)
 
 openvdb::FloatGrid::Ptr snow_level_set(const openvdb::FloatGrid& phi_dynamic,
                                        const openvdb::FloatGrid& phi_static,
-                                       double min_thickness_m)
+                                       double min_thickness_m, int half_width_voxels)
 {
-    openvdb::FloatGrid::Ptr snow = phi_dynamic.deepCopy();
+    const double dx = phi_dynamic.voxelSize()[0];
+    const float band = static_cast<float>(half_width_voxels * dx);
+    const float thickness = static_cast<float>(min_thickness_m);
+    const float outside = static_cast<float>(0.5 * dx) + 1e-6f;
+    // Where there is snow: phi_D clearly below phi_S, inside the snow or near its top.
+    openvdb::MaskGrid::Ptr where = openvdb::MaskGrid::create(false);
+    where->setTransform(phi_dynamic.transform().copy());
+    {
+        auto mask = where->getAccessor();
+        auto solid = phi_static.getConstAccessor();
+        for (auto it = phi_dynamic.cbeginValueOn(); it; ++it)
+            if (solid.getValue(it.getCoord()) - *it > thickness) mask.setValueOn(it.getCoord());
+    }
+    openvdb::tools::dilateActiveValues(where->tree(), half_width_voxels, openvdb::tools::NN_FACE_EDGE_VERTEX,
+                                       openvdb::tools::IGNORE_TILES);
+    openvdb::FloatGrid::Ptr snow = openvdb::FloatGrid::create(band);
+    snow->setTransform(phi_dynamic.transform().copy());
+    snow->setGridClass(openvdb::GRID_LEVEL_SET);
     snow->setName("snow");
-    snow->tree().topologyUnion(phi_static.tree());
-    const float offset = static_cast<float>(min_thickness_m);
+    snow->tree().topologyUnion(where->tree());
     openvdb::tree::LeafManager<openvdb::FloatTree> leaves(snow->tree());
     tbb::parallel_for(leaves.leafRange(), [&](const auto& range) {
-        auto static_acc = phi_static.getConstAccessor();
+        auto dynamic = phi_dynamic.getConstAccessor();
+        auto solid = phi_static.getConstAccessor();
         for (auto leaf = range.begin(); leaf; ++leaf) {
             for (auto it = leaf->beginValueOn(); it; ++it) {
-                const float solid = static_acc.getValue(it.getCoord());
-                it.setValue(std::max(*it, offset - solid));
+                const openvdb::Coord ijk = it.getCoord();
+                const float d = dynamic.getValue(ijk), s = solid.getValue(ijk);
+                // Thinner than min_thickness is bare solid: at least half a voxel outside, so that
+                // no voxel of a bare surface counts as part inside (and no sliver starts there).
+                const float value = s - d > thickness ? std::max(d, -s) : std::max({d, -s, outside});
+                it.setValue(openvdb::math::Clamp(value, -band, band));
             }
         }
     });
@@ -46,6 +68,59 @@ double level_set_volume(const openvdb::FloatGrid& grid)
 {
     if (grid.tree().activeVoxelCount() == 0) return 0.0;
     return openvdb::tools::levelSetVolume(grid, /*useWorldSpace=*/true);
+}
+
+namespace {
+/// Sum of f(leaf) over the leaves of @a tree in a fixed order: per-leaf partial sums, added serially.
+template <typename F>
+double sum_over_leaves(const openvdb::FloatTree& tree, const F& f)
+{
+    openvdb::tree::LeafManager<const openvdb::FloatTree> leaves(tree);
+    std::vector<double> partial(leaves.leafCount(), 0.0);
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, leaves.leafCount(), 16), [&](const auto& r) {
+        for (size_t i = r.begin(); i < r.end(); ++i) partial[i] = f(leaves.leaf(i));
+    });
+    double sum = 0.0;
+    for (double p : partial) sum += p;
+    return sum;
+}
+} // namespace
+
+double inside_volume(const openvdb::FloatGrid& grid)
+{
+    const double dx = grid.voxelSize()[0];
+    double voxels = sum_over_leaves(grid.tree(), [&](const openvdb::FloatTree::LeafNodeType& leaf) {
+        double s = 0.0;
+        for (auto it = leaf.cbeginValueAll(); it; ++it) s += inside_fraction(*it, dx);
+        return s;
+    });
+    auto tile = grid.tree().cbeginValueAll();
+    tile.setMaxDepth(openvdb::FloatTree::ValueAllCIter::LEAF_DEPTH - 1);  // tiles only: voxels done above
+    for (; tile; ++tile)
+        if (*tile < 0.0f) voxels += double(tile.getVoxelCount());
+    return voxels * dx * dx * dx;
+}
+
+double inside_volume_difference(const openvdb::FloatGrid& a, const openvdb::FloatGrid& b)
+{
+    const double dx = a.voxelSize()[0];
+    using Leaf = openvdb::FloatTree::LeafNodeType;
+    const auto over_a = [&](const Leaf& leaf) {
+        auto other = b.getConstAccessor();
+        double s = 0.0;
+        for (auto it = leaf.cbeginValueAll(); it; ++it)
+            s += inside_fraction(*it, dx) - inside_fraction(other.getValue(it.getCoord()), dx);
+        return s;
+    };
+    const auto over_b_only = [&](const Leaf& leaf) {
+        auto other = a.getConstAccessor();
+        if (other.probeConstLeaf(leaf.origin())) return 0.0;  // counted with a's leaves
+        double s = 0.0;
+        for (auto it = leaf.cbeginValueAll(); it; ++it)
+            s += inside_fraction(other.getValue(it.getCoord()), dx) - inside_fraction(*it, dx);
+        return s;
+    };
+    return (sum_over_leaves(a.tree(), over_a) + sum_over_leaves(b.tree(), over_b_only)) * dx * dx * dx;
 }
 
 SurfaceMesh mesh_level_set(const openvdb::FloatGrid& grid)

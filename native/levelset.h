@@ -66,15 +66,43 @@ private:
     double m_voxel_size;
 };
 
-/// phi_snow = max(phi_dynamic, -phi_static), the CSG difference of paper Fig. 3, over the union
-/// of both grids' active voxels. Slivers thinner than @a min_thickness_m (renormalization noise
-/// where no snow lies) are removed by differencing a solid grown by that much.
+/// phi_snow = max(phi_dynamic, -phi_static), the CSG difference of paper Fig. 3, where there is
+/// snow: on the voxels where phi_dynamic lies at least @a min_thickness_m below phi_static (thinner
+/// slivers are renormalization noise), grown by @a half_width_voxels. Everything else, the solids'
+/// interiors included, is inactive and outside (background +half_width voxels), so no snow can
+/// hide inside a solid.
 openvdb::FloatGrid::Ptr snow_level_set(const openvdb::FloatGrid& phi_dynamic,
                                        const openvdb::FloatGrid& phi_static,
-                                       double min_thickness_m);
+                                       double min_thickness_m, int half_width_voxels);
+
+/// Renormalize phi_dynamic only where @a changed (plus one voxel) says the last flush touched it
+/// (the paper's suggested future work, section 6), then restore phi_D <= phi_S. The tracker runs
+/// on a grid of just the leaves around the change, so the cost follows the flush, not the band.
+/// Voxels that end at the band's clamp are deactivated, so the band follows the rising snow
+/// instead of thickening under it.
+void renormalize_local(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static,
+                       const openvdb::MaskGrid& changed);
+
+/// Full-band LevelSetTracker::normalize, as the paper does; kept for the benchmark comparison.
+void renormalize_full(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static);
 
 /// Volume (m^3) enclosed by the zero level set, from tools::LevelSetMeasure.
 double level_set_volume(const openvdb::FloatGrid& grid);
+
+/// Inside fraction of a voxel whose level set value is @a phi, for voxel size @a dx: a linear ramp
+/// one voxel wide. Summed over voxels it is exact on average for any unit-gradient field, wherever
+/// the surface sits between voxel centres (tools::LevelSetMeasure is biased by that position, by
+/// up to a tenth of a voxel times the area, which swamps a thin layer of snow).
+inline double inside_fraction(double phi, double dx) { return openvdb::math::Clamp(0.5 - phi / dx, 0.0, 1.0); }
+
+/// Volume (m^3) the voxels of @a grid's leaves hold by inside_fraction; inactive tiles count whole
+/// when inside. The estimator the deposits book their volume with.
+double inside_volume(const openvdb::FloatGrid& grid);
+
+/// inside_volume(@a a) - inside_volume(@a b) over the voxels where they differ, without summing
+/// either solid's interior: the snow between phi_static (@a b) and phi_dynamic (@a a). Leaves are
+/// summed in a fixed order, so the result does not depend on the thread count.
+double inside_volume_difference(const openvdb::FloatGrid& a, const openvdb::FloatGrid& b);
 
 /// Triangle mesh of the zero level set (volumeToMesh), faces wound outward (counter-clockwise
 /// seen from outside), with unit outward normals from the level set gradient.

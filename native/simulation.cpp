@@ -15,25 +15,36 @@ double seconds_since(Clock::time_point t0)
 {
     return std::chrono::duration<double>(Clock::now() - t0).count();
 }
+
+DepositSettings deposit_settings(const SimulationSettings& s)
+{
+    if (!(s.voxel_size_m > 0.0)) throw std::invalid_argument("voxel size must be > 0");
+    if (!(s.deposit_height_voxels > 0.0)) throw std::invalid_argument("deposit height must be > 0 voxels");
+    DepositSettings d;
+    d.angle_of_repose_deg = angle_of_repose(s.temperature_c);
+    d.package_radius_m = s.package_radius_m;
+    d.deposit_height_m = s.deposit_height_voxels * s.voxel_size_m;
+    d.alpha = s.alpha;
+    d.min_remainder_fraction = s.min_remainder_fraction;
+    return d;
+}
 } // namespace
 
 SnowSimulation::SnowSimulation(const SimulationSettings& settings,
                                const std::vector<openvdb::Vec3d>& points_m,
                                const std::vector<openvdb::Vec3I>& triangles,
                                const std::vector<uint8_t>& receive, WindFieldPtr wind)
-    : m_settings(settings), m_receive(receive), m_wind(std::move(wind))
+    : m_settings(settings), m_receive(receive), m_wind(std::move(wind)),
+      m_deposition(deposit_settings(settings))
 {
     const SimulationSettings& s = m_settings;
-    if (!(s.voxel_size_m > 0.0)) throw std::invalid_argument("voxel size must be > 0");
-    if (!(s.package_radius_m > 0.0)) throw std::invalid_argument("package radius must be > 0");
-    if (!(s.alpha > 0.0 && s.alpha <= 1.0)) throw std::invalid_argument("alpha must lie in (0, 1]");
     if (s.propagation_buffer < 1) throw std::invalid_argument("propagation buffer must be >= 1");
     if (s.frame_count < 1) throw std::invalid_argument("frame count must be >= 1");
     if (!(s.snowfall_depth_m > 0.0)) throw std::invalid_argument("snowfall depth must be > 0");
     if (receive.size() != triangles.size())
         throw std::invalid_argument("receive flags must have one entry per triangle");
     if (!m_wind) m_wind = std::make_shared<ConstantWind>(openvdb::Vec3d(0.0));
-    m_angle_of_repose = angle_of_repose(s.temperature_c);
+    m_all_receive = std::all_of(m_receive.begin(), m_receive.end(), [](uint8_t r) { return r != 0; });
     m_half_width = narrow_band_half_width(s.package_radius_m, s.voxel_size_m);
     m_scan = scan_convert(points_m, triangles, s.voxel_size_m, m_half_width,
                           s.sheet_half_thickness_voxels * s.voxel_size_m);
@@ -54,7 +65,7 @@ SnowSimulation::SnowSimulation(const SimulationSettings& settings,
     m_footprint.hi = openvdb::Vec2d(hi[0] + margin, hi[1] + margin);
     place_patch(hi[2] + s.package_radius_m + (m_half_width + 2) * s.voxel_size_m);
     m_total_packages = static_cast<size_t>(
-        std::llround(s.snowfall_depth_m * m_patch.area() / package_volume(s.package_radius_m)));
+        std::llround(s.snowfall_depth_m * m_patch.area() / m_deposition.package_volume()));
 }
 
 void SnowSimulation::place_patch(double z_emit)
@@ -94,14 +105,14 @@ double SnowSimulation::volume_in_flight() const
 openvdb::FloatGrid::Ptr SnowSimulation::phi_snow() const
 {
     // Slivers thinner than a twentieth of a voxel are renormalization noise, not snow.
-    return snow_level_set(*m_phi_dynamic, *m_phi_static, 0.05 * m_settings.voxel_size_m);
+    return snow_level_set(*m_phi_dynamic, *m_phi_static, 0.05 * m_settings.voxel_size_m, m_half_width);
 }
 
 double SnowSimulation::snow_volume() const
 {
-    // phi_D <= phi_S, so the snow (phi_D minus phi_S) has exactly the difference of their volumes.
-    if (m_static_volume < 0.0) m_static_volume = level_set_volume(*m_phi_static);
-    return level_set_volume(*m_phi_dynamic) - m_static_volume;
+    // phi_D <= phi_S, so the snow (phi_D minus phi_S) has exactly the difference of their volumes,
+    // by the estimator the deposits book theirs with.
+    return inside_volume_difference(*m_phi_dynamic, *m_phi_static);
 }
 
 bool SnowSimulation::can_receive(const openvdb::Vec3d& x, const LevelSetSampler& phi_static,
@@ -114,31 +125,11 @@ bool SnowSimulation::can_receive(const openvdb::Vec3d& x, const LevelSetSampler&
     return triangle < 0 || size_t(triangle) >= m_receive.size() || m_receive[triangle] != 0;
 }
 
-openvdb::Vec3d SnowSimulation::terrain_normal(const openvdb::Vec3d& x, double r) const
-{
-    // The mean surface normal over a disc of half the package radius: the slope the package sits
-    // on, not the caps earlier packages left there. (A gradient taken r apart would straddle a
-    // thin sheet and lose its up direction.)
-    const LevelSetSampler phi(*m_phi_dynamic);
-    const openvdb::Vec3d n0 = phi.normal(x);
-    if (n0.lengthSqr() == 0.0) return n0;
-    openvdb::Vec3d u, v;
-    tangent_basis(n0, u, v);
-    openvdb::Vec3d sum = n0;
-    constexpr int kSamples = 8;
-    for (int k = 0; k < kSamples; ++k) {
-        const double t = 2.0 * M_PI * k / kSamples;
-        sum += phi.normal(phi.closest_point(x + 0.5 * r * (std::cos(t) * u + std::sin(t) * v)));
-    }
-    const double len = sum.length();
-    return len > 1e-12 ? sum / len : n0;
-}
-
 TraceSettings SnowSimulation::trace_settings() const
 {
     TraceSettings t;
-    t.angle_of_repose_deg = m_angle_of_repose;
-    t.alpha = m_settings.alpha;
+    t.deposition = &m_deposition;
+    t.package_radius_m = m_settings.package_radius_m;
     t.flake.fall_speed_mps = m_settings.fall_speed_mps;
     const double reach = m_half_width * m_settings.voxel_size_m + m_settings.package_radius_m;
     const openvdb::CoordBBox active = active_bounds(*m_phi_dynamic);
@@ -171,7 +162,8 @@ FrameTimings SnowSimulation::simulate_frame()
     place_patch(new_z);
 
     const size_t count = packages_for_frame(m_frame);
-    std::vector<SnowPackage> emitted = emit_wind_packages(m_patch, m_next_id, count, s.package_radius_m, s.seed);
+    std::vector<SnowPackage> emitted =
+        emit_wind_packages(m_patch, m_next_id, count, m_deposition.package_volume(), s.seed);
     m_next_id += count;
     m_accounting.packages_emitted += count;
     for (auto& p : emitted) {
@@ -180,7 +172,6 @@ FrameTimings SnowSimulation::simulate_frame()
     }
 
     const TraceSettings trace = trace_settings();
-    const bool all_receive = std::all_of(m_receive.begin(), m_receive.end(), [](uint8_t r) { return r != 0; });
     while (!m_queue.empty()) {
         const size_t n = std::min<size_t>(m_queue.size(), size_t(s.propagation_buffer));
         std::vector<SnowPackage> batch(m_queue.begin(), m_queue.begin() + n);
@@ -191,7 +182,7 @@ FrameTimings SnowSimulation::simulate_frame()
             LevelSetSampler dynamic(*m_phi_dynamic), solid(*m_phi_static);
             auto closest = m_scan.closest_triangle->getConstAccessor();
             const ReceiveTest receive = [&](const openvdb::Vec3d& x) {
-                return all_receive || can_receive(x, solid, closest);
+                return m_all_receive || can_receive(x, solid, closest);
             };
             for (size_t i = r.begin(); i < r.end(); ++i)
                 results[i] = trace_package(batch[i], dynamic, *m_wind, receive, trace);
@@ -211,89 +202,75 @@ FrameTimings SnowSimulation::simulate_frame()
     return timings;
 }
 
+void SnowSimulation::end_lineage(const SnowPackage& package, double lost_m3, TraceOutcome how)
+{
+    m_accounting.volume_lost += lost_m3;
+    if (how == TraceOutcome::stable) m_accounting.volume_unresolved += lost_m3;
+    if (package.has_deposited) {
+        ++m_accounting.packages_deposited;
+    } else {
+        ++m_accounting.packages_lost;
+        if (how == TraceOutcome::stuck) ++m_accounting.packages_stuck;
+    }
+}
+
 void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceResult>& results,
                            FrameTimings& timings)
 {
-    const SimulationSettings& s = m_settings;
     const auto t0 = Clock::now();
     openvdb::MaskGrid changed(false);
     changed.setTransform(m_phi_dynamic->transform().copy());
     std::vector<SnowPackage> requeue;
-    std::vector<openvdb::Vec3d> applied;  // centres of this flush's propagations so far
-    const double min_radius = std::max(s.min_package_radius_fraction * s.package_radius_m, 0.5 * s.voxel_size_m);
     LevelSetSampler solid(*m_phi_static);
     auto closest = m_scan.closest_triangle->getConstAccessor();
     const ReceiveTest receive = [&](const openvdb::Vec3d& x) { return can_receive(x, solid, closest); };
+    const ReceiveTest* footprint_receive = m_all_receive ? nullptr : &receive;
     // Carried out in sequence (paper 4.4): each propagation sees the ones before it.
     for (size_t i = 0; i < batch.size(); ++i) {
         SnowPackage& package = batch[i];
         const TraceResult& result = results[i];
         if (result.outcome == TraceOutcome::lost || result.outcome == TraceOutcome::stuck) {
-            m_accounting.volume_lost += package.volume_m3;
-            ++m_accounting.packages_lost;
-            if (result.outcome == TraceOutcome::stuck) ++m_accounting.packages_stuck;
+            end_lineage(package, package.volume_m3, result.outcome);
             continue;
         }
         if (result.outcome == TraceOutcome::in_flight) {
             requeue.push_back(package);
             continue;
         }
-        const double r = package.radius();
-        // Propagations are carried out in sequence (paper 4.4). The trace saw phi_dynamic as it
-        // was before this flush; re-examine the site only where an earlier propagation of this
-        // flush may have changed the surface around it.
-        const double reach = r + s.package_radius_m + m_phi_dynamic->background();
-        const bool touched = std::any_of(applied.begin(), applied.end(), [&](const openvdb::Vec3d& c) {
-            return (c - result.surface_point).length() < reach;
-        });
-        openvdb::Vec3d x_s = result.surface_point, n = result.normal;
-        DepositSite site{true, result.deposit_center};  // the trace accepted it: nothing came near
-        if (touched) {
-            const LevelSetSampler current(*m_phi_dynamic);
-            x_s = current.closest_point(result.surface_point);
-            n = current.normal(x_s);
-            site = stable_deposit_site(current, x_s, n, receive, m_angle_of_repose, r, s.alpha);
-        }
+        // The trace saw phi_dynamic as it was before this flush; earlier deposits of this flush
+        // may have raised the surface around the site since, so find it again on the grid as it is.
+        const LevelSetSampler current(*m_phi_dynamic);
+        const openvdb::Vec3d x_s = current.closest_point(result.site.point);
+        const DepositSite site = m_deposition.find_site(current, x_s, m_all_receive ? ReceiveTest() : receive);
         if (!site.accepted) {
             package.kind = PackageKind::slide_package;
             package.flake.position = x_s;
-            package.must_move = 1;
             requeue.push_back(package);
             continue;
         }
-        applied.push_back(site.center);
-        const double h = stable_height(surface_angle_deg(n), m_angle_of_repose, r);
-        const Propagation propagation{site.center, n, r, h};
-        // Read the slope before the cap is added: afterwards x_s lies inside it, where the
-        // nearest surface may be the underside of a thin sheet.
-        const openvdb::Vec3d terrain = terrain_normal(x_s, r);
-        const double deposited = openvdb::math::Clamp(
-            apply_propagation(*m_phi_dynamic, propagation, s.alpha, changed), 0.0, package.volume_m3);
-        ++m_accounting.propagations;
-        m_accounting.volume_deposited += deposited;
-        const double remainder = package.volume_m3 - deposited;
+        const DepositOutcome outcome =
+            m_deposition.deposit(*m_phi_dynamic, site, package.volume_m3, footprint_receive, changed);
+        m_accounting.propagations += outcome.propagations;
+        m_accounting.volume_deposited += outcome.deposited_m3;
         SnowPackage rest = package;
-        rest.volume_m3 = remainder;
-        if (remainder > 0.0 && rest.radius() >= min_radius) {
+        rest.volume_m3 = package.volume_m3 - outcome.deposited_m3;
+        if (outcome.deposited_m3 > 0.0) rest.has_deposited = 1;
+        if (outcome.remainder_moves) {
             rest.id = m_next_id++;
             rest.kind = PackageKind::slide_package;
-            rest.flake.position = lowest_boundary_point(
-                propagation, terrain, 2.0 * M_PI * uniform01(rest.rng_state));
+            rest.flake.position = outcome.next_position;
             rest.flake.velocity = openvdb::Vec3d(0.0);
             // The steps carry over: the whole lineage shares one step budget, so a remainder whose
-            // propagations gain nothing (its sites lie inside the snow) cannot cycle for ever.
-            rest.must_move = 0;
+            // sites hold nothing cannot cycle for ever.
             requeue.push_back(rest);
         } else {
-            m_accounting.volume_lost += remainder;
-            m_accounting.volume_unresolved += remainder;
-            ++m_accounting.packages_deposited;
+            end_lineage(rest, rest.volume_m3, TraceOutcome::stable);
         }
     }
     timings.deposit_s += seconds_since(t0);
 
     const auto t1 = Clock::now();
-    if (s.localized_renormalization) renormalize_local(*m_phi_dynamic, *m_phi_static, changed);
+    if (m_settings.localized_renormalization) renormalize_local(*m_phi_dynamic, *m_phi_static, changed);
     else renormalize_full(*m_phi_dynamic, *m_phi_static);
     ++m_accounting.flushes;
     timings.renormalize_s += seconds_since(t1);

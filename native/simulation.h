@@ -20,14 +20,17 @@ struct SimulationSettings {
     double temperature_c = -5.0;
     double alpha = 0.8;
     double snowfall_depth_m = 0.25;   ///< fresh depth on open flat ground by the last frame
-    int propagation_buffer = 128;
+    int propagation_buffer = 1024;
     uint64_t seed = 1;
     int frame_count = 1;
     double fall_speed_mps = 1.0;
     bool localized_renormalization = true;
-    /// A remainder is "significant" (paper 4.4) when its radius is at least this fraction of r_wp
-    /// and at least half a voxel; smaller ones cannot be resolved and are counted as lost.
-    double min_package_radius_fraction = 0.25;
+    /// Peak height h of one package's deposit on level ground, in voxels (snow.deposit_height_voxels):
+    /// a package carries V_s(h) = pi r_wp^2 C_alpha h (paper 4.5), a thin layer, not a sphere.
+    double deposit_height_voxels = 1.0;
+    /// A remainder is "significant" (paper 4.4) from this fraction of a package's volume; smaller
+    /// ones cannot be resolved and are counted as lost (unresolved).
+    double min_remainder_fraction = 0.01;
     /// Half thickness given to open sheets, in voxels: thick enough that central differences
     /// of phi never straddle both faces of the sheet.
     double sheet_half_thickness_voxels = 1.5;
@@ -36,15 +39,16 @@ struct SimulationSettings {
 /// Running totals; volumes in m^3, kept in double so emitted = deposited + in flight + lost holds.
 struct Accounting {
     uint64_t packages_emitted = 0;
-    uint64_t packages_deposited = 0;  ///< packages whose whole volume ended in snow (or unresolved)
-    uint64_t packages_lost = 0;       ///< escaped the scene or got stuck
+    uint64_t packages_deposited = 0;  ///< packages some of whose snow (their lineage's) stayed
+    uint64_t packages_lost = 0;       ///< packages none of whose snow stayed: escaped, blocked or stuck
     uint64_t packages_stuck = 0;      ///< part of packages_lost: used up their steps
     uint64_t propagations = 0;
     uint64_t flushes = 0;
     double volume_emitted = 0.0;
     double volume_deposited = 0.0;
-    double volume_lost = 0.0;         ///< escaped + stuck + unresolved remainders
-    double volume_unresolved = 0.0;   ///< part of volume_lost: remainders below the grid's size
+    double volume_lost = 0.0;         ///< escaped + blocked + stuck + unresolved remainders
+    double volume_unresolved = 0.0;   ///< part of volume_lost: remainders too small to place, or
+                                      ///< left at a full site with no downhill to move on to
 };
 
 struct FrameTimings {
@@ -77,11 +81,14 @@ public:
     const openvdb::FloatGrid& phi_static() const { return *m_phi_static; }
     const openvdb::FloatGrid& phi_dynamic() const { return *m_phi_dynamic; }
     openvdb::FloatGrid::Ptr phi_snow() const;
-    /// Measured snow volume, m^3: volume(phi_dynamic) - volume(phi_static) (LevelSetMeasure).
+    /// Measured snow volume, m^3: what the grid holds, inside_volume(phi_dynamic) -
+    /// inside_volume(phi_static); it checks the accounting against renormalization and clamps.
     double snow_volume() const;
     const ScanConversion& scan() const { return m_scan; }
     const SimulationSettings& settings() const { return m_settings; }
-    double angle_of_repose_deg() const { return m_angle_of_repose; }
+    double angle_of_repose_deg() const { return m_deposition.settings().angle_of_repose_deg; }
+    /// The snow one wind package carries, m^3.
+    double package_volume() const { return m_deposition.package_volume(); }
     int half_width_voxels() const { return m_half_width; }
 
     /// Replace the whole state (checkpoint restore); packages, accounting and the frame counter.
@@ -94,8 +101,10 @@ private:
     void flush(std::vector<SnowPackage>& batch, std::vector<TraceResult>& results, FrameTimings& t);
     bool can_receive(const openvdb::Vec3d& x, const LevelSetSampler& phi_static,
                      const openvdb::Int32Grid::ConstAccessor& closest) const;
+    /// A lineage's last package is done: @a lost_m3 of it stays out of the snow. @a how is lost or
+    /// stuck for a trace that ended it, stable for a remainder its site could not place.
+    void end_lineage(const SnowPackage& package, double lost_m3, TraceOutcome how);
     TraceSettings trace_settings() const;
-    openvdb::Vec3d terrain_normal(const openvdb::Vec3d& x, double r) const;
     void place_patch(double z_emit);
 
     SimulationSettings m_settings;
@@ -104,7 +113,8 @@ private:
     openvdb::FloatGrid::Ptr m_phi_dynamic;
     std::vector<uint8_t> m_receive;
     WindFieldPtr m_wind;
-    double m_angle_of_repose = 0.0;
+    SnowDeposition m_deposition;
+    bool m_all_receive = true;
     int m_half_width = 0;
     EmissionPatch m_footprint;  ///< scene footprint plus margin, at no particular height
     EmissionPatch m_patch;
@@ -116,7 +126,6 @@ private:
     int m_frame = 0;
     bool m_solids_changed = false;  ///< phi_dynamic changed since the wind last saw it
     double m_initial_wind_s = 0.0;
-    mutable double m_static_volume = -1.0;
 };
 
 } // namespace snowpipe

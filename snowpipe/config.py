@@ -28,7 +28,7 @@ from snowpipe.exceptions import ConfigError
 
 log = logging.getLogger(__name__)
 
-CURRENT_SCHEMA = 1
+CURRENT_SCHEMA = 2
 SHOT_FILE = "shot.toml"
 
 # Bumped when the payload hashed by config_hash changes shape, so old checkpoints stop matching.
@@ -199,7 +199,7 @@ def _int(lo: int | None = None, hi: int | None = None, unit: str = "") -> _Numbe
 
 
 # --------------------------------------------------------------------------------------------
-# The schema (version 1). Ranges and meanings are documented in docs/shot-toml.md.
+# The schema (version 2). Ranges and meanings are documented in docs/shot-toml.md.
 # --------------------------------------------------------------------------------------------
 
 
@@ -222,8 +222,13 @@ class SnowSection:
     snowfall_depth_m: float = _key(_float(0.0, 100.0, lo_open=True, unit="metres"), 0.25)
     # The shape-function smoothing alpha is defined on (0, 1]; the paper uses 0.8 throughout.
     alpha: float = _key(_float(0.0, 1.0, lo_open=True), 0.8)
-    propagation_buffer: int = _key(_int(1, 1_000_000, unit="propagations"), 128)
+    # The paper's 128 is for packages carrying a whole sphere; thin deposits carry ~1/20 of that.
+    propagation_buffer: int = _key(_int(1, 1_000_000, unit="propagations"), 1024)
     seed: int = _key(_int(0), 1)
+    # Peak height of one package's deposit on level ground: a thin layer, so that overlapping
+    # deposits average to a smooth surface. Below a tenth of a voxel a deposit is lost in the
+    # grid's noise (and the package count explodes); above 4 voxels the snow turns lumpy.
+    deposit_height_voxels: float = _key(_float(0.1, 4.0, unit="voxels"), 1.0)
     fall_speed_mps: float = _key(_float(0.0, 10.0, lo_open=True, unit="m/s"), 1.0)
 
 
@@ -358,6 +363,19 @@ def _upgrade_0_to_1(raw: dict[str, Any], source: str) -> dict[str, Any]:
             raise ConfigError(f"{source}: snow.temperature and snow.temperature_c both given in a "
                               f"schema-0 file; keep only snow.temperature (schema 0's name)")
         snow["temperature_c"] = snow.pop("temperature")
+    return raw
+
+
+@register_upgrade(1)
+def _upgrade_1_to_2(raw: dict[str, Any], source: str) -> dict[str, Any]:
+    """Schema 1 packages carried a sphere of snow of radius ``package_radius_m`` and lost most of it
+    to run-off; schema 2 packages carry a thin layer (``snow.deposit_height_voxels``) that stays where
+    it lands. No key changes, but the same file now keeps its ``snowfall_depth_m`` on open ground."""
+    snow = raw.get("snow")
+    depth = snow.get("snowfall_depth_m", 0.25) if isinstance(snow, dict) else 0.25
+    log.warning("%s: a schema 1 shot: its snow now stays where it lands, so snow.snowfall_depth_m = %s is "
+                "the depth on open ground; lower it if it was raised to make up for run-off, then set "
+                "shot.schema = 2", source, _show(depth))
     return raw
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import logging
 import json
 import math
 import re
@@ -256,7 +257,7 @@ def test13_schema0_file_is_upgraded(tmp_path: Path) -> None:
     new = load_shot(write_shot(tmp_path / "new", MINIMAL + "[snow]\ntemperature_c = -9\n"))
     assert old.snow.temperature_c == -9.0 and old.shot.schema == CURRENT_SCHEMA
     assert dataclasses.replace(old, path=new.path) == new
-    assert "schema = 1" in old.to_toml() and "temperature_c = -9.0" in old.to_toml()
+    assert f"schema = {CURRENT_SCHEMA}" in old.to_toml() and "temperature_c = -9.0" in old.to_toml()
     with pytest.raises(ConfigError, match="both given in a schema-0 file"):
         load_shot(write_shot(tmp_path / "both", MINIMAL + "schema = 0\n[snow]\ntemperature = -9\n"
                              "temperature_c = -9\n"))
@@ -265,10 +266,21 @@ def test13_schema0_file_is_upgraded(tmp_path: Path) -> None:
         load_shot(write_shot(tmp_path / "cur", MINIMAL + "[snow]\ntemperature = -9\n"))
 
 
-@pytest.mark.parametrize("value_text", ["2", "-1", '"1"', "true", "1.0"])
+@pytest.mark.parametrize("value_text", ["3", "-1", '"1"', "true", "1.0"])
 def test14_unknown_schema_version_is_refused(tmp_path: Path, value_text: str) -> None:
-    with pytest.raises(ConfigError, match=r"shot\.schema = .*expected an integer in \[0, 1\]"):
+    with pytest.raises(ConfigError, match=r"shot\.schema = .*expected an integer in \[0, 2\]"):
         load_shot(write_shot(tmp_path, MINIMAL + f"schema = {value_text}\n"))
+
+
+def test14b_schema1_file_upgrades_with_a_warning_about_its_snowfall(tmp_path: Path, caplog) -> None:
+    """Schema 1 packages lost most of their snow to run-off, so old shots asked for more snowfall
+    than they meant; schema 2 keeps it. The upgrade changes no key and says so."""
+    with caplog.at_level(logging.WARNING, logger="snowpipe.config"):
+        old = load_shot(write_shot(tmp_path / "old", MINIMAL + "schema = 1\n[snow]\nsnowfall_depth_m = 2.0\n"))
+    new = load_shot(write_shot(tmp_path / "new", MINIMAL + "[snow]\nsnowfall_depth_m = 2.0\n"))
+    assert dataclasses.replace(old, path=new.path) == new
+    assert old.snow.deposit_height_voxels == 1.0
+    assert any("schema 1" in r.message and "snow.snowfall_depth_m = 2.0" in r.message for r in caplog.records)
 
 
 def test15_upgrade_registry_refuses_a_second_function_for_a_version() -> None:

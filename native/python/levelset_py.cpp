@@ -112,6 +112,8 @@ void bind_levelset(nb::module_& m)
         .def("sample", &sample_grid, "points"_a, "Trilinear phi at (N,3) points, metres")
         .def("volume", [](const openvdb::FloatGrid& g) { nb::gil_scoped_release r; return level_set_volume(g); },
              "Enclosed volume, m^3 (tools::LevelSetMeasure)")
+        .def("inside_volume", [](const openvdb::FloatGrid& g) { nb::gil_scoped_release r; return inside_volume(g); },
+             "Volume, m^3, the voxels hold by their inside fractions (the deposits' estimator)")
         .def("mesh", &mesh_arrays, "(points, normals, triangles, quads) of the zero level set, wound outward")
         .def("top_heights", &top_heights, "xy"_a, "z_low"_a, "z_high"_a)
         .def("world_bounds", [](const openvdb::FloatGrid& g) {
@@ -126,19 +128,6 @@ void bind_levelset(nb::module_& m)
     m.def("shape_function", &shape_function, "d"_a, "h"_a, "r"_a, "alpha"_a);
     m.def("stable_height", &stable_height, "theta_deg"_a, "theta_aor_deg"_a, "r"_a);
     m.def("shape_volume", &shape_volume, "h"_a, "r"_a, "alpha"_a);
-    m.def("find_deposit_site", [](const openvdb::FloatGrid& phi, std::array<double, 3> x_s,
-                                  std::array<double, 3> n, double r) {
-        const LevelSetSampler sampler(phi);
-        const DepositSite site = find_deposit_site(sampler, {x_s[0], x_s[1], x_s[2]}, {n[0], n[1], n[2]}, r);
-        return nb::make_tuple(site.accepted, nb::make_tuple(site.center[0], site.center[1], site.center[2]));
-    }, "phi"_a, "x_s"_a, "n"_a, "r"_a, "Paper 4.4: (accepted, x_i) for a slide package at x_s");
-    m.def("apply_propagation", [](openvdb::FloatGrid& phi, std::array<double, 3> center,
-                                  std::array<double, 3> n, double r, double h, double alpha) {
-        openvdb::MaskGrid changed(false);
-        return apply_propagation(phi, Propagation{{center[0], center[1], center[2]}, {n[0], n[1], n[2]}, r, h},
-                                 alpha, changed);
-    }, "phi"_a, "center"_a, "n"_a, "r"_a, "h"_a, "alpha"_a,
-       "Union one shape-function solid into phi (in place); returns the volume gained, m^3");
     m.def("narrow_band_half_width", &narrow_band_half_width, "package_radius_m"_a, "voxel_size_m"_a);
 
     m.def("scan_convert", [](const Rows3<double>& points, const Rows3<int32_t>& triangles,

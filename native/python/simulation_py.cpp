@@ -35,7 +35,7 @@ nb::dict accounting_dict(const SnowSimulation& sim)
     return d;
 }
 
-// Packages as plain arrays for checkpoints: ints (id, kind | must_move << 8, steps, rng) and doubles
+// Packages as plain arrays for checkpoints: ints (id, kind | has_deposited << 8, steps, rng) and doubles
 // (volume, position, velocity, flutter phase, flutter frequency, time).
 nb::tuple packages_arrays(const SnowSimulation& sim)
 {
@@ -43,7 +43,7 @@ nb::tuple packages_arrays(const SnowSimulation& sim)
     std::vector<uint64_t> ints;
     std::vector<double> reals;
     for (const auto& p : packages) {
-        ints.insert(ints.end(), {p.id, uint64_t(p.kind) | (uint64_t(p.must_move) << 8), uint64_t(p.steps), p.rng_state});
+        ints.insert(ints.end(), {p.id, uint64_t(p.kind) | (uint64_t(p.has_deposited) << 8), uint64_t(p.steps), p.rng_state});
         reals.insert(reals.end(), {p.volume_m3, p.flake.position[0], p.flake.position[1], p.flake.position[2],
                                    p.flake.velocity[0], p.flake.velocity[1], p.flake.velocity[2],
                                    p.flake.flutter_phase, p.flake.flutter_frequency, p.flake.time});
@@ -62,7 +62,7 @@ std::vector<SnowPackage> packages_from_arrays(
         SnowPackage& p = out[i];
         p.id = ints(i, 0);
         p.kind = static_cast<PackageKind>(ints(i, 1) & 0xff);
-        p.must_move = static_cast<uint8_t>(ints(i, 1) >> 8);
+        p.has_deposited = static_cast<uint8_t>(ints(i, 1) >> 8);
         p.steps = static_cast<uint32_t>(ints(i, 2));
         p.rng_state = ints(i, 3);
         p.volume_m3 = reals(i, 0);
@@ -102,7 +102,8 @@ void bind_simulation(nb::module_& m)
         .def_rw("frame_count", &SimulationSettings::frame_count)
         .def_rw("fall_speed_mps", &SimulationSettings::fall_speed_mps)
         .def_rw("localized_renormalization", &SimulationSettings::localized_renormalization)
-        .def_rw("min_package_radius_fraction", &SimulationSettings::min_package_radius_fraction)
+        .def_rw("deposit_height_voxels", &SimulationSettings::deposit_height_voxels)
+        .def_rw("min_remainder_fraction", &SimulationSettings::min_remainder_fraction)
         .def_rw("sheet_half_thickness_voxels", &SimulationSettings::sheet_half_thickness_voxels);
 
     nb::class_<SnowSimulation>(m, "SnowSimulation", "Dual level sets + snow packages for one shot")
@@ -133,6 +134,7 @@ void bind_simulation(nb::module_& m)
         .def_prop_ro("initial_wind_s", &SnowSimulation::initial_wind_s,
                      "seconds construction spent in the wind's first update_solids (a fluid's initial solve)")
         .def_prop_ro("angle_of_repose_deg", &SnowSimulation::angle_of_repose_deg)
+        .def_prop_ro("package_volume", &SnowSimulation::package_volume, "m^3 of snow one wind package carries")
         .def_prop_ro("half_width_voxels", &SnowSimulation::half_width_voxels)
         .def_prop_ro("volume_components", [](const SnowSimulation& s) { return s.scan().volume_components; })
         .def_prop_ro("sheet_components", [](const SnowSimulation& s) { return s.scan().sheet_components; })
