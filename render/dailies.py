@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-from render.files import write_text
+from render.files import atomic_path, write_text
 from render.pipeline import CONTACT_SHEET, RENDER_DIR, finish_shot, read_manifest
 
 log = logging.getLogger(__name__)
@@ -126,8 +126,10 @@ def _key_numbers(out_dir: Path, stats: dict[str, Any], manifest: dict[str, Any])
 def _copy(source: Path, dest_dir: Path, name: str, root: Path) -> str | None:
     if not source.is_file():
         return None
-    dest_dir.mkdir(parents=True, exist_ok=True)
-    shutil.copy2(source, dest_dir / name)
+    # Copied through a temporary (a reader never sees half a movie), with this process's
+    # umask rather than the source's mode: the page's media must be as readable as the page.
+    with atomic_path(dest_dir / name) as tmp:
+        shutil.copyfile(source, tmp)
     return (dest_dir / name).relative_to(root).as_posix()
 
 

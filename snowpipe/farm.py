@@ -2,11 +2,11 @@
 
 The job has three steps (OpenJD) or layers (OpenCue):
 
-1. ``Sim``: one task for the whole shot, ``snowpipe sim SHOT --frames A-B --out OUT``. The
-   simulation is sequential in time, so it cannot be split; a retried task resumes from the
-   last checkpoint.
+1. ``Sim``: one task for the whole shot, ``snowpipe sim SHOT --frames A-B --out OUT --wait S``.
+   The simulation is sequential in time, so it cannot be split; a retried task resumes from
+   the last checkpoint (waiting out a lost host's lock lease first).
 2. ``Render``: one task per chunk of frames, ``snowpipe render SHOT --frames A-B --out OUT``,
-   after all of Sim.
+   after all of Sim. Chunks share OUT's lock, so any number run at once.
 3. ``Dailies``: ``snowpipe dailies OUT --out OUT/dailies``, after all of Render.
 
 OpenJD (``jobtemplate-2023-09``) gets job parameters for the shot folder, the output folder,
@@ -28,6 +28,7 @@ from typing import Any, Sequence
 from snowpipe.config import ShotConfig
 from snowpipe.exceptions import OutputError
 from snowpipe.fsutil import atomic_write_text
+from snowpipe.lock import LEASE_TTL_S
 from snowpipe.resources import ResourceEstimate
 
 log = logging.getLogger(__name__)
@@ -39,6 +40,9 @@ OPENJD_SPEC = "jobtemplate-2023-09"
 # Runs `$0 "$@" <extra words>`: the last job parameter holds extra arguments as shell words
 # (e.g. "--set grid.resolution=32"), which one argv entry cannot carry; bash splits them.
 _WITH_EXTRA_WORDS = 'eval "extra=($1)"; shift; exec "$0" "$@" "${extra[@]}"'
+# A Sim retried on another host after its first host was lost finds that host's lease on OUT
+# still valid for up to one TTL: it waits that out rather than failing (snowpipe.lock).
+SIM_LOCK_WAIT_ARGS = ["--wait", f"{2 * LEASE_TTL_S:g}"]
 
 
 @dataclass(frozen=True)
@@ -146,7 +150,7 @@ def openjd_template(job: FarmJob, template_dir: Path) -> dict[str, Any]:
         "description": "the whole shot in one task: the simulation is sequential; a retry resumes",
         "script": {"actions": {"onRun": _bash_with_extra("SimArgs", [
             "sim", "{{Param.ShotDir}}", "--frames", _frames_text(first, last),
-            "--out", "{{Param.OutDir}}", *threads])}},
+            "--out", "{{Param.OutDir}}", *SIM_LOCK_WAIT_ARGS, *threads])}},
     }
     requirements = _openjd_host_requirements(job)
     if requirements:
@@ -205,7 +209,7 @@ def write_openjd(job: FarmJob, path: Path) -> Path:
 
 def _cue_command(job: FarmJob, verb: str, frames: str) -> str:
     argv = [job.snowpipe, verb, str(job.cfg.shot_dir), "--frames", frames, "--out", str(job.out_dir),
-            *_threads_args(job, str(job.threads))]
+            *(SIM_LOCK_WAIT_ARGS if verb == "sim" else []), *_threads_args(job, str(job.threads))]
     if verb in ("sim", "render"):  # both read shot.toml, so both take the same --set overrides
         argv += [word for text in job.overrides for word in ("--set", text)]
     # Cuebot replaces #FRAME_START# / #FRAME_END# with the first / last frame of the chunk.

@@ -1,11 +1,16 @@
 """Atomic file publishing: a reader never sees a half-written file under its final name."""
 from __future__ import annotations
 
+import errno
 import os
-import tempfile
+import secrets
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
+
+#: The mode a new file gets before the umask (and a folder's default ACL) is applied: what
+#: ``open(..., "w")`` gives, so a published file is as readable as any file the user makes.
+NEW_FILE_MODE = 0o666
 
 
 def fsync_path(path: Path) -> None:
@@ -16,21 +21,54 @@ def fsync_path(path: Path) -> None:
         os.close(fd)
 
 
+def create_temporary(final: Path, suffix: str) -> tuple[Path, int]:
+    """Create ``.<stem>.<random>.tmp<suffix>`` beside ``final``; return it and the mode it got.
+
+    The file is created with :data:`NEW_FILE_MODE`, so the kernel applies the process umask
+    and any default ACL of the folder (0644 under umask 0022, 0664 under 0002), exactly as
+    for a file the user creates. ``tempfile.mkstemp`` would make it 0600, and the rename
+    would publish it unreadable to everyone else.
+    """
+    while True:
+        tmp = final.parent / f".{final.stem}.{secrets.token_hex(4)}.tmp{suffix}"
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, NEW_FILE_MODE)
+        except FileExistsError:
+            continue
+        try:
+            return tmp, os.fstat(fd).st_mode & 0o7777
+        finally:
+            os.close(fd)
+
+
+def restore_mode(path: Path, mode: int) -> None:
+    """Give ``path`` back the mode its temporary was created with.
+
+    Writers that replace the file themselves (USD saves through a sibling temporary) may not
+    keep the mode; a file system without POSIX modes refuses chmod, and then keeps its own.
+    """
+    try:
+        os.chmod(path, mode)
+    except OSError as exc:
+        if exc.errno not in (errno.EPERM, errno.ENOTSUP, errno.EROFS):
+            raise
+
+
 @contextmanager
 def atomic_path(final: Path | str, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``final``; on success fsync it and rename it into place.
 
     The temporary name keeps the final extension (USD and OpenVDB pick their format from it).
+    The published file has the mode the umask gives a new file (see ``create_temporary``).
     On any exception the temporary file is removed and ``final`` is left untouched.
     """
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
     ext = suffix if suffix is not None else "".join(final.suffixes[-1:])
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.stem}.", suffix=f".tmp{ext}", dir=final.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
+    tmp, mode = create_temporary(final, ext)
     try:
         yield tmp
+        restore_mode(tmp, mode)
         fsync_path(tmp)
         os.replace(tmp, final)
         dir_fd = os.open(final.parent, os.O_RDONLY)

@@ -120,7 +120,7 @@ def load_scene(path: Path, time_code: float | None = None) -> SceneGeometry:
     """
     path = Path(path)
     stage = open_stage(path)
-    return _collect(stage, path, _resolve_time(stage, time_code)).geometry()
+    return _collect(stage, path, scene_time_code(stage, time_code)).geometry()
 
 
 def scene_summary(path: Path) -> dict:
@@ -133,7 +133,7 @@ def scene_summary(path: Path) -> dict:
     """
     path = Path(path)
     stage = open_stage(path)
-    collection = _collect(stage, path, _resolve_time(stage, None))
+    collection = _collect(stage, path, scene_time_code(stage, None))
     geometry = collection.geometry()
     low, high = geometry.bounds()
     # The stage<->sim rotation only permutes and negates axes, so corners map to corners.
@@ -176,7 +176,9 @@ def _int_array(value: object) -> np.ndarray:
     return np.asarray(value if value is not None else [], dtype=np.int64).ravel()
 
 
-def _resolve_time(stage: Usd.Stage, time_code: float | None) -> Usd.TimeCode:
+def scene_time_code(stage: Usd.Stage, time_code: float | None = None) -> Usd.TimeCode:
+    """The time the scene is read at: ``time_code``, else startTimeCode, else Default
+    (``snowpipe handoff`` poses the asset at the same time)."""
     if time_code is not None:
         return Usd.TimeCode(float(time_code))
     if stage.HasAuthoredTimeCodeRange():

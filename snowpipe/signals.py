@@ -15,6 +15,8 @@ it reaches ``<point>`` for ``<frame>``: ``publish`` (between a frame's VDB and i
 ``checkpoint`` (checkpoint data written, manifest not yet renamed), ``assemble`` (before the
 value-clip assembly; frame = the last frame published) or ``trace`` (about 50 ms into the native
 simulate_frame of that frame, from a timer thread, so the kill lands inside tracing).
+``SNOWPIPE_TEST_STOP_AT=<point>:<frame>`` sends SIGSTOP instead (not at ``trace``): the process
+freezes there, holding its lock, until the test sends SIGCONT.
 """
 from __future__ import annotations
 
@@ -30,6 +32,7 @@ from snowpipe.exceptions import Interrupted
 log = logging.getLogger(__name__)
 
 KILL_ENV = "SNOWPIPE_TEST_KILL_AT"
+STOP_ENV = "SNOWPIPE_TEST_STOP_AT"
 _TRACE_KILL_DELAY_S = 0.05
 
 
@@ -70,8 +73,8 @@ def graceful_stop() -> Iterator[StopFlag]:
             signal.signal(s, previous)
 
 
-def _kill_target() -> tuple[str, int] | None:
-    text = os.environ.get(KILL_ENV, "")
+def _kill_target(env: str = KILL_ENV) -> tuple[str, int] | None:
+    text = os.environ.get(env, "")
     point, _, frame = text.partition(":")
     if not point or not frame.lstrip("-").isdigit():
         return None
@@ -79,7 +82,10 @@ def _kill_target() -> tuple[str, int] | None:
 
 
 def kill_point(point: str, frame: int) -> None:
-    """SIGKILL this process if ``SNOWPIPE_TEST_KILL_AT`` names ``point:frame`` (tests only)."""
+    """SIGKILL (or SIGSTOP) this process if ``SNOWPIPE_TEST_KILL_AT`` (``_STOP_AT``) names
+    ``point:frame`` (tests only)."""
+    if _kill_target(STOP_ENV) == (point, int(frame)):
+        os.kill(os.getpid(), signal.SIGSTOP)
     target = _kill_target()
     if target is None or target != (point, int(frame)):
         return

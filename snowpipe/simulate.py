@@ -23,6 +23,7 @@ from snowpipe.config import ShotConfig, config_hash, hashed_settings
 from snowpipe.exceptions import CheckpointError, Interrupted, OutputError, ResourceError, SnowpipeError
 from snowpipe.fsutil import atomic_path
 from snowpipe.ingest import SceneGeometry, load_scene
+from snowpipe.lock import EXCLUSIVE, Lease, clear_publishing, mark_publishing, output_lock
 from snowpipe.log import log_context, progress_enabled
 from snowpipe.publish import (STATS_NAME, SnowMesh, StageInfo, assemble, publish_frame, shot_layer_path, vdb_path,
                               write_stats)
@@ -215,6 +216,7 @@ def run_simulation(
     restart: bool = False,
     max_memory_bytes: int | None = None,
     stop: Any = None,
+    lock_wait_s: float = 0.0,
 ) -> SimulationResult:
     """Simulate ``cfg`` and publish frames ``frames`` (default: the shot's range) under ``out_dir``.
 
@@ -227,14 +229,30 @@ def run_simulation(
     machine's available memory. ``stop`` (``snowpipe.signals.StopFlag``) is checked after each
     frame's checkpoint: when set, the run ends with ``Interrupted``.
 
+    The run holds ``out_dir``'s exclusive lock (``snowpipe.lock``), waiting up to
+    ``lock_wait_s`` for another writer, and marks the folder as being republished from its
+    first frame publish until the new assembly is written.
+
     Raises SnowpipeError subclasses for bad input: CheckpointError for a corrupt checkpoint or
-    one written for other settings, ResourceError for the memory guard.
+    one written for other settings, ResourceError for the memory guard, LockHeld when another
+    live process writes ``out_dir``.
     """
     first, last = cfg.shot.frames
     publish_from, publish_to = frames if frames is not None else (first, last)
     if publish_from < first or publish_to > last or publish_to < publish_from:
         raise SnowpipeError(f"--frames {publish_from}-{publish_to} is outside the shot's frames {first}-{last}")
     out_dir = prepare_out_dir(Path(out_dir) if out_dir is not None else cfg.default_out_dir())
+    with output_lock(out_dir, EXCLUSIVE, "sim", lock_wait_s) as lease:
+        return _run_locked(cfg, out_dir, (publish_from, publish_to), threads, on_frame, restart,
+                           max_memory_bytes, stop, lease)
+
+
+def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads: int | None,
+                on_frame: Callable[[int, dict[str, Any]], None] | None, restart: bool,
+                max_memory_bytes: int | None, stop: Any, lease: Lease) -> SimulationResult:
+    """``run_simulation``'s work, inside the output folder's exclusive lock."""
+    first, last = cfg.shot.frames
+    publish_from, publish_to = frames
     remove_temporaries(out_dir)
     if restart:
         checkpoint.discard(out_dir)
@@ -267,6 +285,7 @@ def run_simulation(
         if ckpt.finished(publish_from, publish_to) and shot_layer_path(out_dir).is_file():
             log.info("frames %d-%d are already published in %s with these settings: nothing to do",
                      publish_from, publish_to, out_dir)
+            clear_publishing(out_dir)  # a run killed after its assembly left the mark
             result.stats = _read_stats(out_dir)
             return result
 
@@ -329,6 +348,8 @@ def run_simulation(
         if frame >= publish_from:
             with log_context(frame=frame, phase="publish"):
                 t0 = time.perf_counter()
+                lease.check()
+                mark_publishing(out_dir, lease)
                 write_frame_vdb(out_dir, frame, cfg, geometry, snow, sim.phi_dynamic, dx, wind)
                 if ground is None:
                     ground = ground_heights(sim, geometry)
@@ -349,6 +370,7 @@ def run_simulation(
             state.accounting = dict(sim.accounting())
             state.records = records
             state.published = sorted(published)
+            lease.check()
             checkpoint.save(out_dir, state, sim, native(), wind)
         with log_context(frame=frame, phase="simulate"):
             a = record["packages"]
@@ -369,12 +391,14 @@ def run_simulation(
         bar.close()
     with log_context(phase="assemble"):
         kill_point("assemble", publish_to)
+        lease.check()
         stats["sim_time_s"] = sum(r["wall_time_s"]["total"] for r in records)
         write_stats(out_dir, stats)
         assembled = _published_frames(out_dir, first, last)
         assemble(out_dir, info, assembled)
         state.assembled = assembled
         checkpoint.write_manifest(out_dir, state)
+        clear_publishing(out_dir)
     result.stats = stats
     return result
 

@@ -177,19 +177,34 @@ def _frame_range(stage: Usd.Stage | None, report: ValidationReport) -> list[int]
     return list(range(int(start), int(end) + 1))
 
 
-def _run_usd_validators(stage: Usd.Stage, time_codes: list[Usd.TimeCode], report: ValidationReport) -> None:
+def usd_validation(stage: Usd.Stage, time_codes: list[Usd.TimeCode]) -> tuple[list[str], list[str]]:
+    """(errors, warnings) of the UsdCore, UsdGeom and UsdUtils validators over ``stage``.
+
+    Each is ``<root layer name>: <validator>: <message> [<prim paths>]``.
+    """
     name = Path(stage.GetRootLayer().realPath).name
     # The keywords= form: a bare list of strings would be taken for TfType names.
     context = UsdValidation.ValidationContext(keywords=list(VALIDATOR_KEYWORDS))
+    errors: list[str] = []
+    warnings: list[str] = []
     for error in context.Validate(stage, time_codes):
         sites = ", ".join(str(s.GetPrim().GetPath()) for s in error.GetSites() if s.IsPrim())
         text = f"{name}: {error.GetName()}: {error.GetMessage()}" + (f" [{sites}]" if sites else "")
         if error.GetType() == UsdValidation.ValidationErrorType.Error:
-            report._problem(text)
+            errors.append(text)
         elif error.GetType() == UsdValidation.ValidationErrorType.Warn:
-            report._warning(text)
+            warnings.append(text)
         else:
             log.info("%s", text)
+    return errors, warnings
+
+
+def _run_usd_validators(stage: Usd.Stage, time_codes: list[Usd.TimeCode], report: ValidationReport) -> None:
+    errors, warnings = usd_validation(stage, time_codes)
+    for text in errors:
+        report._problem(text)
+    for text in warnings:
+        report._warning(text)
 
 
 def _check_frame_layers(

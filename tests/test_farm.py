@@ -152,7 +152,7 @@ def test08_openjd_job_runs_each_step_in_order(cube: ShotConfig, tmp_path: Path) 
     assert run.returncode == 0, run.stdout + run.stderr
     shot, out = str(cube.shot_dir), str(tmp_path / "out" / "cube")
     printed = [line.split("\t", 1)[-1] for line in run.stdout.splitlines()]
-    expected = [f"sim {shot} --frames 1-20 --out {out} --threads 2 --set snow.temperature_c=-8"]
+    expected = [f"sim {shot} --frames 1-20 --out {out} --wait 120 --threads 2 --set snow.temperature_c=-8"]
     expected += [f"render {shot} --frames {f} --out {out} --threads 2 --set snow.temperature_c=-8"
                  for f in ("1-8", "9-16", "17-20")]
     expected += [f"dailies {out} --out {out}/dailies"]
@@ -197,7 +197,7 @@ def test11_opencue_spec_layers_ranges_chunks_and_depends(cube: ShotConfig) -> No
     assert text["Sim"]["cores"] == text["Render"]["cores"] == "4.0"
     out = str(job.out_dir)
     assert text["Sim"]["cmd"] == (f"snowpipe sim {cube.shot_dir} --frames '#FRAME_START#-#FRAME_END#' "
-                                  f"--out {out} --threads 4 --set grid.resolution=32")
+                                  f"--out {out} --wait 120 --threads 4 --set grid.resolution=32")
     assert text["Render"]["cmd"] == (f"snowpipe render {cube.shot_dir} --frames '#FRAME_START#-#FRAME_END#' "
                                      f"--out {out} --threads 4 --set grid.resolution=32")
     assert text["Dailies"]["cmd"] == f"snowpipe dailies {out} --out {out}/dailies"

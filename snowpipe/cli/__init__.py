@@ -20,6 +20,7 @@ VERBS: dict[str, str] = {
     "dailies": "Write an HTML dailies page for one or more output folders",
     "run": "sim + render + dailies for one shot",
     "farm": "Write an OpenJD or OpenCue job for a shot",
+    "handoff": "Write a layer adding the snow to an asset as a variant and payload",
 }
 
 log = logging.getLogger("snowpipe")

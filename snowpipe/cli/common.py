@@ -51,6 +51,26 @@ def add_threads(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def seconds(text: str) -> float:
+    """argparse type: a finite number of seconds >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a number of seconds >= 0, got {text!r}")
+    return value
+
+
+def add_lock_wait(parser: argparse.ArgumentParser) -> None:
+    """``--wait SECONDS`` (``args.wait``): how long to wait for another writer's lock."""
+    parser.add_argument(
+        "--wait", type=seconds, default=0.0, metavar="SECONDS",
+        help="wait up to SECONDS while another snowpipe process writes the output folder "
+             "(default 0: exit 2 at once, naming it)",
+    )
+
+
 def default_threads() -> int:
     """The CPUs this process may run on (a farm slot's affinity), not the host's core count."""
     try:

@@ -5,6 +5,8 @@ turntable frames are numbered on the same timeline from the shot's first frame a
 last sim frame. ``--frames A-B`` renders every buildup and turntable frame numbered in
 [A, B]; frames already rendered with the same settings are skipped. Movies and the contact
 sheet are written when the range covers every frame (or later by ``snowpipe dailies``).
+Chunks hold OUT's shared lock, so they run side by side but never beside a ``sim``; a folder
+that a sim left half published is refused.
 """
 from __future__ import annotations
 
@@ -15,7 +17,8 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import add_overrides, add_shot, add_threads, make_parser, parse_frame_range
+from snowpipe.cli.common import (add_lock_wait, add_overrides, add_shot, add_threads, make_parser,
+                                 parse_frame_range)
 
 log = logging.getLogger(__name__)
 
@@ -35,6 +38,7 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         help="Mitsuba variant (default: the shot's render.variant)")
     add_overrides(parser, "render.spp=16")
     add_threads(parser)
+    add_lock_wait(parser)
     args = parser.parse_args(argv)
     for name in ("turntable", "res", "spp"):
         value = getattr(args, name)
@@ -83,11 +87,31 @@ def _translate_render_errors(body: Any) -> int:
         raise ConfigError(str(exc)) from None
 
 
+def render_published(out_dir: Path, settings: Any, metadata: dict[str, Any], frames: tuple[int, int] | None = None,
+                     turntable: int | None = None, threads: int | None = None, progress: bool | None = None,
+                     wait_s: float = 0.0) -> Any:
+    """``render.pipeline.render_shot`` under OUT's shared lock, on a consistently published OUT.
+
+    @throw LockHeld while a sim writes OUT (after ``wait_s``); OutputError when a sim left OUT
+    half published; SceneError / ConfigError for the renderer's input and backend errors.
+    """
+    from render.pipeline import render_shot
+    from snowpipe.exceptions import SceneError
+    from snowpipe.lock import SHARED, check_published, output_lock
+
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        raise SceneError(f"{out_dir}: no published output folder [hint: run 'snowpipe sim' first]")
+    with output_lock(out_dir, SHARED, "render", wait_s):
+        check_published(out_dir)
+        return _translate_render_errors(lambda: render_shot(
+            out_dir, settings, metadata, frames, turntable, threads, progress=progress))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parsed_args(sys.argv[1:] if argv is None else argv)
 
     def body() -> int:
-        from render.pipeline import render_shot
         from snowpipe.config import load_shot
         from snowpipe.log import progress_enabled, setup_logging
 
@@ -95,9 +119,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = load_shot(args.shot, args.overrides)
         out_dir = args.out or cfg.default_out_dir()
         settings = settings_from_config(cfg, args.res, args.spp, args.variant)
-        result = _translate_render_errors(lambda: render_shot(
-            out_dir, settings, metadata_from_config(cfg), args.frames, args.turntable, args.threads,
-            progress=progress_enabled()))
+        result = render_published(out_dir, settings, metadata_from_config(cfg), args.frames, args.turntable,
+                                  args.threads, progress_enabled(), args.wait)
         log.info("render: %d rendered, %d up to date, variant %s, %.1fs -> %s",
                  len(result.rendered), len(result.skipped), result.variant or "-", result.seconds,
                  result.render_dir)

@@ -1,4 +1,7 @@
-"""``snowpipe run SHOT``: simulate, publish, render and write the dailies page for one shot."""
+"""``snowpipe run SHOT``: simulate, publish, render and write the dailies page for one shot.
+
+The whole run holds OUT's exclusive lock, so no other writer slips in between its steps.
+"""
 from __future__ import annotations
 
 import argparse
@@ -7,7 +10,7 @@ from pathlib import Path
 from typing import Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import add_overrides, add_shot, add_threads, make_parser
+from snowpipe.cli.common import add_lock_wait, add_overrides, add_shot, add_threads, make_parser
 
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -20,34 +23,36 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--restart", action="store_true",
                         help="discard OUT/checkpoint and simulate from the first frame")
     add_threads(parser)
+    add_lock_wait(parser)
     return parser.parse_args(argv)
 
 
 def run_shot(shot: str | Path, out_dir: Path | None = None, overrides: Sequence[str] = (),
-             threads: int | None = None, render: bool = True, restart: bool = False) -> Path:
+             threads: int | None = None, render: bool = True, restart: bool = False,
+             wait_s: float = 0.0) -> Path:
     """sim -> publish -> render -> dailies; returns the dailies page (or the shot layer).
 
     The sim resumes from its checkpoint and stops cleanly on SIGTERM/SIGINT, as ``snowpipe sim``.
+    OUT's exclusive lock is held throughout (waiting up to ``wait_s`` for it).
     """
-    from snowpipe.cli.render import metadata_from_config, settings_from_config
+    from snowpipe.cli.dailies import dailies_page
+    from snowpipe.cli.render import metadata_from_config, render_published, settings_from_config
     from snowpipe.config import load_shot
+    from snowpipe.lock import EXCLUSIVE, output_lock
     from snowpipe.log import progress_enabled
     from snowpipe.signals import graceful_stop
-    from snowpipe.simulate import run_simulation
+    from snowpipe.simulate import prepare_out_dir, run_simulation
 
     cfg = load_shot(shot, overrides)
-    with graceful_stop() as stop:
-        result = run_simulation(cfg, out_dir=out_dir, threads=threads, restart=restart, stop=stop)
-    if not render:
-        return result.shot_layer
-    from render.dailies import write_dailies
-    from render.pipeline import render_shot
-    from snowpipe.cli.render import _translate_render_errors
-
-    _translate_render_errors(lambda: render_shot(
-        result.out_dir, settings_from_config(cfg), metadata_from_config(cfg), None, None, threads,
-        progress=progress_enabled()))
-    return write_dailies([result.out_dir], result.out_dir / "dailies")
+    out = prepare_out_dir(Path(out_dir) if out_dir is not None else cfg.default_out_dir())
+    with output_lock(out, EXCLUSIVE, "run", wait_s):
+        with graceful_stop() as stop:
+            result = run_simulation(cfg, out_dir=out, threads=threads, restart=restart, stop=stop)
+        if not render:
+            return result.shot_layer
+        render_published(out, settings_from_config(cfg), metadata_from_config(cfg), threads=threads,
+                         progress=progress_enabled())
+        return dailies_page([out], out / "dailies")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -58,7 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         setup_logging(args.verbose - args.quiet, args.log_json)
         print(run_shot(args.shot, args.out, args.overrides, args.threads, render=not args.no_render,
-                       restart=args.restart))
+                       restart=args.restart, wait_s=args.wait))
         return 0
 
     return run_guarded(body)

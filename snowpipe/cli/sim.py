@@ -5,6 +5,7 @@ command resumes after the last complete frame (the default), and does nothing wh
 are published already; a checkpoint written with other settings is refused unless --restart.
 SIGTERM / SIGINT stop the run after the current frame with exit code 3 (a second signal
 abandons the frame at once); the checkpoint is always consistent (see snowpipe.signals).
+The run holds OUT's exclusive lock: a second writer exits 2 naming it (snowpipe.lock).
 """
 from __future__ import annotations
 
@@ -14,7 +15,8 @@ from pathlib import Path
 from typing import Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import add_overrides, add_shot, add_threads, make_parser, parse_frame_range
+from snowpipe.cli.common import (add_lock_wait, add_overrides, add_shot, add_threads, make_parser,
+                                 parse_frame_range)
 
 
 def _memory_size(text: str) -> int:
@@ -43,6 +45,7 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         help="refuse the shot when its memory estimate exceeds SIZE (e.g. 8G, 512M); "
                              "the machine's available memory is always a limit")
     add_threads(parser)
+    add_lock_wait(parser)
     args = parser.parse_args(argv)
     return args
 
@@ -60,7 +63,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = load_shot(args.shot, args.overrides)
         with graceful_stop() as stop:
             result = run_simulation(cfg, out_dir=args.out, frames=args.frames, threads=args.threads,
-                                    restart=args.restart, max_memory_bytes=args.max_memory, stop=stop)
+                                    restart=args.restart, max_memory_bytes=args.max_memory, stop=stop,
+                                    lock_wait_s=args.wait)
         print(result.shot_layer)
         return 0
 

@@ -1,0 +1,326 @@
+"""Hand the snow to lighting as part of an asset: a variant set holding the snow as a payload.
+
+:func:`write_handoff` writes a new layer and never edits the asset::
+
+    #usda 1.0
+    (
+        defaultPrim = "World"                  # the asset's default prim
+        metersPerUnit = 1, upAxis = "Y"        # the asset's
+        subLayers = [@../assets/set.usda@]     # the asset, by relative path
+        customLayerData = {dictionary snowpipe = {...}}   # where the snow came from
+    )
+    over "World" (variants = {string snow = "demo"}  prepend variantSets = "snow")
+    {
+        variantSet "snow" = {
+            "none" {}
+            "demo" {
+                def Xform "Snow" (prepend payload = @../out/demo/frames/snow.0012.usdc@</Snow>)
+                {
+                    matrix4d xformOp:transform = ...   # only when it is not the identity
+                    uniform token[] xformOpOrder = ["xformOp:transform"]
+                }
+            }
+        }
+    }
+
+A payload cannot pick a time, so a static handoff points at one frame's layer (by default
+the last published frame); ``animated`` points at ``snow.usda`` and its value clips. The snow
+is published in the sim scene's world space, in its units and up axis. Under the asset's
+default prim it would pick up that prim's transform, so the variant's ``xformOp:transform``
+undoes the default prim's pose (at the time the sim reads a scene, ``ingest.scene_time_code``)
+and converts the snow's units and axes to the asset's. The snow then follows the asset
+wherever it is placed. The layer is validated (UsdCore, UsdGeom, UsdUtils) before it is
+renamed into place. The sim scene's world space is assumed to be the asset's: hand off onto
+the asset the shot was simulated on, or onto one that places it the same way.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
+
+from snowpipe import __version__, units
+from snowpipe.exceptions import OutputError, SceneError
+from snowpipe.fsutil import atomic_path
+from snowpipe.ingest import scene_time_code
+from snowpipe.lock import check_published
+from snowpipe.publish import (
+    SNOW_PRIM_PATH,
+    STATS_NAME,
+    frame_layer_path,
+    relative_asset_path,
+    reload_layers_under,
+    snow_layer_path,
+)
+from snowpipe.validate import usd_validation
+
+log = logging.getLogger(__name__)
+
+OFF_VARIANT = "none"
+DEFAULT_VARIANT_SET = "snow"
+DEFAULT_PRIM_NAME = "Snow"
+_VARIANT_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]*")
+#: customLayerData key that marks a layer as written by this module (it may be rewritten).
+PROVENANCE_KEY = "snowpipe"
+
+
+@dataclass(frozen=True)
+class HandoffResult:
+    """What :func:`write_handoff` wrote."""
+
+    layer: Path
+    snow_prim: Sdf.Path  # e.g. /World/Snow, inside the variant
+    variant_set: str
+    variant: str
+    payload: str  # the payload's asset path, relative to the layer
+    frame: int | None  # None for an animated handoff
+    transform: Gf.Matrix4d  # the variant's xformOp:transform (row vectors, USD convention)
+
+
+def published_frames(out_dir: Path) -> list[int]:
+    """The frames ``OUT/snow.usda`` assembles, ascending.
+
+    @throw OutputError when OUT holds no assembly (the sim has not finished).
+    """
+    path = snow_layer_path(out_dir)
+    if not path.is_file():
+        raise OutputError(f"{path}: missing; OUT is not a finished snowpipe sim [hint: run 'snowpipe sim']")
+    stage = Usd.Stage.Open(str(path), Usd.Stage.LoadNone)
+    prim = stage.GetPrimAtPath(SNOW_PRIM_PATH) if stage else None
+    active = Usd.ClipsAPI(prim).GetClipActive() if prim else None
+    if not active:
+        raise OutputError(f"{path}: {SNOW_PRIM_PATH} assembles no frame layers (value clips)")
+    return sorted(int(round(time)) for time, _index in active)
+
+
+def snow_to_asset_matrix(snow_up: str, snow_mpu: float, asset_up: str, asset_mpu: float) -> Gf.Matrix4d:
+    """Snow stage units and axes -> asset units and axes, as a USD (row-vector) matrix."""
+    column = units.sim_to_stage_matrix(asset_up, asset_mpu) @ units.stage_to_sim_matrix(snow_up, snow_mpu)
+    return Gf.Matrix4d(column.T.tolist())
+
+
+def write_handoff(out_dir: Path | str, asset: Path | str, layer: Path | str, frame: int | None = None,
+                  variant_set: str = DEFAULT_VARIANT_SET, variant: str | None = None, animated: bool = False,
+                  prim_name: str = DEFAULT_PRIM_NAME) -> HandoffResult:
+    """Write ``layer``: ``asset`` plus a variant set with OUT's snow as a payload (module doc).
+
+    ``frame`` (static handoff) defaults to the last published frame; ``animated`` hands off
+    the whole buildup instead. ``variant`` defaults to the shot's name. ``layer`` may replace
+    an earlier handoff layer, never any other file.
+
+    @throw OutputError for an unfinished or half-published OUT, an unpublished ``frame``, or a
+    ``layer`` that exists and is not a handoff layer (or is one of the asset's layers).
+    @throw SceneError when the asset cannot be opened, has no usable default prim, or already
+    has the variant set or the snow prim.
+    @throw OutputError for a bad variant set, variant or prim name (naming the flag).
+    """
+    out_dir, asset, layer = Path(out_dir), Path(asset), Path(layer)
+    check_published(out_dir)
+    reload_layers_under(out_dir)
+    frames = published_frames(out_dir)
+    if animated and frame is not None:
+        raise OutputError("--frame and --animated exclude each other: an animated handoff has every frame")
+    if not animated:
+        frame = frames[-1] if frame is None else int(frame)
+        if frame not in frames or not frame_layer_path(out_dir, frame).is_file():
+            raise OutputError(f"{frame_layer_path(out_dir, frame)}: frame {frame} is not published in {out_dir} "
+                              f"(published: {_ranges(frames)})")
+    variant = variant if variant is not None else _default_variant(out_dir)
+    _check_names(variant_set, variant, prim_name)
+
+    asset_stage = _open_asset(asset)
+    default_prim = _default_prim(asset_stage, asset)
+    snow_path = default_prim.GetPath().AppendChild(prim_name)
+    if default_prim.GetVariantSets().HasVariantSet(variant_set):
+        raise SceneError(f"{asset}: {default_prim.GetPath()} already has a variant set {variant_set!r}; "
+                         f"choose another --variant-set")
+    if asset_stage.GetPrimAtPath(snow_path):
+        raise SceneError(f"{asset}: {snow_path} already exists; choose another --prim")
+    _check_target(layer, asset_stage)
+
+    snow_stage = Usd.Stage.Open(str(snow_layer_path(out_dir)), Usd.Stage.LoadNone)
+    snow_up, snow_mpu = str(UsdGeom.GetStageUpAxis(snow_stage)), float(UsdGeom.GetStageMetersPerUnit(snow_stage))
+    asset_up, asset_mpu = str(UsdGeom.GetStageUpAxis(asset_stage)), float(UsdGeom.GetStageMetersPerUnit(asset_stage))
+    if asset_up not in ("Y", "Z"):
+        raise SceneError(f"{asset}: upAxis = {asset_up!r}; allowed 'Y' or 'Z'")
+    if (snow_up, snow_mpu) != (asset_up, asset_mpu):
+        log.info("%s is %s-up in %g m units, the snow %s-up in %g m: the variant converts the snow",
+                 asset, asset_up, asset_mpu, snow_up, snow_mpu)
+    pose = UsdGeom.Xformable(default_prim).ComputeLocalToWorldTransform(scene_time_code(asset_stage)) \
+        if default_prim.IsA(UsdGeom.Xformable) else Gf.Matrix4d(1.0)
+    transform = snow_to_asset_matrix(snow_up, snow_mpu, asset_up, asset_mpu) * pose.GetInverse()
+
+    target = snow_layer_path(out_dir) if animated else frame_layer_path(out_dir, frame)
+    payload = relative_asset_path(target, layer.parent)
+    spec = _handoff_layer(asset_stage, default_prim.GetName())
+    _set_provenance(spec, out_dir, layer, frame, variant_set, variant, animated, snow_stage)
+    if animated:
+        _copy_time_range(spec, asset_stage, snow_stage)
+    _author_variants(spec, default_prim.GetPath(), variant_set, variant, prim_name, payload, transform)
+    # Last: a stage on the anonymous layer could not resolve the relative path (and would warn).
+    spec.subLayerPaths.append(relative_asset_path(asset, layer.parent))
+    times = [Usd.TimeCode(f) for f in frames] if animated else [Usd.TimeCode(frame)]
+    try:
+        with atomic_path(layer) as tmp:
+            if not spec.Export(str(tmp)):
+                raise OutputError(f"{layer}: USD could not write the layer")
+            _validate(tmp, layer, snow_path, times)
+    except Tf.ErrorException as exc:
+        raise OutputError(f"{layer}: cannot write: {_last_line(exc)}") from None
+    except OSError as exc:
+        raise OutputError(f"{layer}: cannot write: {exc.strerror or exc}") from None
+    reload_layers_under(layer.parent)
+    log.info("handoff %s: %s {%s = %s | %s} payload @%s@", layer, snow_path, variant_set, variant,
+             OFF_VARIANT, payload)
+    return HandoffResult(layer, snow_path, variant_set, variant, payload, frame, transform)
+
+
+# --------------------------------------------------------------------------------------------
+# @cond internals
+
+
+def _default_variant(out_dir: Path) -> str:
+    """The shot's name (from stats.json, else the folder's), made a valid variant name."""
+    try:
+        name = str(json.loads((out_dir / STATS_NAME).read_text()).get("shot") or "")
+    except (OSError, ValueError, AttributeError):
+        name = ""
+    return re.sub(r"[^A-Za-z0-9_-]", "_", name or out_dir.name) or "snow"
+
+
+def _check_names(variant_set: str, variant: str, prim_name: str) -> None:
+    if not Sdf.Path.IsValidIdentifier(variant_set):
+        raise OutputError(f"--variant-set {variant_set!r} is not a USD identifier (letters, digits, _)")
+    if not _VARIANT_NAME.fullmatch(variant):
+        raise OutputError(f"--variant {variant!r} is not a USD variant name (letters, digits, _ and -)")
+    if variant == OFF_VARIANT:
+        raise OutputError(f"--variant {variant!r} is the variant without snow; name the snow variant otherwise")
+    if not Sdf.Path.IsValidIdentifier(prim_name):
+        raise OutputError(f"--prim {prim_name!r} is not a USD prim name (letters, digits, _)")
+
+
+def _open_asset(asset: Path) -> Usd.Stage:
+    if not asset.is_file():
+        raise SceneError(f"{asset}: asset not found")
+    try:
+        # Payloads stay unloaded: only the default prim's pose and the stage metadata matter.
+        stage = Usd.Stage.Open(str(asset), Usd.Stage.LoadNone)
+    except Tf.ErrorException as exc:
+        raise SceneError(f"{asset}: cannot open the asset: {_last_line(exc)}") from None
+    if stage is None:
+        raise SceneError(f"{asset}: cannot open the asset")
+    return stage
+
+
+def _default_prim(stage: Usd.Stage, asset: Path) -> Usd.Prim:
+    prim = stage.GetDefaultPrim()
+    if not prim:
+        name = stage.GetRootLayer().defaultPrim
+        why = f"its defaultPrim {name!r} does not exist" if name else "it has no defaultPrim"
+        raise SceneError(f"{asset}: {why}; the snow variant set goes on the default prim, so set one")
+    # Its own payload may carry its transform; load the prim alone, not its descendants.
+    stage.Load(prim.GetPath(), Usd.LoadWithoutDescendants)
+    if prim.IsA(UsdGeom.Gprim):
+        raise SceneError(f"{asset}: default prim {prim.GetPath()} is a {prim.GetTypeName()}; a gprim cannot "
+                         f"hold the snow (UsdGeom encapsulation): make it an Xform or Scope")
+    return prim
+
+
+def _check_target(layer: Path, asset_stage: Usd.Stage) -> None:
+    """Refuse to write over one of the asset's layers, or over a file that is not a handoff."""
+    target = layer.resolve()
+    for used in asset_stage.GetUsedLayers():
+        if used.realPath and Path(used.realPath).resolve() == target:
+            raise OutputError(f"{layer}: is a layer of the asset; handoff never edits the asset, "
+                              f"choose another --out")
+    if not layer.exists():
+        return
+    try:
+        existing = Sdf.Layer.OpenAsAnonymous(str(layer), True)
+    except Tf.ErrorException:
+        existing = None
+    if existing is None or PROVENANCE_KEY not in dict(existing.customLayerData):
+        raise OutputError(f"{layer}: exists and is not a snowpipe handoff layer; not overwriting it, "
+                          f"choose another --out or remove it")
+
+
+def _handoff_layer(asset_stage: Usd.Stage, default_prim: str) -> Sdf.Layer:
+    spec = Sdf.Layer.CreateAnonymous(".usda")
+    root = asset_stage.GetRootLayer()
+    spec.defaultPrim = default_prim
+    # The asset's effective metrics, authored explicitly (its own may rely on the fallbacks).
+    spec.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, str(UsdGeom.GetStageUpAxis(asset_stage)))
+    spec.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, float(UsdGeom.GetStageMetersPerUnit(asset_stage)))
+    # A sublayer's time metadata counts only in the root layer: carry the asset's over.
+    for key in ("timeCodesPerSecond", "framesPerSecond", "startTimeCode", "endTimeCode"):
+        if root.pseudoRoot.HasInfo(key):
+            spec.pseudoRoot.SetInfo(key, root.pseudoRoot.GetInfo(key))
+    return spec
+
+
+def _copy_time_range(spec: Sdf.Layer, asset_stage: Usd.Stage, snow_stage: Usd.Stage) -> None:
+    """An animated handoff plays the buildup: give the layer the shot's range if the asset has none."""
+    if not spec.pseudoRoot.HasInfo("startTimeCode"):
+        spec.startTimeCode = snow_stage.GetStartTimeCode()
+        spec.endTimeCode = snow_stage.GetEndTimeCode()
+    ours, theirs = asset_stage.GetTimeCodesPerSecond(), snow_stage.GetTimeCodesPerSecond()
+    if ours != theirs:
+        log.warning("the asset runs at %g time codes per second and the snow at %g: USD rescales the "
+                    "buildup's time codes by %g in this layer", ours, theirs, ours / theirs)
+
+
+def _set_provenance(spec: Sdf.Layer, out_dir: Path, layer: Path, frame: int | None, variant_set: str,
+                    variant: str, animated: bool, snow_stage: Usd.Stage) -> None:
+    info: dict[str, Any] = {
+        "out": relative_asset_path(out_dir, layer.parent), "variantSet": variant_set, "variant": variant,
+        "animated": animated, "version": __version__,
+        "shotFrames": Vt.IntArray([int(snow_stage.GetStartTimeCode()), int(snow_stage.GetEndTimeCode())]),
+    }
+    if frame is not None:
+        info["frame"] = int(frame)
+    spec.customLayerData = {PROVENANCE_KEY: info}
+
+
+def _author_variants(spec: Sdf.Layer, prim_path: Sdf.Path, variant_set: str, variant: str, prim_name: str,
+                     payload: str, transform: Gf.Matrix4d) -> None:
+    stage = Usd.Stage.Open(spec, Usd.Stage.LoadNone)
+    stage.SetEditTarget(Usd.EditTarget(spec))
+    over = stage.OverridePrim(prim_path)
+    sets = over.GetVariantSets().AddVariantSet(variant_set, Usd.ListPositionFrontOfPrependList)
+    sets.AddVariant(OFF_VARIANT)
+    sets.AddVariant(variant)
+    sets.SetVariantSelection(variant)
+    with sets.GetVariantEditContext():
+        snow = UsdGeom.Xform.Define(stage, prim_path.AppendChild(prim_name))
+        snow.GetPrim().GetPayloads().AddPayload(Sdf.Payload(payload, SNOW_PRIM_PATH))
+        if not Gf.IsClose(transform, Gf.Matrix4d(1.0), 1e-12):
+            snow.AddTransformOp().Set(transform)
+
+
+def _validate(tmp: Path, layer: Path, snow_path: Sdf.Path, times: list[Usd.TimeCode]) -> None:
+    """Open the written layer with the snow loaded; refuse it if the snow is missing or a
+    validator reports an error. Only the default prim's branch is composed (population mask):
+    the asset's own other prims are not this layer's to judge."""
+    mask = Usd.StagePopulationMask([snow_path.GetParentPath()])
+    stage = Usd.Stage.OpenMasked(str(tmp), mask, Usd.Stage.LoadAll)
+    snow = stage.GetPrimAtPath(snow_path) if stage else None
+    if not snow or not any(child.IsA(UsdGeom.Mesh) for child in snow.GetChildren()):
+        raise OutputError(f"{layer}: the payload did not compose a snow mesh under {snow_path}")
+    errors, _warnings = usd_validation(stage, times)
+    if errors:
+        raise OutputError(f"{layer}: fails USD validation: {errors[0].replace(tmp.name, layer.name)}")
+
+
+def _ranges(frames: list[int]) -> str:
+    return f"{frames[0]}-{frames[-1]}" if frames == list(range(frames[0], frames[-1] + 1)) else \
+        ", ".join(str(f) for f in frames)
+
+
+def _last_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[-1].strip() if text else type(exc).__name__
