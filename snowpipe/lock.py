@@ -50,7 +50,7 @@ import socket
 import threading
 import time
 from contextlib import ExitStack, contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from datetime import datetime
 from pathlib import Path
 from typing import Any, Iterable, Iterator
@@ -175,7 +175,7 @@ class Lease:
                 log.error("%s: %s", self.folder, by)
             self.lost = by
             return
-        self.holder = _replace(self.holder, renewed=time.time())
+        self.holder = replace(self.holder, renewed=time.time())
         _write_replace(self.path, self.holder)
 
     def start_renewing(self) -> None:
@@ -500,10 +500,6 @@ def _read(path: Path) -> _Found | None:
         holder = Holder(mode="unknown", host="unknown", pid=0, verb="(unreadable lease)", user="unknown",
                         started=mtime, renewed=mtime, ttl_s=LEASE_TTL_S, token="")
     return _Found(holder, raw)
-
-
-def _replace(holder: Holder, **changes: Any) -> Holder:
-    return Holder(**{**asdict(holder), **changes})
 
 
 def _remove_old_scratch(directory: Path) -> None:

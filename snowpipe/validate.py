@@ -7,7 +7,8 @@ frame from the assembly's start to end time code:
 * every frame has a layer ``frames/snow.NNNN.usdc`` and a clip in ``snow.usda``;
 * each snow mesh sample is well formed (``snowpipe.publish.mesh_problems``) and inside its extent;
 * every VDB a volume field points at exists, opens with ``vdb_print -l`` and holds the grids
-  ``snow`` and ``surface`` (plus any other fieldName that points at it).
+  ``snow`` and ``surface`` (plus any other fieldName that points at it);
+* no sim left the folder half republished (``snowpipe.lock.check_published``).
 
 Problems make the folder unusable; warnings are what ``--strict`` also fails on.
 """
@@ -25,6 +26,7 @@ import numpy as np
 from pxr import Tf, Usd, UsdGeom, UsdValidation, UsdVol
 
 from snowpipe.exceptions import OutputError
+from snowpipe.lock import check_published
 from snowpipe.publish import (
     FIELD_NAMES,
     FRAMES_DIR,
@@ -105,6 +107,10 @@ def validate_output(out_dir: Path) -> ValidationReport:
             f"{out_dir}: not a snowpipe output folder (no shot_snow.usda, snow.usda or frames/)"
         )
     report = ValidationReport(out_dir)
+    try:
+        check_published(out_dir)
+    except OutputError as exc:
+        report._problem(str(exc))
     reload_layers_under(out_dir)  # judge the files on disk, not copies this process holds
     shot_stage = _open_stage(shot_layer_path(out_dir), report)
     snow_stage = _open_stage(snow_layer_path(out_dir), report)

@@ -19,6 +19,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -48,7 +49,7 @@ def held_in_thread(folder: Path, mode: str, verb: str = "render") -> tuple[threa
 
 
 def forge_lease(folder: Path, name: str, **changes) -> lock.Holder:
-    holder = lock._replace(lock.new_holder(EXCLUSIVE if name == "exclusive.json" else SHARED, "sim"), **changes)
+    holder = replace(lock.new_holder(EXCLUSIVE if name == "exclusive.json" else SHARED, "sim"), **changes)
     lock.lock_dir(folder).mkdir(parents=True, exist_ok=True)
     lock.write_lease(lock.lock_dir(folder) / name, holder)
     return holder
@@ -310,3 +311,25 @@ def test15_a_sim_killed_mid_publish_leaves_a_folder_render_refuses(reference: Pa
     assert resumed.returncode == 0, resumed.stderr
     lock.check_published(out)  # consistent again
     assert json.loads((out / "stats.json").read_text())["settings"]["snow"]["seed"] == 2
+
+
+def test16_run_holds_the_folder_through_its_own_render_and_dailies(tmp_path: Path) -> None:
+    """`run` nests render's shared and dailies' locks inside its exclusive one; a second
+    dailies on the same page folder is refused while one holds it."""
+    from snowpipe.cli.dailies import dailies_page
+    from snowpipe.cli.run import run_shot
+
+    out = tmp_path / "out"
+    overrides = ["grid.resolution=24", "shot.frames=[1,3]", "render.resolution=16", "render.spp=1",
+                 "render.turntable_frames=1"]
+    page = run_shot(DEMO, out, overrides, threads=2)
+    assert page == out / "dailies" / "index.html" and page.is_file()
+    assert (out / "render" / "turntable.mp4").is_file()
+    assert not lock.lock_dir(out).exists() and not lock.lock_dir(out / "dailies").exists()
+    done, thread = held_in_thread(out / "dailies", EXCLUSIVE, "dailies")
+    try:
+        with pytest.raises(LockHeld, match="snowpipe dailies"):
+            dailies_page([out], out / "dailies")
+    finally:
+        done.set()
+        thread.join()

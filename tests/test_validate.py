@@ -232,3 +232,14 @@ def test12_report_lists_a_bounded_number_of_problems(tmp_path: Path) -> None:
     assert short.count("  problem: ") == 2
     assert f"and {len(report.problems) - 2} more problems" in short
     assert report.format(max_listed=None).count("  problem: ") == len(report.problems)
+
+
+def test13_a_half_republished_folder_is_reported(tmp_path: Path) -> None:
+    """A sim killed between publishing frames and assembling them leaves the publishing mark."""
+    from snowpipe import lock
+
+    out, _ = build_output(tmp_path, with_vdbs=False)
+    holder = lock.new_holder(lock.EXCLUSIVE, "sim")
+    lock.write_lease(out / lock.PUBLISHING_MARK, holder)
+    report = validate_output(out)
+    assert problems_mentioning(report.problems, "half published", f"pid {holder.pid}", "stopped before assembling")
