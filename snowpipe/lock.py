@@ -44,6 +44,7 @@ import getpass
 import json
 import logging
 import os
+import pwd
 import random
 import secrets
 import socket
@@ -484,21 +485,25 @@ def _write_replace(path: Path, holder: Holder) -> None:
 
 
 def _read(path: Path) -> _Found | None:
-    """The lease at ``path``; None when there is none. An unreadable lease (being written on
-    a file system without links, or damaged) counts from its mtime with the default TTL."""
+    """The lease at ``path``; None when there is none. A lease that cannot be read (being
+    written on a file system without links, damaged, or another user's under a private umask)
+    counts from its mtime with the default TTL, and names the file's owner."""
     try:
+        info = path.stat()
         raw = path.read_bytes()
-        mtime = path.stat().st_mtime
     except FileNotFoundError:
         return None
+    except PermissionError:
+        raw = b""
     try:
         fields: dict[str, Any] = json.loads(raw)
         holder = Holder(**fields)
         if not isinstance(holder.pid, int) or not isinstance(holder.renewed, (int, float)):
             raise TypeError("bad field types")
     except (ValueError, TypeError):
-        holder = Holder(mode="unknown", host="unknown", pid=0, verb="(unreadable lease)", user="unknown",
-                        started=mtime, renewed=mtime, ttl_s=LEASE_TTL_S, token="")
+        holder = Holder(mode="unknown", host="unknown", pid=0, verb=f"(unreadable lease {path.name})",
+                        user=_owner(info.st_uid), started=info.st_mtime, renewed=info.st_mtime,
+                        ttl_s=LEASE_TTL_S, token="")
     return _Found(holder, raw)
 
 
@@ -518,6 +523,13 @@ def _user() -> str:
         return getpass.getuser()
     except (KeyError, OSError):
         return str(os.getuid())
+
+
+def _owner(uid: int) -> str:
+    try:
+        return pwd.getpwuid(uid).pw_name
+    except KeyError:
+        return str(uid)
 
 
 def _process(pid: int) -> tuple[bool, int | None]:

@@ -333,3 +333,17 @@ def test16_run_holds_the_folder_through_its_own_render_and_dailies(tmp_path: Pat
     finally:
         done.set()
         thread.join()
+
+
+def test17_an_unreadable_lease_counts_as_live_until_its_mtime_is_a_ttl_old(tmp_path: Path) -> None:
+    """A damaged (or, for another user, unreadable) lease cannot name its pid: only its age counts."""
+    path = lock.lock_dir(tmp_path) / "exclusive.json"
+    path.parent.mkdir()
+    path.write_text("{not json")
+    with pytest.raises(LockHeld, match=r"unreadable lease exclusive.json.* user \w+"):
+        with output_lock(tmp_path, EXCLUSIVE, "sim"):
+            pass
+    old = time.time() - lock.LEASE_TTL_S - 5
+    os.utime(path, (old, old))
+    with output_lock(tmp_path, EXCLUSIVE, "sim") as lease:
+        assert lock.holders(tmp_path)[0].token == lease.holder.token
