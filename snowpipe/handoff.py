@@ -174,7 +174,9 @@ def write_handoff(out_dir: Path | str, asset: Path | str, layer: Path | str, fra
         raise OutputError(f"{layer}: cannot write: {_last_line(exc)}") from None
     except OSError as exc:
         raise OutputError(f"{layer}: cannot write: {exc.strerror or exc}") from None
-    reload_layers_under(layer.parent)
+    held = Sdf.Layer.Find(str(layer))
+    if held is not None and not held.dirty:
+        held.Reload(True)  # a stage this process holds on an earlier handoff sees this one
     log.info("handoff %s: %s {%s = %s | %s} payload @%s@", layer, snow_path, variant_set, variant,
              OFF_VARIANT, payload)
     return HandoffResult(layer, snow_path, variant_set, variant, payload, frame, transform)
