@@ -32,6 +32,7 @@ add_library(snowpipe_core STATIC
   native/transport.cpp
   native/deposit.cpp
   native/renormalize.cpp
+  native/repose.cpp
   native/simulation.cpp
   native/fluid.cpp
   native/fluid_advection.cpp
@@ -49,6 +50,7 @@ target_compile_options(snowpipe_core PRIVATE -Wall -Wno-deprecated-declarations)
 nanobind_add_module(_native STABLE_ABI NB_STATIC
   native/python/module.cpp
   native/python/levelset_py.cpp
+  native/python/deposit_py.cpp
   native/python/simulation_py.cpp
   native/python/fluid_py.cpp
 )

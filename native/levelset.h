@@ -83,6 +83,14 @@ openvdb::FloatGrid::Ptr snow_level_set(const openvdb::FloatGrid& phi_dynamic,
 void renormalize_local(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static,
                        const openvdb::MaskGrid& changed);
 
+/// Settle the snow: @a iterations steps of curvature flow, phi += lambda * (discrete Laplacian),
+/// on the voxels of phi_dynamic within three voxels of its surface where the snow is at least
+/// one voxel thick (at full strength from two), then one uniform correction that gives back the
+/// volume the flow moved (by inside_volume), and a local renormalization. Grid-scale roughness
+/// (two-voxel waves halve each step) goes; the solid, bare ground and thin cap edges stay put,
+/// and smoothing never steepens a slope, so theta_AOR still holds. Returns the voxels touched.
+size_t settle_snow(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static, int iterations);
+
 /// Full-band LevelSetTracker::normalize, as the paper does; kept for the benchmark comparison.
 void renormalize_full(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static);
 

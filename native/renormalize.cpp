@@ -9,6 +9,7 @@
 #include <tbb/parallel_for.h>
 
 #include <cmath>
+#include <vector>
 
 namespace snowpipe {
 
@@ -78,6 +79,66 @@ void renormalize_local(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid
             else target.setValue(ijk, value);
         }
     }
+}
+
+size_t settle_snow(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static, int iterations)
+{
+    constexpr double kLambda = 0.125;  // below 1/6: the explicit 7-point step stays stable
+    const double dx = phi_dynamic.voxelSize()[0];
+    struct Voxel { openvdb::Coord ijk; float weight; };
+    std::vector<Voxel> region;
+    {
+        auto solid = phi_static.getConstAccessor();
+        for (auto it = phi_dynamic.cbeginValueOn(); it; ++it) {
+            if (std::abs(*it) >= 3.0 * dx) continue;
+            const double thickness = (solid.getValue(it.getCoord()) - *it) / dx;
+            const double weight = openvdb::math::Clamp(thickness - 1.0, 0.0, 1.0);
+            if (weight > 0.0) region.push_back({it.getCoord(), static_cast<float>(weight)});
+        }
+    }
+    if (region.empty() || iterations <= 0) return 0;
+    std::vector<float> old_values(region.size()), values(region.size());
+    {
+        auto acc = phi_dynamic.getConstAccessor();
+        for (size_t i = 0; i < region.size(); ++i) old_values[i] = acc.getValue(region[i].ijk);
+    }
+    const auto volume_change = [&](const std::vector<float>& now) {
+        double sum = 0.0;
+        for (size_t i = 0; i < region.size(); ++i)
+            sum += inside_fraction(now[i], dx) - inside_fraction(old_values[i], dx);
+        return sum * dx * dx * dx;
+    };
+    auto acc = phi_dynamic.getAccessor();
+    for (int step = 0; step < iterations; ++step) {
+        for (size_t i = 0; i < region.size(); ++i) {  // Jacobi: every voxel reads the last step
+            const openvdb::Coord& c = region[i].ijk;
+            const double sum = acc.getValue(c.offsetBy(1, 0, 0)) + acc.getValue(c.offsetBy(-1, 0, 0)) +
+                               acc.getValue(c.offsetBy(0, 1, 0)) + acc.getValue(c.offsetBy(0, -1, 0)) +
+                               acc.getValue(c.offsetBy(0, 0, 1)) + acc.getValue(c.offsetBy(0, 0, -1));
+            const double phi = acc.getValue(c);
+            values[i] = static_cast<float>(phi + kLambda * region[i].weight * (sum - 6.0 * phi));
+        }
+        for (size_t i = 0; i < region.size(); ++i) acc.setValue(region[i].ijk, values[i]);
+    }
+    // Give back what the flow moved: a uniform offset of the smoothed surface, weighted as the flow.
+    double surface_weight = 0.0;
+    for (size_t i = 0; i < region.size(); ++i)
+        if (std::abs(values[i]) < 0.5 * dx) surface_weight += region[i].weight;
+    if (surface_weight > 0.0) {
+        const double offset = volume_change(values) / (surface_weight * dx * dx);
+        for (size_t i = 0; i < region.size(); ++i) {
+            values[i] = static_cast<float>(values[i] + offset * region[i].weight);
+            acc.setValue(region[i].ijk, values[i]);
+        }
+    }
+    openvdb::MaskGrid changed(false);
+    changed.setTransform(phi_dynamic.transform().copy());
+    {
+        auto mask = changed.getAccessor();
+        for (const auto& v : region) mask.setValueOn(v.ijk);
+    }
+    renormalize_local(phi_dynamic, phi_static, changed);
+    return region.size();
 }
 
 void renormalize_full(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static)

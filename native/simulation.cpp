@@ -1,5 +1,7 @@
 #include "simulation.h"
 
+#include "repose.h"
+
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 
@@ -15,6 +17,8 @@ double seconds_since(Clock::time_point t0)
 {
     return std::chrono::duration<double>(Clock::now() - t0).count();
 }
+
+constexpr int kReposeRounds = 3;
 
 DepositSettings deposit_settings(const SimulationSettings& s)
 {
@@ -171,9 +175,33 @@ FrameTimings SnowSimulation::simulate_frame()
         m_queue.push_back(p);
     }
 
+    drain_queue(timings);
+    // Deposits side by side may leave the snow steeper than theta_AOR allows; what lies above
+    // the stable surface slides on, and may itself land somewhere too steep: a few rounds.
+    for (int round = 0; round < kReposeRounds && release_unstable_snow(timings) > 0; ++round)
+        drain_queue(timings);
+    if (s.settle_iterations > 0) {
+        const auto t0 = Clock::now();
+        if (settle_snow(*m_phi_dynamic, *m_phi_static, s.settle_iterations) > 0) m_solids_changed = true;
+        timings.renormalize_s += seconds_since(t0);
+    }
+    // The wind sees the frame's snow once, at its end: a frame adds a small fraction of a fluid
+    // cell, and classifying all cells after every flush cost more than the deposits themselves.
+    if (m_solids_changed) {
+        const auto t0 = Clock::now();
+        m_wind->update_solids(*m_phi_dynamic);
+        m_solids_changed = false;
+        timings.wind_s += seconds_since(t0);
+    }
+    ++m_frame;
+    return timings;
+}
+
+void SnowSimulation::drain_queue(FrameTimings& timings)
+{
     const TraceSettings trace = trace_settings();
     while (!m_queue.empty()) {
-        const size_t n = std::min<size_t>(m_queue.size(), size_t(s.propagation_buffer));
+        const size_t n = std::min<size_t>(m_queue.size(), size_t(m_settings.propagation_buffer));
         std::vector<SnowPackage> batch(m_queue.begin(), m_queue.begin() + n);
         m_queue.erase(m_queue.begin(), m_queue.begin() + n);
         std::vector<TraceResult> results(n);
@@ -190,16 +218,47 @@ FrameTimings SnowSimulation::simulate_frame()
         timings.trace_s += seconds_since(t0);
         flush(batch, results, timings);
     }
-    // The wind sees the frame's snow once, at its end: a frame adds a small fraction of a fluid
-    // cell, and classifying all cells after every flush cost more than the deposits themselves.
-    if (m_solids_changed) {
-        const auto t0 = Clock::now();
-        m_wind->update_solids(*m_phi_dynamic);
-        m_solids_changed = false;
-        timings.wind_s += seconds_since(t0);
+}
+
+size_t SnowSimulation::release_unstable_snow(FrameTimings& timings)
+{
+    const auto t0 = Clock::now();
+    openvdb::MaskGrid changed(false);
+    changed.setTransform(m_phi_dynamic->transform().copy());
+    const SlidSnow slid = limit_to_angle_of_repose(*m_phi_dynamic, *m_phi_static, angle_of_repose_deg(),
+                                                   0.1 * m_settings.voxel_size_m, changed);
+    renormalize_local(*m_phi_dynamic, *m_phi_static, changed);
+    timings.deposit_s += seconds_since(t0);
+    if (slid.points.empty()) return 0;
+    m_solids_changed = true;
+    m_accounting.volume_deposited -= slid.total_m3;
+    m_accounting.volume_slid += slid.total_m3;
+    // The snow leaves as slide packages of about a package's volume each, from the columns it
+    // came off, in column order; each restarts on the surface a quarter radius above it.
+    const double package = m_deposition.package_volume();
+    const openvdb::Vec3d lift(0.0, 0.0, 0.25 * m_settings.package_radius_m);
+    size_t made = 0;
+    double carried = 0.0, handed_out = 0.0;
+    for (size_t c = 0; c < slid.points.size(); ++c) {
+        carried += slid.volumes_m3[c];
+        const bool last = c + 1 == slid.points.size();
+        if (carried < package && !last) continue;
+        SnowPackage p;
+        p.id = m_next_id++;
+        p.kind = PackageKind::slide_package;
+        // The last one takes what is left to the last bit, so that the books balance exactly.
+        p.volume_m3 = last ? slid.total_m3 - handed_out : carried;
+        p.flake.position = slid.points[c] + lift;
+        uint64_t stream = p.id;
+        p.rng_state = splitmix64(stream);
+        p.has_deposited = 1;
+        handed_out += p.volume_m3;
+        carried = 0.0;
+        m_queue.push_back(p);
+        ++made;
     }
-    ++m_frame;
-    return timings;
+    m_accounting.packages_slid += made;
+    return made;
 }
 
 void SnowSimulation::end_lineage(const SnowPackage& package, double lost_m3, TraceOutcome how)

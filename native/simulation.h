@@ -31,6 +31,8 @@ struct SimulationSettings {
     /// A remainder is "significant" (paper 4.4) from this fraction of a package's volume; smaller
     /// ones cannot be resolved and are counted as lost (unresolved).
     double min_remainder_fraction = 0.01;
+    /// Curvature-flow steps of settle_snow at the end of each frame (0: none).
+    int settle_iterations = 2;
     /// Half thickness given to open sheets, in voxels: thick enough that central differences
     /// of phi never straddle both faces of the sheet.
     double sheet_half_thickness_voxels = 1.5;
@@ -42,11 +44,13 @@ struct Accounting {
     uint64_t packages_deposited = 0;  ///< packages some of whose snow (their lineage's) stayed
     uint64_t packages_lost = 0;       ///< packages none of whose snow stayed: escaped, blocked or stuck
     uint64_t packages_stuck = 0;      ///< part of packages_lost: used up their steps
+    uint64_t packages_slid = 0;       ///< slide packages made of snow the angle of repose shed
     uint64_t propagations = 0;
     uint64_t flushes = 0;
     double volume_emitted = 0.0;
     double volume_deposited = 0.0;
     double volume_lost = 0.0;         ///< escaped + blocked + stuck + unresolved remainders
+    double volume_slid = 0.0;         ///< snow taken off slopes steeper than theta_AOR and moved on
     double volume_unresolved = 0.0;   ///< part of volume_lost: remainders too small to place, or
                                       ///< left at a full site with no downhill to move on to
 };
@@ -103,6 +107,9 @@ private:
                      const openvdb::Int32Grid::ConstAccessor& closest) const;
     /// A lineage's last package is done: @a lost_m3 of it stays out of the snow. @a how is lost or
     /// stuck for a trace that ended it, stable for a remainder its site could not place.
+    void drain_queue(FrameTimings& timings);
+    /// limit_to_angle_of_repose, and the snow it takes off queued as slide packages; their count.
+    size_t release_unstable_snow(FrameTimings& timings);
     void end_lineage(const SnowPackage& package, double lost_m3, TraceOutcome how);
     TraceSettings trace_settings() const;
     void place_patch(double z_emit);

@@ -39,13 +39,13 @@ log = logging.getLogger(__name__)
 CHECKPOINT_DIR = "checkpoint"
 MANIFEST_NAME = "manifest.json"
 #: Version of the manifest layout; a checkpoint with another version is refused as foreign.
-FORMAT = 1
+FORMAT = 2
 _IDENTITY = np.eye(4)
 
 # Accounting keys restore() needs (the rest of the accounting dict is derived).
 ACCOUNTING_KEYS = (
-    "packages_emitted", "packages_deposited", "packages_lost", "packages_stuck", "propagations",
-    "flushes", "volume_emitted", "volume_deposited", "volume_lost", "volume_unresolved",
+    "packages_emitted", "packages_deposited", "packages_lost", "packages_stuck", "packages_slid", "propagations",
+    "flushes", "volume_emitted", "volume_deposited", "volume_lost", "volume_unresolved", "volume_slid",
 )
 
 

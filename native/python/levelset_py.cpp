@@ -1,7 +1,6 @@
 /// Bindings for levelset.h, scan_convert.h, deposit.h (the pure functions) and vdb_io.h.
 #include "arrays.h"
 
-#include "deposit.h"
 #include "fluid.h"
 #include "levelset.h"
 #include "scan_convert.h"
@@ -109,6 +108,8 @@ void bind_levelset(nb::module_& m)
         .def_prop_ro("background", [](const openvdb::FloatGrid& g) { return g.background(); })
         .def_prop_ro("active_voxel_count", [](const openvdb::FloatGrid& g) { return g.activeVoxelCount(); })
         .def("memory_bytes", [](const openvdb::FloatGrid& g) { return g.memUsage(); })
+        .def("copy", [](const openvdb::FloatGrid& g) { return std::shared_ptr<openvdb::FloatGrid>(g.deepCopy()); },
+             "A deep copy")
         .def("sample", &sample_grid, "points"_a, "Trilinear phi at (N,3) points, metres")
         .def("volume", [](const openvdb::FloatGrid& g) { nb::gil_scoped_release r; return level_set_volume(g); },
              "Enclosed volume, m^3 (tools::LevelSetMeasure)")
@@ -122,12 +123,6 @@ void bind_levelset(nb::module_& m)
             return nb::make_tuple(nb::make_tuple(lo[0], lo[1], lo[2]), nb::make_tuple(hi[0], hi[1], hi[2]));
         });
 
-    m.def("angle_of_repose", &angle_of_repose, "temperature_c"_a,
-          "theta_AOR in degrees for a temperature in [-35, 0] C (paper 4.1)");
-    m.def("shape_volume_coefficient", &shape_volume_coefficient, "alpha"_a);
-    m.def("shape_function", &shape_function, "d"_a, "h"_a, "r"_a, "alpha"_a);
-    m.def("stable_height", &stable_height, "theta_deg"_a, "theta_aor_deg"_a, "r"_a);
-    m.def("shape_volume", &shape_volume, "h"_a, "r"_a, "alpha"_a);
     m.def("narrow_band_half_width", &narrow_band_half_width, "package_radius_m"_a, "voxel_size_m"_a);
 
     m.def("scan_convert", [](const Rows3<double>& points, const Rows3<int32_t>& triangles,

@@ -8,6 +8,7 @@
 namespace nb = nanobind;
 
 void bind_levelset(nb::module_& m);
+void bind_deposit(nb::module_& m);
 void bind_simulation(nb::module_& m);
 void bind_fluid(nb::module_& m);
 
@@ -15,6 +16,7 @@ NB_MODULE(_native, m) {
     openvdb::initialize();
     m.doc() = "snowpipe native core: dual level sets, snow packages, deposition, wind";
     bind_levelset(m);
+    bind_deposit(m);
     bind_simulation(m);
     bind_fluid(m);
 

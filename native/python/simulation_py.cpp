@@ -24,6 +24,7 @@ nb::dict accounting_dict(const SnowSimulation& sim)
     d["packages_deposited"] = a.packages_deposited;
     d["packages_lost"] = a.packages_lost;
     d["packages_stuck"] = a.packages_stuck;
+    d["packages_slid"] = a.packages_slid;
     d["packages_in_flight"] = sim.packages_in_flight();
     d["propagations"] = a.propagations;
     d["flushes"] = a.flushes;
@@ -31,6 +32,7 @@ nb::dict accounting_dict(const SnowSimulation& sim)
     d["volume_deposited"] = a.volume_deposited;
     d["volume_lost"] = a.volume_lost;
     d["volume_unresolved"] = a.volume_unresolved;
+    d["volume_slid"] = a.volume_slid;
     d["volume_in_flight"] = sim.volume_in_flight();
     return d;
 }
@@ -104,6 +106,7 @@ void bind_simulation(nb::module_& m)
         .def_rw("localized_renormalization", &SimulationSettings::localized_renormalization)
         .def_rw("deposit_height_voxels", &SimulationSettings::deposit_height_voxels)
         .def_rw("min_remainder_fraction", &SimulationSettings::min_remainder_fraction)
+        .def_rw("settle_iterations", &SimulationSettings::settle_iterations)
         .def_rw("sheet_half_thickness_voxels", &SimulationSettings::sheet_half_thickness_voxels);
 
     nb::class_<SnowSimulation>(m, "SnowSimulation", "Dual level sets + snow packages for one shot")
@@ -166,12 +169,14 @@ void bind_simulation(nb::module_& m)
             a.packages_deposited = nb::cast<uint64_t>(accounting["packages_deposited"]);
             a.packages_lost = nb::cast<uint64_t>(accounting["packages_lost"]);
             a.packages_stuck = nb::cast<uint64_t>(accounting["packages_stuck"]);
+            a.packages_slid = nb::cast<uint64_t>(accounting["packages_slid"]);
             a.propagations = nb::cast<uint64_t>(accounting["propagations"]);
             a.flushes = nb::cast<uint64_t>(accounting["flushes"]);
             a.volume_emitted = nb::cast<double>(accounting["volume_emitted"]);
             a.volume_deposited = nb::cast<double>(accounting["volume_deposited"]);
             a.volume_lost = nb::cast<double>(accounting["volume_lost"]);
             a.volume_unresolved = nb::cast<double>(accounting["volume_unresolved"]);
+            a.volume_slid = nb::cast<double>(accounting["volume_slid"]);
             sim.restore(phi_dynamic->deepCopy(), packages_from_arrays(ints, reals), a, frames_done, next_id);
         }, "phi_dynamic"_a, "package_ints"_a, "package_reals"_a, "accounting"_a, "frames_done"_a, "next_id"_a);
 }
