@@ -4,8 +4,9 @@
 
 OUT_DIR is a published shot (default out/fig10_bunny; ``--fixture`` uses a small built-in
 one). For each variant (llvm_ad_rgb and scalar_rgb) it renders N turntable frames through
-``render.pipeline.render_shot`` (into a scratch copy, so nothing is skipped or overwritten)
-and the same meshes through a minimal Mitsuba script that writes one EXR per frame. Frame 1
+``render.pipeline.render_shot`` (into a scratch copy, so nothing is skipped or overwritten):
+beauty, snow matte pass, EXR with the matte, matte PNG and tone-mapped PNG; and the same
+meshes through a minimal Mitsuba script that writes one EXR per frame. Frame 1
 of each run holds JIT compilation and scene loading, so the table reports the steady-state
 fastest of frames 2..N (other jobs on a
 shared machine only ever add time) and the pipeline-over-bare overhead ratio (target <= 1.3x).
@@ -24,7 +25,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from render import backend, camera, usdscene  # noqa: E402
+from render import backend, camera, display, tonemap, usdscene  # noqa: E402
 from render.pipeline import SNOW_ALBEDO, ShotGeometry, camera_for, FrameJob, render_shot  # noqa: E402
 from render.settings import RenderSettings  # noqa: E402
 
@@ -45,11 +46,22 @@ def _scratch_copy(out_dir: Path, dest: Path) -> Path:
 
 
 def pipeline_seconds(out_dir: Path, settings: RenderSettings, frames: int, threads: int | None) -> list[float]:
+    """Per turntable frame: render, snow matte, EXR and matte PNG (the sidecar's seconds), plus
+    the tone-mapped PNG. A call whose range misses the shot's last frame (the exposure meter)
+    leaves the PNGs to later, so they are timed here with the analytic exposure."""
     info = usdscene.stage_info(usdscene.open_published(out_dir))
     render_shot(out_dir, settings, {}, frames=(info.first_frame, info.first_frame + frames - 1),
                 turntable=frames, threads=threads)
-    sidecars = [out_dir / "render" / f"turntable.{info.first_frame + i:04d}.json" for i in range(frames)]
-    return [json.loads(p.read_text())["seconds"] for p in sidecars]
+    render_dir = out_dir / "render"
+    stems = [f"turntable.{info.first_frame + i:04d}" for i in range(frames)]
+    exposure = tonemap.shot_exposure(None, "bench", settings.pixel_fields())
+    seconds = []
+    for stem in stems:
+        started = time.perf_counter()
+        display.write_display_png(render_dir / f"{stem}.exr", render_dir / f"{stem}.png", exposure)
+        png_s = time.perf_counter() - started
+        seconds.append(json.loads((render_dir / f"{stem}.json").read_text())["seconds"] + png_s)
+    return seconds
 
 
 def bare_seconds(out_dir: Path, settings: RenderSettings, frames: int, threads: int | None,

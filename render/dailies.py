@@ -22,6 +22,7 @@ log = logging.getLogger(__name__)
 
 PLOT_W, PLOT_H, PLOT_PAD = 420, 200, 40
 VOLUME_SERIES = (("deposited", "#2b7bba"), ("measured", "#d9822b"))
+DEPTH_COLOR = "#2b7bba"
 
 
 @dataclass
@@ -30,9 +31,10 @@ class ShotCard:
     media: dict[str, str] = field(default_factory=dict)  # role -> path relative to index.html
     numbers: dict[str, str] = field(default_factory=dict)
     plot_svg: str = ""
+    depth_plot_svg: str = ""
 
 
-def _read_stats(out_dir: Path) -> dict[str, Any]:
+def read_stats(out_dir: Path) -> dict[str, Any]:
     try:
         return json.loads((out_dir / "stats.json").read_text())
     except (OSError, ValueError) as exc:
@@ -40,15 +42,17 @@ def _read_stats(out_dir: Path) -> dict[str, Any]:
         return {}
 
 
-def volume_plot_svg(frames: list[dict[str, Any]]) -> str:
-    """An inline SVG line plot of snow volume (m^3) against frame, one line per series."""
-    series = {name: [(float(f["frame"]), float(f.get("volume_m3", {}).get(name, 0.0))) for f in frames
-                     if name in f.get("volume_m3", {})] for name, _ in VOLUME_SERIES}
-    points = [p for values in series.values() for p in values]
+Series = tuple[str, str, list[tuple[float, float]]]  # name, colour, (x, y) points
+
+
+def line_plot_svg(series: Sequence[Series], y_label: str, aria_label: str) -> str:
+    """An inline SVG line plot against frame, one polyline per series, y from 0 to the maximum."""
+    points = [p for _, _, values in series for p in values]
     if not points:
         return ""
     x0, x1 = min(p[0] for p in points), max(p[0] for p in points)
-    y1 = max(max(p[1] for p in points), 1e-12)
+    y_max = max(p[1] for p in points)
+    y1 = max(y_max, 1e-12)
     width, height = PLOT_W - 2 * PLOT_PAD, PLOT_H - 2 * PLOT_PAD
 
     def sx(x: float) -> float:
@@ -58,21 +62,41 @@ def volume_plot_svg(frames: list[dict[str, Any]]) -> str:
         return PLOT_PAD + height - y / y1 * height
 
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" class="plot" width="{PLOT_W}" height="{PLOT_H}" '
-             f'viewBox="0 0 {PLOT_W} {PLOT_H}" role="img" aria-label="snow volume against frame">',
+             f'viewBox="0 0 {PLOT_W} {PLOT_H}" role="img" aria-label="{html.escape(aria_label)}">',
              f'<rect x="{PLOT_PAD}" y="{PLOT_PAD}" width="{width}" height="{height}" fill="none" stroke="#999"/>',
              f'<text x="{PLOT_W / 2}" y="{PLOT_H - 8}" text-anchor="middle">frame</text>',
-             f'<text x="{PLOT_PAD}" y="{PLOT_PAD - 10}">volume (m&#179;), max {y1:.4g}</text>',
+             f'<text x="{PLOT_PAD}" y="{PLOT_PAD - 10}">{y_label}, max {y_max:.4g}</text>',
              f'<text x="{PLOT_PAD}" y="{PLOT_PAD + height + 16}" text-anchor="middle">{x0:g}</text>',
              f'<text x="{PLOT_PAD + width}" y="{PLOT_PAD + height + 16}" text-anchor="middle">{x1:g}</text>']
-    for i, (name, color) in enumerate(VOLUME_SERIES):
-        values = series[name]
+    for i, (name, color, values) in enumerate(series):
         if not values:
             continue
         path = " ".join(f"{sx(x):.1f},{sy(y):.1f}" for x, y in values)
-        parts.append(f'<polyline class="series-{name}" fill="none" stroke="{color}" stroke-width="2" points="{path}"/>')
-        parts.append(f'<text x="{PLOT_PAD + 8}" y="{PLOT_PAD + 16 + 16 * i}" fill="{color}">{name}</text>')
+        label = html.escape(name)
+        parts.append(f'<polyline class="series-{label}" fill="none" stroke="{color}" stroke-width="2" points="{path}"/>')
+        parts.append(f'<text x="{PLOT_PAD + 8}" y="{PLOT_PAD + 16 + 16 * i}" fill="{color}">{label}</text>')
     parts.append("</svg>")
     return "\n".join(parts)
+
+
+def volume_plot_svg(frames: list[dict[str, Any]]) -> str:
+    """An inline SVG line plot of snow volume (m^3) against frame, one line per series."""
+    series = [(name, color, [(float(f["frame"]), float(f["volume_m3"][name])) for f in frames
+                             if name in f.get("volume_m3", {})]) for name, color in VOLUME_SERIES]
+    return line_plot_svg(series, "volume (m&#179;)", "snow volume against frame")
+
+
+def open_ground_depths(frames: list[dict[str, Any]]) -> list[tuple[float, float]]:
+    """``(frame, mean depth on open ground in metres)`` from stats.json frame records."""
+    values = [(f.get("frame"), (f.get("depth_m") or {}).get("open_ground_mean")) for f in frames]
+    return [(float(frame), float(depth)) for frame, depth in values if frame is not None and depth is not None]
+
+
+def depth_plot_svg(named_frames: Sequence[tuple[str, str, list[dict[str, Any]]]]) -> str:
+    """An inline SVG plot of the mean snow depth on open ground (m) against frame, one line per
+    ``(name, colour, stats.json frames)``; empty when no record has ``depth_m.open_ground_mean``."""
+    series = [(name, color, open_ground_depths(frames)) for name, color, frames in named_frames]
+    return line_plot_svg(series, "mean depth on open ground (m)", "mean snow depth on open ground against frame")
 
 
 def _sum_wall_time(frames: list[dict[str, Any]]) -> float:
@@ -97,7 +121,7 @@ def _first(*values: Any) -> Any:
     return next((v for v in values if v is not None), None)
 
 
-def _key_numbers(out_dir: Path, stats: dict[str, Any], manifest: dict[str, Any]) -> dict[str, str]:
+def key_numbers(out_dir: Path, stats: dict[str, Any], manifest: dict[str, Any]) -> dict[str, str]:
     meta = manifest.get("metadata", {})
     frames = stats.get("frames", [])
     numbers: dict[str, str] = {}
@@ -135,7 +159,7 @@ def _copy(source: Path, dest_dir: Path, name: str, root: Path) -> str | None:
 
 def _card(out_dir: Path, dest: Path, slug: str) -> ShotCard:
     manifest = read_manifest(out_dir) or {}
-    stats = _read_stats(out_dir)
+    stats = read_stats(out_dir)
     finish_shot(out_dir)  # movies and sheet, if a farm rendered the frames in chunks
     card = ShotCard(name=str(manifest.get("metadata", {}).get("snowpipe:shot", out_dir.name)))
     media_dir = dest / slug
@@ -148,7 +172,8 @@ def _card(out_dir: Path, dest: Path, slug: str) -> ShotCard:
     if depth_maps:
         card.media["depth"] = _copy(depth_maps[-1], media_dir, "depth.png", dest) or ""
     card.plot_svg = volume_plot_svg(stats.get("frames", []))
-    card.numbers = _key_numbers(out_dir, stats, manifest)
+    card.depth_plot_svg = depth_plot_svg([("open ground", DEPTH_COLOR, stats.get("frames", []))])
+    card.numbers = key_numbers(out_dir, stats, manifest)
     return card
 
 
@@ -175,19 +200,29 @@ window.addEventListener('load', function () {
 """
 
 
+def video_figure(src: str, role: str, caption: str = "", extra: str = "") -> str:
+    """A ``<figure>`` with one movie: a turntable loops, a buildup stops on its last frame."""
+    src = html.escape(src)
+    loop = " loop" if role == "turntable" else ""
+    return (f'<figure><video src="{src}" class="{role}" controls{loop} muted playsinline preload="auto"{extra}>'
+            f'</video><figcaption>{html.escape(caption or role)} (<a href="{src}">{html.escape(Path(src).name)}'
+            "</a>)</figcaption></figure>")
+
+
 def _card_html(card: ShotCard) -> str:
     name = html.escape(card.name)
     parts = [f'<section class="card" id="{name}"><h2>{name}</h2><div class="media">']
     for role in ("turntable", "buildup"):
         if role in card.media:
-            src = html.escape(card.media[role])
-            parts.append(f'<figure><video src="{src}" controls loop muted playsinline></video>'
-                         f'<figcaption>{role} (<a href="{src}">{role}.mp4</a>)</figcaption></figure>')
+            parts.append(video_figure(card.media[role], role))
     if "contact" in card.media:
         parts.append(f'<figure><img src="{html.escape(card.media["contact"])}" alt="contact sheet">'
                      "<figcaption>contact sheet</figcaption></figure>")
     if card.plot_svg:
         parts.append(f"<figure>{card.plot_svg}<figcaption>snow volume against frame</figcaption></figure>")
+    if card.depth_plot_svg:
+        parts.append(f"<figure>{card.depth_plot_svg}<figcaption>mean snow depth on open ground against "
+                     "frame</figcaption></figure>")
     if card.media.get("depth"):
         parts.append(f'<figure><img class="depth" src="{html.escape(card.media["depth"])}" alt="top-view depth map">'
                      "<figcaption>top-view depth, last frame</figcaption></figure>")
@@ -195,6 +230,22 @@ def _card_html(card: ShotCard) -> str:
     parts += [f"<tr><td>{html.escape(k)}</td><td>{v}</td></tr>" for k, v in card.numbers.items()]
     parts.append("</table></section>")
     return "\n".join(parts)
+
+
+def unique_slug(out_dir: Path, used: set[str]) -> str:
+    """The media folder name for ``out_dir``: its own name, made unique on the page."""
+    slug = Path(out_dir).name or "shot"
+    while slug in used:  # two folders with one name keep separate media
+        slug += "_"
+    used.add(slug)
+    return slug
+
+
+def page_html(title: str, body: str, script: str = "", style: str = "") -> str:
+    """A whole dailies page: the shared style and load check, plus ``style``, ``script`` and ``body``."""
+    return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
+            f"<style>{_STYLE}{style}</style><script>{_CHECK_SCRIPT}{script}</script></head>\n"
+            f"<body><h1>{html.escape(title)}</h1>\n{body}\n</body></html>\n")
 
 
 def write_dailies(out_dirs: Sequence[Path], dest: Path) -> Path:
@@ -205,16 +256,9 @@ def write_dailies(out_dirs: Sequence[Path], dest: Path) -> Path:
     used: set[str] = set()
     for out_dir in out_dirs:
         out_dir = Path(out_dir)
-        slug = out_dir.name or "shot"
-        while slug in used:  # two folders with one name keep separate media
-            slug += "_"
-        used.add(slug)
+        slug = unique_slug(out_dir, used)
         cards.append(_card(out_dir, dest, slug))
         log.info("dailies: %s -> %s", out_dir, dest / slug)
-    body = "\n".join(_card_html(c) for c in cards)
-    page = (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>snowpipe dailies</title>'
-            f"<style>{_STYLE}</style><script>{_CHECK_SCRIPT}</script></head>\n"
-            f"<body><h1>snowpipe dailies</h1>\n{body}\n</body></html>\n")
     index = dest / "index.html"
-    write_text(index, page)
+    write_text(index, page_html("snowpipe dailies", "\n".join(_card_html(c) for c in cards)))
     return index

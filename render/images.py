@@ -1,4 +1,4 @@
-"""Image files through OpenImageIO: half-float EXRs with metadata, sRGB PNGs, contact sheets."""
+"""Image files through OpenImageIO: half-float EXRs with a snow matte, 8-bit PNGs, text, contact sheets."""
 from __future__ import annotations
 
 import logging
@@ -18,13 +18,9 @@ MetadataValue = str | int | float
 TILE_WIDTH = 256  # contact sheet tile width in pixels
 LABEL_HEIGHT = 22
 LABEL_FONT_SIZE = 16
-
-
-def linear_to_srgb(linear: np.ndarray) -> np.ndarray:
-    """IEC 61966-2-1 transfer function on [0, 1]-clipped values; returns uint8."""
-    x = np.clip(np.nan_to_num(linear, nan=0.0), 0.0, 1.0)
-    encoded = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
-    return np.round(encoded * 255.0).astype(np.uint8)
+FONT = "DroidSans"  # bundled with OpenImageIO, so no system font is needed
+#: The snow matte's EXR channel: layer "snow", alpha (Nuke shows it as snow.alpha).
+MATTE_CHANNEL = "snow.A"
 
 
 def _write(path: Path, pixels: np.ndarray, spec: oiio.ImageSpec) -> None:
@@ -38,24 +34,64 @@ def _write(path: Path, pixels: np.ndarray, spec: oiio.ImageSpec) -> None:
             raise RenderError(f"{path}: write failed: {out.geterror()}")
 
 
-def write_exr(path: Path, linear: np.ndarray, metadata: Mapping[str, MetadataValue]) -> None:
-    """Half-float, zip-compressed scene-linear EXR; ``metadata`` become header attributes."""
-    height, width = linear.shape[:2]
-    spec = oiio.ImageSpec(width, height, 3, "half")
-    spec.attribute("compression", "zip")
+def _set_attributes(spec: oiio.ImageSpec, metadata: Mapping[str, MetadataValue]) -> None:
     for key, value in metadata.items():
         if isinstance(value, bool):
             value = int(value)
         spec.attribute(key, value if isinstance(value, (str, int, float)) else str(value))
-    _write(path, np.ascontiguousarray(linear, np.float32), spec)
 
 
-def write_png(path: Path, linear: np.ndarray) -> None:
-    """An 8-bit sRGB preview of a scene-linear image."""
+def write_exr(path: Path, linear: np.ndarray, metadata: Mapping[str, MetadataValue],
+              matte: np.ndarray | None = None) -> None:
+    """Half-float, zip-compressed scene-linear EXR; ``metadata`` become header attributes.
+
+    ``matte`` ``(H, W)`` in [0, 1] is the snow's coverage, written as channel :data:`MATTE_CHANNEL`.
+    """
     height, width = linear.shape[:2]
-    spec = oiio.ImageSpec(width, height, 3, "uint8")
-    spec.attribute("oiio:ColorSpace", "sRGB")
-    _write(path, linear_to_srgb(linear), spec)
+    channels = [np.asarray(linear, np.float32)[..., :3]]
+    names = ["R", "G", "B"]
+    if matte is not None:
+        channels.append(np.asarray(matte, np.float32)[..., None])
+        names.append(MATTE_CHANNEL)
+    spec = oiio.ImageSpec(width, height, len(names), "half")
+    spec.channelnames = tuple(names)
+    spec.attribute("compression", "zip")
+    _set_attributes(spec, metadata)
+    _write(path, np.ascontiguousarray(np.concatenate(channels, axis=-1)), spec)
+
+
+def read_exr(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(rgb (H, W, 3) float32, snow matte (H, W) or None)`` of a :func:`write_exr` file."""
+    buf = oiio.ImageBuf(str(path))
+    if buf.has_error:
+        raise RenderError(f"{path}: cannot read: {buf.geterror()}")
+    pixels = buf.get_pixels(oiio.FLOAT)
+    names = list(buf.spec().channelnames)
+    rgb = np.stack([pixels[..., names.index(c)] for c in ("R", "G", "B")], axis=-1)
+    matte = pixels[..., names.index(MATTE_CHANNEL)] if MATTE_CHANNEL in names else None
+    return rgb, matte
+
+
+def write_uint8(path: Path, pixels: np.ndarray, metadata: Mapping[str, MetadataValue] | None = None,
+                color_space: str = "sRGB") -> None:
+    """An 8-bit image (PNG by extension), ``(H, W)`` or ``(H, W, C)``, written atomically."""
+    pixels = np.ascontiguousarray(pixels, np.uint8)
+    if pixels.ndim == 2:  # OIIO reads a 2D array as rows of interleaved channels
+        pixels = pixels[..., None]
+    height, width, channels = pixels.shape
+    spec = oiio.ImageSpec(width, height, channels, "uint8")
+    if color_space:
+        spec.attribute("oiio:ColorSpace", color_space)
+    _set_attributes(spec, metadata or {})
+    _write(path, pixels, spec)
+
+
+def read_uint8(path: Path) -> np.ndarray:
+    """``(H, W, C)`` uint8 pixels of an 8-bit image."""
+    buf = oiio.ImageBuf(str(path))
+    if buf.has_error:
+        raise RenderError(f"{path}: cannot read: {buf.geterror()}")
+    return buf.get_pixels(oiio.UINT8)
 
 
 def read_metadata(path: Path) -> dict[str, MetadataValue]:
@@ -68,31 +104,38 @@ def read_metadata(path: Path) -> dict[str, MetadataValue]:
         spec.close()
 
 
-def _tile(path: Path, label: str) -> oiio.ImageBuf:
+def draw_text(pixels: np.ndarray, x: int, y: int, text: str, size: int,
+              color: tuple[float, float, float] = (1.0, 1.0, 1.0), align: str = "left",
+              shadow: int = 0) -> np.ndarray:
+    """``pixels`` (uint8 RGB) with ``text`` drawn at baseline ``y``; ``align``: left, center, right."""
+    buf = oiio.ImageBuf(oiio.ImageSpec(pixels.shape[1], pixels.shape[0], 3, "uint8"))
+    buf.set_pixels(buf.roi, np.ascontiguousarray(pixels[..., :3], np.uint8))
+    if not oiio.ImageBufAlgo.render_text(buf, int(x), int(y), text, int(size), FONT, color,
+                                         alignx=align, shadow=shadow):
+        log.warning("text %r not drawn: %s", text, oiio.geterror())
+    return buf.get_pixels(oiio.UINT8)
+
+
+def _tile(path: Path, label: str) -> np.ndarray:
     source = oiio.ImageBuf(str(path))
     spec = source.spec()
     height = max(1, round(spec.height * TILE_WIDTH / spec.width))
     scaled = oiio.ImageBufAlgo.resize(source, roi=oiio.ROI(0, TILE_WIDTH, 0, height, 0, 1, 0, 3))
-    tile = oiio.ImageBuf(oiio.ImageSpec(TILE_WIDTH, height + LABEL_HEIGHT, 3, "uint8"))
-    oiio.ImageBufAlgo.paste(tile, 0, 0, 0, 0, scaled)
-    # render_text uses the fonts OIIO bundles (DroidSans), so no system font is needed.
-    if not oiio.ImageBufAlgo.render_text(tile, 6, height + LABEL_HEIGHT - 6, label, LABEL_FONT_SIZE,
-                                         "DroidSans", (1.0, 1.0, 1.0)):
-        log.warning("contact sheet: label %r not drawn: %s", label, oiio.geterror())
-    return tile
+    tile = np.zeros((height + LABEL_HEIGHT, TILE_WIDTH, 3), np.uint8)
+    tile[:height] = scaled.get_pixels(oiio.UINT8)[..., :3]
+    return draw_text(tile, 6, height + LABEL_HEIGHT - 6, label, LABEL_FONT_SIZE)
 
 
 def contact_sheet(path: Path, tiles: Sequence[tuple[Path, str]], columns: int = 4) -> None:
     """A labelled grid of PNG previews, written as one sRGB PNG."""
     if not tiles:
         raise RenderError(f"{path}: no frames to put on a contact sheet")
-    bufs = [_tile(p, label) for p, label in tiles]
-    columns = min(columns, len(bufs))
-    rows = math.ceil(len(bufs) / columns)
-    cell_h = max(b.spec().height for b in bufs)
-    sheet = oiio.ImageBuf(oiio.ImageSpec(columns * TILE_WIDTH, rows * cell_h, 3, "uint8"))
-    for i, buf in enumerate(bufs):
-        oiio.ImageBufAlgo.paste(sheet, (i % columns) * TILE_WIDTH, (i // columns) * cell_h, 0, 0, buf)
-    spec = sheet.spec()
-    spec.attribute("oiio:ColorSpace", "sRGB")
-    _write(path, sheet.get_pixels(oiio.UINT8), spec)
+    cells = [_tile(p, label) for p, label in tiles]
+    columns = min(columns, len(cells))
+    rows = math.ceil(len(cells) / columns)
+    cell_h = max(c.shape[0] for c in cells)
+    sheet = np.zeros((rows * cell_h, columns * TILE_WIDTH, 3), np.uint8)
+    for i, cell in enumerate(cells):
+        top, left = (i // columns) * cell_h, (i % columns) * TILE_WIDTH
+        sheet[top:top + cell.shape[0], left:left + TILE_WIDTH] = cell
+    write_uint8(path, sheet)

@@ -23,6 +23,14 @@ log = logging.getLogger(__name__)
 
 # Bounces: diffuse snow under a sun and sky converges well before this.
 MAX_DEPTH = 6
+# Samples per pixel of the snow matte pass: one primary and one shadow ray each, so 16 costs
+# a few percent of a 64-spp beauty in a JIT variant. The scalar variant runs the pass in
+# Python, one sample at a time, so it takes 2 (a coarser edge, still a matte).
+MATTE_SPP_JIT, MATTE_SPP_SCALAR = 16, 2
+# "Sunlit" for exposure metering: the sun reaches the snow within 60 degrees of its normal,
+# so the snow gets at least half of the sun's full irradiance.
+SUNLIT_MIN_COS = 0.5
+_MATTE_CLASSES: dict[str, type] = {}
 
 
 @dataclass
@@ -58,6 +66,43 @@ def _filled(mesh: TriMesh, anchor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return speck, np.array([[0, 1, 2]], np.uint32)
 
 
+def _matte_integrator(mi: ModuleType, variant: str, sun_direction: np.ndarray) -> Any:
+    """A sampling integrator whose "radiance" is (snow, sunlit snow, 0) at the primary hit.
+
+    Rendered through the shot's own sensor and film, its R channel is the snow's coverage of
+    each pixel with the beauty's reconstruction filter: the matte lines up with the beauty.
+    """
+    import drjit as dr
+
+    if variant not in _MATTE_CLASSES:
+        class SnowMatte(mi.SamplingIntegrator):  # type: ignore[misc, name-defined]
+            snow: Any = None
+            sun: Any = None
+
+            def sample(self, scene: Any, sampler: Any, ray: Any, medium: Any = None,
+                       active: Any = True) -> tuple[Any, Any, list]:
+                si = scene.ray_intersect(ray, active)
+                snow = si.is_valid() & (si.shape == self.snow)
+                # Face the viewer (snow is drawn two-sided), then ask whether the sun sees it.
+                normal = dr.select(dr.dot(si.n, ray.d) > 0, -si.n, si.n)
+                facing = snow & (dr.dot(normal, self.sun) >= SUNLIT_MIN_COS)
+                shadowed = scene.ray_test(si.spawn_ray(self.sun), facing)
+                lit = dr.select(shadowed, 0.0, dr.select(facing, 1.0, 0.0))
+                return mi.Color3f(dr.select(snow, 1.0, 0.0), lit, 0.0), True, []
+
+        _MATTE_CLASSES[variant] = SnowMatte
+    # Mitsuba warns that a Python integrator is slow in scalar variants; the pass there is
+    # small on purpose (MATTE_SPP_SCALAR), so the warning would only worry a reader.
+    level = mi.log_level()
+    mi.set_log_level(mi.LogLevel.Error)
+    try:
+        integrator = _MATTE_CLASSES[variant](mi.Properties())
+    finally:
+        mi.set_log_level(level)
+    integrator.sun = mi.Vector3f(*[float(v) for v in sun_direction])
+    return integrator
+
+
 class SceneRenderer:
     """Holds one Mitsuba scene for a shot and re-renders it as geometry and camera change.
 
@@ -74,6 +119,7 @@ class SceneRenderer:
         self._slots: dict[str, _MeshSlot] = {}
         self._pose: CameraPose | None = None
         self.rebuilds = 0  # how often a whole scene was loaded (tests and the bench read it)
+        self._matte = _matte_integrator(self.mi, self.variant, self._sun_direction())
 
     @property
     def resizable(self) -> bool:
@@ -114,9 +160,14 @@ class SceneRenderer:
             "sampler": {"type": "independent", "sample_count": self.settings.spp},
         }
 
+    def _sun_direction(self) -> np.ndarray:
+        """Unit vector from the scene towards the sun, stage axes."""
+        s = self.settings
+        return camera.direction(self.up_axis, s.sun_elevation_deg, s.sun_azimuth_deg)
+
     def _build(self, meshes: dict[str, TriMesh], pose: CameraPose, anchor: np.ndarray) -> None:
         s = self.settings
-        sun_dir = camera.direction(self.up_axis, s.sun_elevation_deg, s.sun_azimuth_deg)
+        sun_dir = self._sun_direction()
         scene: dict[str, Any] = {
             "type": "scene",
             "integrator": {"type": "path", "max_depth": MAX_DEPTH},
@@ -183,3 +234,17 @@ class SceneRenderer:
         """Linear RGB, (height, width, 3) float32."""
         image = self.mi.render(self._scene, spp=self.settings.spp, seed=int(seed) & 0xFFFFFFFF)
         return np.array(image, dtype=np.float32)[..., :3]
+
+    def render_matte(self, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(snow, sunlit)``, each ``(height, width)`` float32 in [0, 1]: how much of each
+        pixel the snow covers, and how much of it is snow the sun lights (``SUNLIT_MIN_COS``)."""
+        slot = self._slots.get("snow")
+        height, width = self.settings.resolution[1], self.settings.resolution[0]
+        if slot is None:
+            return np.zeros((height, width), np.float32), np.zeros((height, width), np.float32)
+        scalar = self.variant.startswith("scalar")
+        self._matte.snow = slot.mesh if scalar else self.mi.ShapePtr(slot.mesh)
+        spp = min(self.settings.spp, MATTE_SPP_SCALAR if scalar else MATTE_SPP_JIT)
+        image = np.array(self.mi.render(self._scene, integrator=self._matte, spp=spp,
+                                        seed=int(seed) & 0xFFFFFFFF), dtype=np.float32)
+        return np.clip(image[..., 0], 0.0, 1.0), np.clip(image[..., 1], 0.0, 1.0)

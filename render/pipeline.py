@@ -1,13 +1,18 @@
-"""Render a published shot: turntable and buildup frames, movies and a contact sheet.
+"""Render a published shot: turntable and buildup frames, mattes, movies and a contact sheet.
 
 Frame numbering (so farm chunks compose): buildup frames are numbered by sim frame, and the
 ``turntable_frames`` turntable frames are numbered on the same timeline from the shot's first
 frame (``first .. first + N - 1``). ``frames=(A, B)`` renders every buildup and turntable
 frame whose number lies in [A, B]; :func:`full_frame_range` gives the range that covers
-everything. The turntable is rendered at the last sim frame. A frame whose EXR, PNG and
-sidecar (``<name>.json``, holding a hash of the settings, metadata and input) all exist and
-match is skipped. Movies and the contact sheet are made when a call covers every frame, or
-later by :func:`finish_shot` (the dailies step calls it).
+everything. The turntable is rendered at the last sim frame.
+
+Each frame writes a scene-linear EXR with the snow matte as channel ``snow.A``, the matte as
+an 8-bit PNG (``<sequence>_snowmatte.NNNN.png``) and a sidecar (``<name>.json``: a hash of the
+settings, metadata and input, and the frame's exposure meter). A frame whose EXR, matte and
+sidecar exist and match is skipped. The tone-mapped PNG of a frame (:mod:`render.display`)
+needs the shot's exposure, which comes from the last buildup frame: a call that renders that
+frame renders it first; otherwise PNGs wait until it exists. Movies and the contact sheet are
+made when a call covers every frame, or later by :func:`finish_shot` (the dailies step calls it).
 """
 from __future__ import annotations
 
@@ -22,10 +27,9 @@ from typing import Any, Iterable, Mapping, TypeVar
 
 import numpy as np
 
-from render import camera, images, usdscene
+from render import camera, display, images, tonemap, usdscene
 from render.errors import RenderInputError
 from render.files import write_text
-from render.movie import make_movie
 from render.settings import RenderSettings
 
 log = logging.getLogger(__name__)
@@ -48,7 +52,11 @@ class FrameJob:
 
     @property
     def stem(self) -> str:
-        return f"{self.sequence}.{self.number:04d}"
+        return display.frame_stem(self.sequence, self.number)
+
+    @property
+    def matte_stem(self) -> str:
+        return display.matte_stem(self.sequence, self.number)
 
 
 @dataclass
@@ -67,6 +75,11 @@ def _jobs(info: usdscene.StageInfo, turntable_frames: int) -> list[FrameJob]:
                      camera.turntable_angle(i, turntable_frames)) for i in range(turntable_frames)]
     jobs += [FrameJob("buildup", f, f) for f in info.sim_frames]
     return jobs
+
+
+def meter_job(info: usdscene.StageInfo) -> FrameJob:
+    """The frame the shot's exposure is metered on: the last buildup frame."""
+    return FrameJob("buildup", info.last_frame, info.last_frame)
 
 
 def full_frame_range(info: usdscene.StageInfo, turntable_frames: int) -> tuple[int, int]:
@@ -90,13 +103,11 @@ def _job_hash(job: FrameJob, settings: RenderSettings, metadata: Mapping[str, An
 
 
 def _is_done(render_dir: Path, job: FrameJob, digest: str) -> bool:
-    sidecar = render_dir / f"{job.stem}.json"
-    if not all((render_dir / f"{job.stem}.{ext}").is_file() for ext in ("exr", "png")) or not sidecar.is_file():
+    outputs = (render_dir / f"{job.stem}.exr", render_dir / f"{job.matte_stem}.png")
+    if not all(p.is_file() for p in outputs):
         return False
-    try:
-        return json.loads(sidecar.read_text()).get("hash") == digest
-    except (OSError, ValueError):
-        return False
+    sidecar = display.read_sidecar(render_dir / f"{job.stem}.json")
+    return sidecar is not None and sidecar.get("hash") == digest
 
 
 class ShotGeometry:
@@ -118,19 +129,36 @@ class ShotGeometry:
         return {**self.scene(frame), "snow": usdscene.gather_snow(self.stage, frame, SNOW_ALBEDO)}
 
     def bound(self) -> tuple[np.ndarray, np.ndarray]:
-        """Scene plus snow over every sim frame, so no camera ever crops the snow."""
-        boxes = []
+        """What the automatic camera frames: the scene over every sim frame, plus the snow only
+        if it reaches outside the sphere that camera keeps in view.
+
+        Framing the scene rather than the snow keeps two versions of a shot (same scene, other
+        snow) on one camera, so a dailies wipe compares the snow pixel for pixel; and no camera
+        ever crops the snow.
+        """
+        scene_boxes, snow_boxes = [], []
         for frame in self.info.sim_frames:
-            meshes = [usdscene.gather_snow(self.stage, frame, SNOW_ALBEDO)]
+            snow = usdscene.bound_of([usdscene.gather_snow(self.stage, frame, SNOW_ALBEDO)])
+            if snow is not None:
+                snow_boxes.append(snow)
             if frame == self.info.first_frame or not self.static:
-                meshes += list(self.scene(frame).values())
-            box = usdscene.bound_of(meshes)
-            if box is not None:
-                boxes.append(box)
-        if not boxes:
+                scene = usdscene.bound_of(list(self.scene(frame).values()))
+                if scene is not None:
+                    scene_boxes.append(scene)
+        if not scene_boxes and not snow_boxes:
             raise RenderInputError(f"{self.stage.GetRootLayer().identifier}: nothing to render "
                                    "(no scene surfaces and no snow at any frame)")
-        return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+        boxes = scene_boxes or snow_boxes
+        lo, hi = np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+        centre = 0.5 * (lo + hi)
+        reach = camera.FRAMING_MARGIN * 0.5 * float(np.linalg.norm(hi - lo))
+        corners = [np.array([x, y, z]) for b in snow_boxes for x in (b[0][0], b[1][0])
+                   for y in (b[0][1], b[1][1]) for z in (b[0][2], b[1][2])]
+        if any(np.linalg.norm(c - centre) > reach for c in corners):
+            log.info("the snow reaches outside the scene's framing: the automatic camera frames it too")
+            boxes = boxes + snow_boxes
+            lo, hi = np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+        return lo, hi
 
 
 def _rotated_about_up(pose: usdscene.CameraPose, pivot: np.ndarray, up_axis: str,
@@ -208,11 +236,18 @@ def render_shot(out_dir: Path, settings: RenderSettings, metadata: Mapping[str, 
             result.skipped.append(render_dir / f"{job.stem}.exr")
         else:
             todo.append((job, digest))
+    # The metering frame goes first, so every later frame's PNG can be written as it renders.
+    metering = meter_job(info)
+    todo.sort(key=lambda item: item[0] != metering)
     log.info("%s: %d frames selected, %d up to date, %d to render",
              out_dir, len(selected), len(result.skipped), len(todo))
     _write_manifest(render_dir, settings, metadata, info)
+    exposure = None
+    if _is_done(render_dir, metering, _job_hash(metering, settings, metadata, fingerprint)):
+        exposure = display.exposure_of(render_dir, read_manifest(out_dir) or {})
     if todo:
-        result.variant = _render_jobs(todo, stage, info, settings, metadata, threads, render_dir, result, progress)
+        result.variant = _render_jobs(todo, stage, info, settings, metadata, threads, render_dir, result,
+                                      progress, exposure)
     if lo <= every[0] and hi >= every[1]:
         made = finish_shot(out_dir, force=bool(result.rendered))
         result.movies = [p for p in made if p.suffix == ".mp4"]
@@ -223,7 +258,8 @@ def render_shot(out_dir: Path, settings: RenderSettings, metadata: Mapping[str, 
 
 def _render_jobs(todo: list[tuple[FrameJob, str]], stage: Any, info: usdscene.StageInfo,
                  settings: RenderSettings, metadata: Mapping[str, Any], threads: int | None,
-                 render_dir: Path, result: RenderResult, progress: bool | None) -> str:
+                 render_dir: Path, result: RenderResult, progress: bool | None,
+                 exposure: tonemap.Exposure | None) -> str:
     from render.mitsuba_scene import SceneRenderer  # imports mitsuba: only when rendering
 
     renderer = SceneRenderer(settings, info.up_axis, threads)
@@ -236,13 +272,19 @@ def _render_jobs(todo: list[tuple[FrameJob, str]], stage: Any, info: usdscene.St
             meshes_at = {job.sim_frame: geometry.meshes(job.sim_frame)}  # one frame's worth at a time
         renderer.update(meshes_at[job.sim_frame], camera_for(job, settings, geometry, bound))
         linear = renderer.render(settings.seed + job.number)
+        snow, sunlit = renderer.render_matte(settings.seed + job.number)
         exr = render_dir / f"{job.stem}.exr"
-        images.write_exr(exr, linear, _frame_metadata(job, settings, metadata, renderer.variant))
-        images.write_png(render_dir / f"{job.stem}.png", linear)
+        images.write_exr(exr, linear, _frame_metadata(job, settings, metadata, renderer.variant), matte=snow)
+        images.write_uint8(render_dir / f"{job.matte_stem}.png", np.round(snow * 255.0), color_space="")
+        meter = tonemap.meter(linear, snow, sunlit)
+        if job == meter_job(info):
+            exposure = tonemap.shot_exposure(meter, job.stem, settings.pixel_fields())
+        if exposure is not None:
+            display.write_display_png(exr, render_dir / f"{job.stem}.png", exposure, linear)
         seconds = time.perf_counter() - frame_started
-        # The sidecar goes last: its presence means the EXR and PNG beside it are complete.
+        # The sidecar goes last: its presence means the EXR and matte beside it are complete.
         write_text(render_dir / f"{job.stem}.json", json.dumps(
-            {"hash": digest, "seconds": round(seconds, 3), "variant": renderer.variant}) + "\n")
+            {"hash": digest, "seconds": round(seconds, 3), "variant": renderer.variant, "meter": meter}) + "\n")
         result.rendered.append(exr)
         log.info("%s: rendered in %.2fs (sim frame %d)", job.stem, seconds, job.sim_frame)
     return renderer.variant
@@ -282,39 +324,46 @@ def _pick(numbers: list[int], count: int) -> list[int]:
 
 
 def finish_shot(out_dir: Path, force: bool = False) -> list[Path]:
-    """Make the movies and contact sheet when every frame's PNG exists; returns what exists.
+    """Tone-map stale PNGs, then make the movies and contact sheet once every frame's EXR
+    exists; returns the movies and sheet that exist.
 
-    A movie or sheet is remade when ``force`` is set or when any of its frames is newer.
+    A movie or sheet is remade when ``force`` is set or when any of its PNGs is newer (a PNG
+    is remade when its EXR is newer or the shot's exposure changed).
     """
     render_dir = Path(out_dir) / RENDER_DIR
     manifest = read_manifest(out_dir)
     if manifest is None:
         log.warning("%s: no %s; render the shot first", render_dir, MANIFEST)
         return []
+    exposure = display.exposure_of(render_dir, manifest)
+    if exposure is None:
+        log.warning("%s: the last buildup frame (the exposure meter) is not rendered yet; no PNGs, "
+                    "movies or contact sheet", render_dir)
+        return []
     fps = float(manifest["settings"]["fps"])
+    shot = str(manifest.get("metadata", {}).get("snowpipe:shot", Path(out_dir).name))
     numbers = sequence_numbers(manifest)
     made: list[Path] = []
     tiles: list[tuple[Path, str]] = []
     complete = True
     for sequence in SEQUENCES:
-        pngs = [render_dir / f"{sequence}.{n:04d}.png" for n in numbers[sequence]]
-        missing = [p for p in pngs if not p.is_file()]
+        stems = [display.frame_stem(sequence, n) for n in numbers[sequence]]
+        display.refresh_display_pngs(render_dir, stems, exposure)
+        missing = [s for s in stems if not (render_dir / f"{s}.exr").is_file()]
         if missing:
-            log.warning("%s: %d of %d %s frames missing (first %s); no movie yet",
-                        render_dir, len(missing), len(pngs), sequence, missing[0].name)
+            log.warning("%s: %d of %d %s frames missing (first %s.exr); no movie yet",
+                        render_dir, len(missing), len(stems), sequence, missing[0])
             complete = False
             continue
+        pngs = [render_dir / f"{s}.png" for s in stems]
         movie = render_dir / f"{sequence}.mp4"
         if force or _stale(movie, pngs):
-            make_movie(render_dir / f"{sequence}.%04d.png", numbers[sequence][0], fps, movie)
+            display.write_movie(render_dir, sequence, numbers[sequence], exposure, shot, fps, movie)
         made.append(movie)
         for n in _pick(numbers[sequence], CONTACT_TILES_PER_SEQUENCE):
-            if sequence == "turntable":
-                index = n - numbers["turntable"][0]
-                label = f"turntable {camera.turntable_angle(index, len(numbers['turntable'])):.0f} deg"
-            else:
-                label = f"frame {n:04d}"
-            tiles.append((render_dir / f"{sequence}.{n:04d}.png", label))
+            label = (f"turntable {display.turntable_angle(n, numbers[sequence]):.0f}°"
+                     if sequence == "turntable" else f"frame {n:04d}")
+            tiles.append((render_dir / f"{display.frame_stem(sequence, n)}.png", label))
     if complete:
         sheet = render_dir / CONTACT_SHEET
         if force or _stale(sheet, [p for p, _ in tiles]):

@@ -2,8 +2,9 @@
 
 Each looks like what ``snowpipe sim`` publishes: ``shot_snow.usda`` sublayering a snow layer
 and a scene layer, ``/Snow/Mesh`` animated (empty on the first frame) by time samples or by
-value clips, ``stats.json`` and top-view depth PNGs. Sizes are given in metres and converted
-to the stage's units, so one layout serves Y-up metre stages and Z-up centimetre stages.
+value clips, ``stats.json`` and top-view depth maps (PNG and EXR). Sizes are given in metres
+and converted to the stage's units, so one layout serves Y-up metre stages and Z-up centimetre
+stages. The snow lies on the box top only, so the open ground stays bare.
 """
 from __future__ import annotations
 
@@ -91,11 +92,15 @@ def _write_scene(path: Path, up_axis: str, mpu: float, instanced: bool) -> None:
     stage.GetRootLayer().Save()
 
 
-def _snow_frames(frames: tuple[int, int]) -> dict[int, tuple[np.ndarray, list[int], list[int]]]:
+def _snow_depth(frame: int, frames: tuple[int, int], final_m: float) -> float:
     first, last = frames
+    return final_m * (frame - first) / max(1, last - first)
+
+
+def _snow_frames(frames: tuple[int, int], final_m: float) -> dict[int, tuple[np.ndarray, list[int], list[int]]]:
     out = {}
-    for f in range(first, last + 1):
-        depth = SNOW_DEPTH_M * (f - first) / max(1, last - first)
+    for f in range(frames[0], frames[1] + 1):
+        depth = _snow_depth(f, frames, final_m)
         out[f] = _slab(depth, BOX_SIZE_M) if depth > 0 else (np.zeros((0, 3)), [], [])
     return out
 
@@ -109,12 +114,13 @@ def _author_snow(mesh: UsdGeom.Mesh, frame: float, shape: tuple, up_axis: str, m
     mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray(indices), time)
 
 
-def _write_snow(out_dir: Path, up_axis: str, mpu: float, frames: tuple[int, int], clips: bool) -> None:
+def _write_snow(out_dir: Path, up_axis: str, mpu: float, frames: tuple[int, int], clips: bool,
+                final_m: float) -> None:
     stage = _new_stage(out_dir / "snow.usda", up_axis, mpu)
     UsdGeom.Xform.Define(stage, "/Snow")
     mesh = UsdGeom.Mesh.Define(stage, "/Snow/Mesh")
     stage.DefinePrim("/Snow/Volume", "Volume")  # published beside the mesh; the renderer ignores it
-    shapes = _snow_frames(frames)
+    shapes = _snow_frames(frames, final_m)
     if not clips:
         for f, shape in shapes.items():
             _author_snow(mesh, f, shape, up_axis, mpu)
@@ -137,35 +143,59 @@ def _write_snow(out_dir: Path, up_axis: str, mpu: float, frames: tuple[int, int]
     stage.GetRootLayer().Save()
 
 
-def _write_stats(out_dir: Path, frames: tuple[int, int]) -> None:
+DEPTH_MAP_CELLS = 64  # the fixture's top-view maps: 64 x 64 cells over the ground
+
+
+def _depth_map(depth_m: float) -> np.ndarray:
+    """The top view of the fixture (sim frame, metres): ``depth_m`` on the box top, 0 elsewhere."""
+    g = GROUND_HALF_M
+    centres = -g + (np.arange(DEPTH_MAP_CELLS) + 0.5) * (2 * g / DEPTH_MAP_CELLS)
+    x, y = np.meshgrid(centres, centres[::-1])
+    return np.where((np.abs(x) <= SNOW_HALF_M) & (np.abs(y) <= SNOW_HALF_M), depth_m, 0.0)
+
+
+def _write_stats(out_dir: Path, frames: tuple[int, int], up_axis: str, mpu: float, final_m: float) -> None:
     rows = []
-    for f, (points, _, _) in _snow_frames(frames).items():
+    for f, (points, _, _) in _snow_frames(frames, final_m).items():
         volume = 0.0 if not len(points) else float(np.ptp(points[:, 0]) * np.ptp(points[:, 1]) * np.ptp(points[:, 2]))
+        depth = _depth_map(_snow_depth(f, frames, final_m))
         rows.append({"frame": f, "volume_m3": {"deposited": volume, "measured": volume * 0.98},
                      "packages": {"emitted": 100 * f, "deposited": 90 * f},
+                     "depth_m": {"mean": float(depth.mean()), "max": float(depth.max()), "open_ground_mean": 0.0},
                      "wall_time_s": {"total": 0.5}})
-    (out_dir / "stats.json").write_text(json.dumps({"frames": rows}, indent=2))
+    g = GROUND_HALF_M
+    scene = {"up_axis": up_axis, "meters_per_unit": mpu,
+             "bounds_m": {"min": [-g, -g, 0.0], "max": [g, g, BOX_SIZE_M]}}
+    (out_dir / "stats.json").write_text(json.dumps({"scene": scene, "frames": rows}, indent=2))
 
 
-def _write_depth(out_dir: Path, frames: tuple[int, int]) -> None:
+def _write_depth(out_dir: Path, frames: tuple[int, int], final_m: float) -> None:
     import OpenImageIO as oiio
 
+    from render.colormap import write_depth_png
+
     (out_dir / "depth").mkdir(exist_ok=True)
+    g = GROUND_HALF_M
     for f in range(frames[0], frames[1] + 1):
-        ramp = np.full((32, 32, 1), f * 40 % 256, dtype=np.uint8)
-        buf = oiio.ImageBuf(oiio.ImageSpec(32, 32, 1, "uint8"))
-        buf.set_pixels(oiio.ROI(0, 32, 0, 32, 0, 1, 0, 1), ramp.astype(np.uint8))
-        buf.write(str(out_dir / "depth" / f"depth.{f:04d}.png"))
+        depth = _depth_map(_snow_depth(f, frames, final_m))
+        write_depth_png(depth, out_dir / "depth" / f"depth.{f:04d}.png", final_m)
+        spec = oiio.ImageSpec(DEPTH_MAP_CELLS, DEPTH_MAP_CELLS, 1, "float")
+        spec.channelnames = ("depth",)
+        spec.attribute("snowpipe:footprint_m", f"{-g:.9g} {-g:.9g} {g:.9g} {g:.9g}")
+        buf = oiio.ImageBuf(spec)
+        buf.set_pixels(buf.roi, depth.astype(np.float32)[..., None])
+        buf.write(str(out_dir / "depth" / f"depth.{f:04d}.exr"))
 
 
 def publish_fixture(out_dir: Path, up_axis: str = "Y", meters_per_unit: float = 1.0,
                     frames: tuple[int, int] = (1, 3), clips: bool = False, instanced: bool = False,
-                    fps: float = 24.0, depth: bool = True) -> Path:
-    """Write a small published shot into ``out_dir`` and return it."""
+                    fps: float = 24.0, depth: bool = True, snow_depth_m: float = SNOW_DEPTH_M) -> Path:
+    """Write a small published shot into ``out_dir`` and return it; ``snow_depth_m`` is the
+    slab's depth on the last frame."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     _write_scene(out_dir / "scene.usda", up_axis, meters_per_unit, instanced)
-    _write_snow(out_dir, up_axis, meters_per_unit, frames, clips)
+    _write_snow(out_dir, up_axis, meters_per_unit, frames, clips, snow_depth_m)
     shot = _new_stage(out_dir / "shot_snow.usda", up_axis, meters_per_unit)
     shot.GetRootLayer().subLayerPaths = ["./snow.usda", "./scene.usda"]
     shot.SetTimeCodesPerSecond(fps)
@@ -173,7 +203,7 @@ def publish_fixture(out_dir: Path, up_axis: str = "Y", meters_per_unit: float = 
     shot.SetStartTimeCode(frames[0])
     shot.SetEndTimeCode(frames[1])
     shot.GetRootLayer().Save()
-    _write_stats(out_dir, frames)
+    _write_stats(out_dir, frames, up_axis, meters_per_unit, snow_depth_m)
     if depth:
-        _write_depth(out_dir, frames)
+        _write_depth(out_dir, frames, snow_depth_m)
     return out_dir

@@ -8,8 +8,11 @@ Array layout: ``depth[row, col]`` is the column at ``(x[col], y[row])`` of :func
 is the *largest* y, so the array reads as a map seen from above (+x right, +y up) and goes to an
 image unchanged. Columns that miss the scene are NaN.
 
-``write_depth_png`` is the OpenImageIO adapter (imported on use, so the core runs without it);
-the render/dailies page looks for ``OUT/depth/depth.NNNN.png`` (:func:`depth_png_path`).
+``write_depth_png`` and ``write_depth_exr`` are the OpenImageIO adapters (imported on use, so
+the core runs without them); the dailies page shows ``OUT/depth/depth.NNNN.png``
+(:func:`depth_png_path`) and compare mode subtracts two ``depth.NNNN.exr`` (:func:`depth_exr_path`).
+"Open ground" (:func:`open_ground`) is the flat ground plane, where ``stats.json`` reports the
+mean depth per frame (:func:`depth_stats`).
 """
 from __future__ import annotations
 
@@ -19,27 +22,28 @@ from typing import Any
 
 import numpy as np
 
+from render import colormap as _colormap
 from snowpipe.exceptions import OutputError
 
 log = logging.getLogger(__name__)
 
 DEPTH_DIR = "depth"
 
-#: Colour ramp of the PNG, from no snow to the scale's maximum (linear RGB stops, 0..1):
-#: dark earth -> blue -> cyan -> white, so deep snow reads as white.
-RAMP = np.array([
-    [0.10, 0.08, 0.07],
-    [0.12, 0.20, 0.55],
-    [0.15, 0.55, 0.85],
-    [0.55, 0.85, 0.95],
-    [1.00, 1.00, 1.00],
-])
-NO_DATA_RGB = (0.35, 0.35, 0.35)
+#: The PNG's colours and scale bar come from render.colormap, the helper shared with the
+#: render side (dailies, compare) and the drift maps.
+NO_DATA_RGB = _colormap.NO_DATA_RGB
+#: The share of the map's columns that must be open ground for ``open_ground_mean`` to exist.
+MIN_OPEN_GROUND_FRACTION = 0.01
 
 
 def depth_png_path(out_dir: Path | str, frame: int) -> Path:
     """``OUT/depth/depth.NNNN.png``."""
     return Path(out_dir) / DEPTH_DIR / f"depth.{int(frame):04d}.png"
+
+
+def depth_exr_path(out_dir: Path | str, frame: int) -> Path:
+    """``OUT/depth/depth.NNNN.exr``: the same map as float metres (compare mode subtracts two)."""
+    return Path(out_dir) / DEPTH_DIR / f"depth.{int(frame):04d}.exr"
 
 
 def map_axes(geometry: Any, resolution: int = 256) -> tuple[np.ndarray, np.ndarray]:
@@ -101,80 +105,84 @@ def depth_map(sim: Any, geometry: Any, resolution: int = 256, ground: np.ndarray
     return column_depths(sim, xy, z_low, z_high, ground).reshape(shape)
 
 
-def colorize(depth: np.ndarray, depth_max: float) -> np.ndarray:
-    """``(H, W, 3)`` uint8 RGB of ``depth`` on :data:`RAMP` from 0 to ``depth_max`` metres; NaN
-    cells get :data:`NO_DATA_RGB`."""
+def open_ground(ground: np.ndarray, cell_m: float) -> np.ndarray:
+    """Columns of open ground, ``(ny, nx)`` bool, from the bare scene's top heights ``ground``
+    (metres, :func:`depth_map` layout): within a quarter cell of the lowest top and level with
+    its four neighbours, i.e. the flat ground plane, not a roof, a slope or an object's flank.
+    All False when that is under :data:`MIN_OPEN_GROUND_FRACTION` of the map (a scene with no
+    ground, such as a lone sphere)."""
+    g = np.asarray(ground, dtype=np.float64)
+    finite = np.isfinite(g)
+    if not finite.any():
+        return np.zeros(g.shape, bool)
+    tol = 0.25 * float(cell_m)
+    mask = finite & (g <= np.nanmin(g) + tol)
+    padded = np.pad(g, 1, mode="edge")
+    for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2)):
+        neighbour = padded[dy:dy + g.shape[0], dx:dx + g.shape[1]]
+        mask &= np.abs(neighbour - g) <= tol  # NaN neighbours (no solid) are not level
+    return mask if mask.mean() >= MIN_OPEN_GROUND_FRACTION else np.zeros(g.shape, bool)
+
+
+def open_ground_mask(ground: np.ndarray, geometry: Any, resolution: int = 256) -> np.ndarray:
+    """:func:`open_ground` of :func:`ground_heights` ``(N,)`` for the map of ``geometry``."""
+    x, y = map_axes(geometry, resolution)
+    return open_ground(np.asarray(ground).reshape(len(y), len(x)), map_cell(geometry, resolution))
+
+
+def depth_stats(depth: np.ndarray, open_mask: np.ndarray) -> dict[str, float | None]:
+    """``stats.json``'s per-frame ``depth_m``: ``mean`` and ``max`` over every column that meets
+    the scene, ``open_ground_mean`` over :func:`open_ground` (None without open ground)."""
     d = np.asarray(depth, dtype=np.float64)
-    t = np.clip(np.nan_to_num(d, nan=0.0) / max(float(depth_max), 1e-12), 0.0, 1.0)
-    pos = t * (len(RAMP) - 1)
-    i0 = np.minimum(pos.astype(int), len(RAMP) - 2)
-    f = (pos - i0)[..., None]
-    rgb = RAMP[i0] * (1.0 - f) + RAMP[i0 + 1] * f
-    rgb[np.isnan(d)] = NO_DATA_RGB
-    return np.round(rgb * 255.0).astype(np.uint8)
+    finite = d[np.isfinite(d)]
+    on_ground = d[open_mask & np.isfinite(d)]
+    return {"mean": float(finite.mean()) if finite.size else None,
+            "max": float(finite.max()) if finite.size else None,
+            "open_ground_mean": float(on_ground.mean()) if on_ground.size else None}
 
 
-def _legend(width: int, depth_max: float) -> np.ndarray:
-    """A scale bar under the map: the ramp from 0 (left) to ``depth_max`` (right), with ticks at
-    every tenth and a longer tick at each half; labelled with OIIO text when a font is there."""
-    bar_h, tick_h, pad = 12, 6, 4
-    h = pad + bar_h + tick_h + 14
-    img = np.full((h, width, 3), 255, np.uint8)
-    ramp = colorize(np.linspace(0.0, depth_max, width)[None, :], depth_max)
-    img[pad:pad + bar_h] = ramp
-    for q in range(11):
-        col = min(width - 1, int(round(q / 10 * (width - 1))))
-        length = tick_h if q % 5 == 0 else tick_h // 2
-        img[pad + bar_h:pad + bar_h + length, max(0, col - 0):col + 1] = 0
-    return img
-
-
-def _label(buf: Any, text: str, x: int, y: int) -> None:
-    try:
-        from OpenImageIO import ImageBufAlgo
-
-        ImageBufAlgo.render_text(buf, x, y, text, 12, "", (0.0, 0.0, 0.0))
-    except Exception:  # no font on this machine: the ticks alone are the scale
-        pass
+def map_cell(geometry: Any, resolution: int = 256) -> float:
+    """The map's cell size in metres (cells are square)."""
+    lo, hi = (np.asarray(b, dtype=np.float64) for b in geometry.bounds())
+    return float(np.maximum(hi[:2] - lo[:2], 1e-9).max()) / int(resolution)
 
 
 def write_depth_png(depth: np.ndarray, path: Path | str, depth_max: float | None = None) -> Path:
     """Write ``depth`` (metres, :func:`depth_map` layout) as an 8-bit RGB PNG at ``path``
-    atomically: the map on :data:`RAMP`, a scale bar beneath it (0 to ``depth_max`` metres,
-    default the map's maximum) and the scale in the PNG's ImageDescription.
+    atomically: the map from no snow to ``depth_max`` metres (default the map's maximum), a
+    labelled scale bar beneath it and the scale in the PNG's ImageDescription
+    (``render.colormap.write_depth_png``).
     @throw OutputError when OpenImageIO cannot write ``path``."""
-    from OpenImageIO import ImageBuf, ImageSpec, ImageOutput, UINT8  # the adapter at the edge
+    from render.errors import RenderError
+
+    try:
+        return _colormap.write_depth_png(depth, path, depth_max)
+    except RenderError as exc:
+        raise OutputError(f"{path}: cannot write the depth map ({exc})") from None
+
+
+def write_depth_exr(depth: np.ndarray, path: Path | str, geometry: Any, frame: int) -> Path:
+    """``depth`` as a one-channel float EXR (channel ``depth``, metres, NaN = no solid), with
+    the map's footprint in its header: ``snowpipe:footprint_m`` = "x0 y0 x1 y1" (sim frame,
+    metres) and ``snowpipe:frame``. @throw OutputError when OpenImageIO cannot write ``path``."""
+    from OpenImageIO import FLOAT, ImageOutput, ImageSpec  # the adapter at the edge
 
     from snowpipe.fsutil import atomic_path
 
-    d = np.asarray(depth, dtype=np.float64)
-    if d.ndim != 2 or d.size == 0:
-        raise ValueError(f"depth map must be a non-empty 2D array, got shape {d.shape}")
-    finite = d[np.isfinite(d)]
-    scale = float(depth_max) if depth_max is not None else (float(finite.max()) if finite.size else 0.0)
-    scale = scale if scale > 0.0 else 1.0
-    rgb = colorize(d, scale)
-    # Small maps are scaled up (nearest) so the legend and its text stay legible.
-    rep = max(1, int(np.ceil(256 / max(d.shape[1], 1))))
-    if rep > 1:
-        rgb = np.repeat(np.repeat(rgb, rep, axis=0), rep, axis=1)
-    legend = _legend(rgb.shape[1], scale)
-    img = np.ascontiguousarray(np.concatenate([rgb, legend], axis=0))
-    spec = ImageSpec(img.shape[1], img.shape[0], 3, UINT8)
-    spec.attribute("ImageDescription", f"snow depth, top view (+x right, +y up, sim frame); "
-                                       f"scale 0 to {scale:.4g} m")
-    spec.attribute("snowpipe:depth_max_m", f"{scale:.6g}")
-    buf = ImageBuf(spec)
-    buf.set_pixels(buf.roi, img)
-    top = rgb.shape[0]
-    _label(buf, "0 m", 2, top + 40 - 6)
-    _label(buf, f"{scale:.3g} m", max(2, img.shape[1] - 60), top + 40 - 6)
+    d = np.ascontiguousarray(np.asarray(depth, dtype=np.float32)[..., None])
+    lo, hi = (np.asarray(b, dtype=np.float64) for b in geometry.bounds())
+    spec = ImageSpec(d.shape[1], d.shape[0], 1, FLOAT)
+    spec.channelnames = ("depth",)
+    spec.attribute("compression", "zip")
+    spec.attribute("snowpipe:footprint_m", f"{lo[0]:.9g} {lo[1]:.9g} {hi[0]:.9g} {hi[1]:.9g}")
+    spec.attribute("snowpipe:frame", int(frame))
+    spec.attribute("snowpipe:units", "m")
     final = Path(path)
     with atomic_path(final) as tmp:
         out = ImageOutput.create(str(tmp))
-        if out is None or not out.open(str(tmp), buf.spec()):
+        if out is None or not out.open(str(tmp), spec):
             raise OutputError(f"{final}: OpenImageIO cannot write the depth map")
-        ok = out.write_image(buf.get_pixels(UINT8))
+        ok = out.write_image(d)
         out.close()
         if not ok:
             raise OutputError(f"{final}: OpenImageIO failed writing the depth map ({out.geterror()})")
@@ -183,12 +191,14 @@ def write_depth_png(depth: np.ndarray, path: Path | str, depth_max: float | None
 
 def write_frame_depth(out_dir: Path | str, frame: int, sim: Any, geometry: Any,
                       resolution: int = 256, depth_max: float | None = None,
-                      ground: np.ndarray | None = None) -> Path:
-    """The per-frame call: ``OUT/depth/depth.NNNN.png`` of ``depth_map(sim, geometry)``;
-    ``ground``: :func:`ground_heights` at ``resolution``, kept by the caller across frames."""
+                      ground: np.ndarray | None = None) -> np.ndarray:
+    """The per-frame call: ``OUT/depth/depth.NNNN.png`` and ``.exr`` of ``depth_map(sim,
+    geometry)``, which it returns; ``ground``: :func:`ground_heights` at ``resolution``, kept
+    by the caller across frames."""
     depth = depth_map(sim, geometry, resolution, ground)
     path = write_depth_png(depth, depth_png_path(out_dir, frame), depth_max)
+    write_depth_exr(depth, depth_exr_path(out_dir, frame), geometry, frame)
     finite = depth[np.isfinite(depth)]
     log.debug("depth map %s: mean %.4g m, max %.4g m", path, float(finite.mean()) if finite.size else 0.0,
               float(finite.max()) if finite.size else 0.0)
-    return path
+    return depth

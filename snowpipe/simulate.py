@@ -27,7 +27,7 @@ from snowpipe.lock import EXCLUSIVE, Lease, clear_publishing, mark_publishing, o
 from snowpipe.log import log_context, progress_enabled
 from snowpipe.publish import (STATS_NAME, SnowMesh, StageInfo, assemble, publish_frame, shot_layer_path, vdb_path,
                               write_stats)
-from snowpipe.depthmap import ground_heights, write_frame_depth
+from snowpipe.depthmap import depth_map, depth_stats, ground_heights, open_ground_mask, write_frame_depth
 from snowpipe.resources import estimate, voxel_size
 from snowpipe.signals import kill_point
 from snowpipe.wind import is_fluid, wind_stats
@@ -181,6 +181,13 @@ class SimulationResult:
         return self.out_dir / "shot_snow.usda"
 
 
+def scene_record(geometry: SceneGeometry) -> dict[str, Any]:
+    """``stats.json``'s ``scene``: units and bound, so two outputs can be checked comparable."""
+    low, high = geometry.bounds()
+    return {"up_axis": geometry.up_axis, "meters_per_unit": geometry.meters_per_unit,
+            "bounds_m": {"min": low.tolist(), "max": high.tolist()}}
+
+
 def frame_record(frame: int, sim: Any, snow: Any, timings: dict[str, float]) -> dict[str, Any]:
     a = sim.accounting()
     return {
@@ -307,6 +314,7 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
     published: set[int] = set(ckpt.published) if ckpt is not None else set()
     start = first
     ground: np.ndarray | None = None  # the depth maps' bare-scene heights, once per shot
+    open_mask: np.ndarray | None = None  # and their open ground
     if ckpt is not None and (not needed or needed[0] > ckpt.last_frame_done):
         with log_context(phase="resume"):
             checkpoint.restore(sim, ckpt, out_dir, native(), wind)
@@ -335,6 +343,7 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
         "angle_of_repose_deg": sim.angle_of_repose_deg,
         "narrow_band_half_width_voxels": sim.half_width_voxels,
         "setup_time_s": {"ingest": ingest_s, "scan_convert": scan_s, "wind": wind_s},
+        "scene": scene_record(geometry),
         "frames": records,
     }
     bar = _progress(publish_to - start + 1)
@@ -345,21 +354,26 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
             timings = sim.simulate_frame()
             snow = sim.phi_snow()
             timings["total"] = time.perf_counter() - t0
+        if ground is None:
+            ground = ground_heights(sim, geometry)
+            open_mask = open_ground_mask(ground, geometry)
+        depth = None
         if frame >= publish_from:
             with log_context(frame=frame, phase="publish"):
                 t0 = time.perf_counter()
                 lease.check()
                 mark_publishing(out_dir, lease)
                 write_frame_vdb(out_dir, frame, cfg, geometry, snow, sim.phi_dynamic, dx, wind)
-                if ground is None:
-                    ground = ground_heights(sim, geometry)
-                write_frame_depth(out_dir, frame, sim, geometry, ground=ground)
+                depth = write_frame_depth(out_dir, frame, sim, geometry, ground=ground)
                 kill_point("publish", frame)
                 publish_frame(out_dir, frame, info, snow_mesh(snow, geometry), wind=is_fluid(wind))
                 result.frames_published.append(frame)
                 published.add(frame)
                 timings["publish"] = time.perf_counter() - t0
         record = frame_record(frame, sim, snow, timings)
+        if depth is None:  # a frame simulated again only to reach the first one to publish
+            depth = depth_map(sim, geometry, ground=ground)
+        record["depth_m"] = depth_stats(depth, open_mask)
         fluid = wind_stats(wind)
         if fluid is not None:
             record["wind"] = fluid

@@ -54,6 +54,13 @@ def test03_stats_account_for_every_package(demo_out: Path) -> None:
     v = last["volume_m3"]
     assert v["emitted"] == pytest.approx(v["deposited"] + v["in_flight"] + v["lost"], rel=1e-9)
     assert [f["frame"] for f in stats["frames"]] == [1, 2]
+    # The demo's 4 x 4 m ground plane at y = 0 (sim z = 0) is open ground; snow lies on it by frame 2.
+    scene = stats["scene"]
+    assert (scene["up_axis"], scene["meters_per_unit"]) == ("Y", 1.0)
+    assert scene["bounds_m"]["min"][:3] == pytest.approx([-2.0, -2.0, 0.0])
+    depth = [f["depth_m"] for f in stats["frames"]]
+    assert 0.0 < depth[0]["open_ground_mean"] < depth[1]["open_ground_mean"] <= depth[1]["max"]
+    assert (demo_out / "depth" / "depth.0002.exr").is_file() and (demo_out / "depth" / "depth.0002.png").is_file()
 
 
 def test04_info_prints_the_scene_summary(capsys: pytest.CaptureFixture[str]) -> None:

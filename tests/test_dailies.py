@@ -5,12 +5,12 @@ import re
 import shutil
 import subprocess
 import sys
-from html.parser import HTMLParser
 from pathlib import Path
 
 import pytest
 
-from render.dailies import volume_plot_svg, write_dailies
+from headless import Chromium, chromium_binary, page_links
+from render.dailies import depth_plot_svg, volume_plot_svg, write_dailies
 from render.pipeline import render_shot
 from render.settings import RenderSettings
 from render.testing import publish_fixture
@@ -18,19 +18,6 @@ from render.testing import publish_fixture
 REPO = Path(__file__).resolve().parents[1]
 SETTINGS = RenderSettings(resolution=(32, 32), spp=2, turntable_frames=3)
 META = {"snowpipe:shot": "dailies_box", "snowpipe:temperature_c": -3.0, "snowpipe:package_radius_m": 0.04}
-
-
-class _Links(HTMLParser):
-    def __init__(self) -> None:
-        super().__init__()
-        self.links: list[str] = []
-
-    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
-        self.links += [v for k, v in attrs if k in ("src", "href") and v]
-
-
-def _chromium() -> str | None:
-    return shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
 
 
 @pytest.fixture(scope="module")
@@ -51,47 +38,62 @@ def test01_volume_plot_is_an_svg_polyline() -> None:
     assert volume_plot_svg([]) == ""
 
 
-def test02_page_is_self_contained(shots: list[Path], tmp_path: Path) -> None:
+def test02_depth_plot_follows_the_open_ground_depth() -> None:
+    frames = [{"frame": f, "depth_m": {"open_ground_mean": 0.05 * f}} for f in (1, 2, 3)]
+    frames.append({"frame": 4, "depth_m": {"open_ground_mean": None}})  # no open ground: no point
+    svg = depth_plot_svg([("open ground", "#000", frames)])
+    points = re.search(r'points="([^"]+)"', svg).group(1).split()
+    assert len(points) == 3
+    heights = [float(p.split(",")[1]) for p in points]
+    assert heights[0] > heights[1] > heights[2], "deeper snow is drawn higher"
+    assert "max 0.15" in svg
+    assert depth_plot_svg([("x", "#000", [{"frame": 1}])]) == ""
+
+
+def test03_page_is_self_contained(shots: list[Path], tmp_path: Path) -> None:
     dest = tmp_path / "page"
     index = write_dailies(shots, dest)
     html = index.read_text()
-    parser = _Links()
-    parser.feed(html)
-    assert parser.links, "the page links its media"
-    for link in parser.links:
+    links = page_links(html)
+    assert links, "the page links its media"
+    for link in links:
         assert not re.match(r"^[a-z]+:|^/", link), f"{link} is not a relative link"
         assert (dest / link).is_file(), f"{link} does not resolve inside {dest}"
     assert html.count('class="card"') == 2
     for shot in ("whole", "chunked"):
         for name in ("turntable.mp4", "buildup.mp4", "contact_sheet.png"):
-            assert f"{shot}/{name}" in parser.links
-    assert "whole/depth.png" in parser.links and "chunked/depth.png" not in parser.links
+            assert f"{shot}/{name}" in links
+    assert "whole/depth.png" in links and "chunked/depth.png" not in links
     for key in ("temperature", "r_wp", "sim time", "render time", "packages emitted"):
         assert f"<td>{key}</td>" in html
+    assert html.count("<figcaption>mean snow depth on open ground against frame") == 2, "a depth plot on each card"
+    assert 'class="turntable" controls loop' in html and 'class="buildup" controls muted' in html
     # The copies are the folder's own: removing the sources must not break the page.
-    assert all((dest / link).stat().st_size > 0 for link in parser.links)
+    assert all((dest / link).stat().st_size > 0 for link in links)
 
 
-def test03_page_loads_in_headless_chromium(shots: list[Path], tmp_path: Path) -> None:
-    browser = _chromium()
+def test04_page_loads_in_headless_chromium_from_a_copied_folder(shots: list[Path], tmp_path: Path) -> None:
+    """Every image loads and every movie can play (readyState >= 2, HAVE_CURRENT_DATA) in a
+    real headless Chromium, from a copy of the folder whose original is gone."""
+    browser = chromium_binary()
     if browser is None:
         pytest.skip("chromium not installed (the install script apt-gets it)")
     index = write_dailies(shots, tmp_path / "page")
-    flags = [browser, "--headless", "--no-sandbox", "--disable-gpu", "--allow-file-access-from-files",
-             "--virtual-time-budget=5000"]
-    dom = subprocess.run(flags + ["--dump-dom", index.as_uri()], capture_output=True, text=True, timeout=120)
-    assert dom.returncode == 0, dom.stderr[-2000:]
-    images = re.search(r'data-images="(\d+)"', dom.stdout)
-    broken = re.search(r'data-broken-images="(\d+)"', dom.stdout)
-    assert images and broken, "the page's load handler ran"
-    assert int(images.group(1)) >= 3 and broken.group(1) == "0"
-    shot = tmp_path / "screenshot.png"
-    subprocess.run(flags + [f"--screenshot={shot}", "--window-size=1280,900", index.as_uri()],
-                   capture_output=True, text=True, timeout=120, check=True)
-    assert shot.is_file() and shot.stat().st_size > 1000
+    copied = tmp_path / "elsewhere" / "copied"
+    shutil.copytree(index.parent, copied)
+    shutil.rmtree(index.parent)
+    with Chromium(browser) as page:
+        page.open((copied / "index.html").as_uri())
+        report = page.media_report()
+        assert page.evaluate("document.body.getAttribute('data-broken-images')") == "0"
+        shot = page.screenshot()
+    assert report["images"] >= 3 and report["broken"] == 0
+    assert len(report["videos"]) == 4 and min(report["videos"]) >= 2, report
+    assert all(src.startswith(copied.as_uri()) for src in report["sources"])
+    assert shot.shape[0] > 100 and shot.std() > 5, "the page draws something"
 
 
-def test04_cli(shots: list[Path], tmp_path: Path) -> None:
+def test05_cli(shots: list[Path], tmp_path: Path) -> None:
     from snowpipe.cli import dailies as dailies_cli
 
     assert dailies_cli.main([str(shots[0]), "--out", str(tmp_path / "a"), "-q"]) == 0

@@ -106,3 +106,43 @@ def test04_flat_ground_gets_the_snowfall_depth_in_still_air_and_in_wind(wind, fr
     # The shot keeps the bare-scene heights across frames; the map must not change for it.
     kept = depthmap.depth_map(sim, geo, resolution=64, ground=depthmap.ground_heights(sim, geo, 64))
     np.testing.assert_array_equal(kept, d)
+
+
+def test05_open_ground_is_the_flat_lowest_level_of_the_bare_scene():
+    """A 4 x 4 m ground at z = 0.1 with a 1 m box in the middle: the box top and the cells
+    beside its walls are not open ground, everything else is (a 4-neighbour level test). A lone sphere (no ground:
+    its lowest tops are its steep rim) has none."""
+    geo = _Geometry((-2.0, -2.0, 0.0), (2.0, 2.0, 1.1))
+    box = lambda x, y: (np.abs(x) < 0.5) & (np.abs(y) < 0.5)  # noqa: E731
+    ground = depthmap.depth_map(_Sim(_Heights(lambda x, y: np.where(box(x, y), 1.1, 0.1)),
+                                     _Heights(lambda x, y: np.zeros_like(x))), geo, resolution=40)
+    cell = depthmap.map_cell(geo, 40)
+    assert cell == pytest.approx(0.1)
+    mask = depthmap.open_ground(ground, cell)
+    x, y = depthmap.map_axes(geo, 40)
+    xx, yy = np.meshgrid(x, y)
+    assert not mask[box(xx, yy)].any()
+    beside = (((np.abs(xx) < 0.6) & (np.abs(yy) < 0.5)) | ((np.abs(xx) < 0.5) & (np.abs(yy) < 0.6))) & ~box(xx, yy)
+    assert beside.sum() == 4 * 10 and not mask[beside].any(), "cells next to a wall are not level"
+    assert mask[~((np.abs(xx) < 0.6) & (np.abs(yy) < 0.6))].all()
+    r2 = xx ** 2 + yy ** 2
+    sphere = np.where(r2 < 1.0, np.sqrt(np.maximum(1.0 - r2, 0.0)), np.nan)
+    assert not depthmap.open_ground(sphere, cell).any()
+    depth = np.where(mask, 0.3, 0.05)
+    stats = depthmap.depth_stats(depth, mask)
+    assert stats["open_ground_mean"] == pytest.approx(0.3) and stats["max"] == pytest.approx(0.3)
+    assert depthmap.depth_stats(depth, np.zeros_like(mask))["open_ground_mean"] is None
+
+
+def test06_depth_exr_holds_metres_and_the_footprint(tmp_path):
+    oiio = pytest.importorskip("OpenImageIO")
+    geo = _Geometry((-2.0, -1.0, 0.0), (2.0, 1.0, 1.0))
+    d = np.tile(np.linspace(0.0, 0.4, 40), (20, 1))
+    d[0, 0] = np.nan
+    path = depthmap.write_depth_exr(d, depthmap.depth_exr_path(tmp_path, 3), geo, 3)
+    assert path == tmp_path / "depth" / "depth.0003.exr"
+    buf = oiio.ImageBuf(str(path))
+    assert buf.spec().channelnames == ("depth",) and buf.spec().format == oiio.FLOAT
+    assert buf.spec().getattribute("snowpipe:footprint_m") == "-2 -1 2 1"
+    back = buf.get_pixels(oiio.FLOAT)[..., 0]
+    assert np.isnan(back[0, 0]) and np.allclose(back[1:], d[1:].astype(np.float32))

@@ -14,7 +14,7 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
-from render import backend, camera, tessellate, usdscene
+from render import backend, camera, display, images, tessellate, tonemap, usdscene
 from render.errors import BackendError
 from render.pipeline import FrameJob, ShotGeometry, camera_for, render_shot
 from render.settings import RenderSettings
@@ -173,10 +173,11 @@ def test10_up_to_date_frames_are_skipped(rendered: tuple[Path, object]) -> None:
     render_shot(out, SMALL, META, frames=(2, 2))  # restore for the tests that follow
 
 
-def test11_movies_have_every_frame_at_the_shot_fps(rendered: tuple[Path, object]) -> None:
+def test11_movies_hold_the_buildup_for_4_seconds_at_the_shot_fps(rendered: tuple[Path, object]) -> None:
+    """Issue 15: a buildup plays for at least 4 s; 3 sim frames at 24 fps are held 32 frames each."""
     out, result = rendered
     assert sorted(p.name for p in result.movies) == ["buildup.mp4", "turntable.mp4"]
-    for name, frames in (("turntable.mp4", 4), ("buildup.mp4", 3)):
+    for name, frames in (("turntable.mp4", 4), ("buildup.mp4", 3 * 32)):
         probe = subprocess.run(
             ["ffprobe", "-v", "error", "-select_streams", "v:0", "-count_frames", "-show_entries",
              "stream=codec_name,pix_fmt,r_frame_rate,nb_read_frames,width,height", "-of", "json",
@@ -186,18 +187,27 @@ def test11_movies_have_every_frame_at_the_shot_fps(rendered: tuple[Path, object]
         assert int(stream["nb_read_frames"]) == frames
         assert stream["r_frame_rate"] == "24/1"
         assert (stream["width"], stream["height"]) == SMALL.resolution
+    assert display.buildup_hold(12, 24.0) == 8 and display.buildup_hold(200, 24.0) == 1
 
 
 def test12_farm_chunks_compose(tmp_path: Path) -> None:
     out = publish_fixture(tmp_path / "chunks")
+    render_dir = out / "render"
     settings = RenderSettings(resolution=(32, 32), spp=2, turntable_frames=4)
     first = render_shot(out, settings, META, frames=(1, 2))
     assert len(first.rendered) == 4 and first.movies == [], "a partial chunk makes no movie"
+    assert (render_dir / "turntable.0001.exr").is_file() and (render_dir / "turntable_snowmatte.0001.png").is_file()
+    assert not (render_dir / "turntable.0001.png").exists(), "no PNG before the exposure is metered"
     second = render_shot(out, settings, META, frames=(3, 4))
-    assert len(second.rendered) == 3  # turntable 3, 4 and buildup 3
+    assert len(second.rendered) == 3  # turntable 3, 4 and buildup 3 (the meter, rendered first)
+    assert (render_dir / "turntable.0003.png").is_file() and (render_dir / "buildup.0003.png").is_file()
+    assert not (render_dir / "turntable.0001.png").exists()
     assert len(second.movies) == 0, "only a call covering every frame (or dailies) makes movies"
     whole = render_shot(out, settings, META)
     assert whole.rendered == [] and len(whole.movies) == 2
+    exposures = {images.read_metadata(p)["snowpipe:exposure"] for p in render_dir.glob("*.[0-9][0-9][0-9][0-9].png")
+                 if "_snowmatte" not in p.name}
+    assert len(exposures) == 1, "one exposure for every frame of the shot"
 
 
 def test13_zup_centimetre_instanced_clips_render(tmp_path: Path) -> None:
@@ -286,3 +296,54 @@ def test17_cli_in_process_and_subprocess(tmp_path: Path) -> None:
     bad = subprocess.run([sys.executable, "-m", "snowpipe.cli", "render", str(shot), "--frames", "5-2"],
                          cwd=REPO, capture_output=True, text=True)
     assert bad.returncode == 2 and "--frames" in bad.stderr
+
+
+def test18_each_frame_writes_a_snow_matte(rendered: tuple[Path, object]) -> None:
+    """The matte is the snow's coverage of each pixel: 1 on the slab, 0 on the bare ground and
+    everywhere before snow lands, fractional along edges; the PNG holds the same values."""
+    out, _ = rendered
+    render_dir = out / "render"
+    stage = usdscene.open_published(out)
+    geometry = ShotGeometry(stage, usdscene.stage_info(stage))
+    pose = camera_for(FrameJob("buildup", 3, 3), SMALL, geometry, geometry.bound())
+    beauty, matte = images.read_exr(render_dir / "buildup.0003.exr")
+    assert matte is not None and matte.shape == beauty.shape[:2]
+    assert images.MATTE_CHANNEL in oiio.ImageBuf(str(render_dir / "buildup.0003.exr")).spec().channelnames
+    snow_px = camera.project(pose, _to_stage((0.0, 0.0, BOX_SIZE_M + SNOW_DEPTH_M), "Y", 1.0), *SMALL.resolution)
+    ground_px = camera.project(pose, _to_stage((3.0, -0.5, 0.0), "Y", 1.0), *SMALL.resolution)
+    col, row = int(snow_px[0]), int(snow_px[1])
+    assert matte[row - 1:row + 2, col - 1:col + 2].max() > 0.99  # a small slab at 48 px: near its edge
+    assert matte[int(ground_px[1]), int(ground_px[0])] == 0.0
+    assert 0.0 <= matte.min() and matte.max() <= 1.0
+    assert ((matte > 0.02) & (matte < 0.98)).any(), "antialiased along the outline"
+    png = images.read_uint8(render_dir / "buildup_snowmatte.0003.png")[..., 0]
+    assert np.abs(png.astype(float) - matte * 255.0).max() <= 1.0
+    assert images.read_exr(render_dir / "buildup.0001.exr")[1].max() == 0.0, "no snow on the first frame"
+
+
+def test19_movies_carry_a_burn_in_with_shot_and_frame(rendered: tuple[Path, object]) -> None:
+    out, _ = rendered
+    movie = out / "render" / "buildup.mp4"
+    w, h = SMALL.resolution
+    raw = subprocess.run(["ffmpeg", "-v", "error", "-i", str(movie), "-f", "rawvideo", "-pix_fmt", "rgb24", "-"],
+                         capture_output=True, check=True).stdout
+    frames = np.frombuffer(raw, np.uint8).reshape(-1, h, w, 3).astype(int)
+    clean = tonemap.to_display(images.read_exr(out / "render" / "buildup.0001.exr")[0],
+                               float(images.read_metadata(out / "render" / "buildup.0001.png")["snowpipe:exposure"]))
+    band = slice(0, 14)  # size 10 text in an 18-pixel band along the top
+    assert frames[0][band].mean() < 0.8 * clean[band].mean(), "the burn-in band darkens the picture"
+    assert (frames[0][band].max(axis=2) > 200).any(), "white text in the band"
+    # Sim frame 1 is held 32 movie frames, then frame 2: the frame number changes, the image above not much.
+    right = (band, slice(w // 2, w))
+    assert np.abs(frames[0][right] - frames[31][right]).mean() < np.abs(frames[0][right] - frames[32][right]).mean()
+
+
+def test20_a_new_exposure_makes_the_pngs_stale(rendered: tuple[Path, object]) -> None:
+    out, _ = rendered
+    render_dir = out / "render"
+    exposure = display.exposure_of(render_dir, json.loads((render_dir / "render.json").read_text()))
+    assert exposure is not None
+    exr, png = render_dir / "turntable.0001.exr", render_dir / "turntable.0001.png"
+    assert not display.display_png_stale(exr, png, exposure)
+    other = tonemap.Exposure(exposure.factor * 1.5, exposure.metered_luminance / 1.5, "test")
+    assert display.display_png_stale(exr, png, other)

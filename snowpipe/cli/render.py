@@ -74,7 +74,7 @@ def metadata_from_config(cfg: Any) -> dict[str, Any]:
             "snowpipe:version": __version__}
 
 
-def _translate_render_errors(body: Any) -> int:
+def _translate_render_errors(body: Any) -> Any:
     """Renderer errors are about inputs or the machine: exit 2 with one line, as verbs do."""
     from render.errors import BackendError, RenderInputError
     from snowpipe.exceptions import ConfigError, SceneError
