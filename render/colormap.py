@@ -60,12 +60,16 @@ def apply_ramp(values: np.ndarray, lo: float, hi: float, ramp: np.ndarray = DEPT
     return np.round(rgb * 255.0).astype(np.uint8)
 
 
+NICE_STEPS = (1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
+
+
 def nice_limit(value: float, floor: float = 1e-3) -> float:
-    """``value`` rounded up to 1, 2, 2.5 or 5 times a power of ten (at least ``floor``)."""
+    """``value`` rounded up to one of :data:`NICE_STEPS` times a power of ten (at least
+    ``floor``), so a scale bar reads in round numbers and wastes at most a third of its range."""
     value = max(float(value), float(floor))
     power = 10.0 ** math.floor(math.log10(value))
     # 1e-6: float32 maps (the depth EXRs) carry values a hair above a round step.
-    return next(m * power for m in (1.0, 2.0, 2.5, 5.0, 10.0) if m * power >= value * (1 - 1e-6))
+    return next(m * power for m in NICE_STEPS if m * power >= value * (1 - 1e-6))
 
 
 def format_metres(value: float, signed: bool = False) -> str:

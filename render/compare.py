@@ -144,6 +144,7 @@ function snowpipeSync(leader, follower, frame) {
 function snowpipeWipe(position) {
   position = Math.max(0, Math.min(100, Number(position)));
   document.getElementById('wipe-a').style.clipPath = 'inset(0 ' + (100 - position) + '% 0 0)';
+  document.getElementById('wipe-line').style.left = position + '%';
   document.getElementById('wipe-position').value = String(position);
   document.body.setAttribute('data-wipe', String(position));
 }
@@ -165,6 +166,7 @@ window.addEventListener('DOMContentLoaded', function () {
 _COMPARE_STYLE = """
 .pair { display: flex; gap: 1em; } .wipe { position: relative; width: 640px; max-width: 100%; }
 .wipe img { display: block; width: 100%; max-width: none; } .wipe img.over { position: absolute; left: 0; top: 0; }
+.wipe-line { position: absolute; top: 0; bottom: 0; width: 0; border-left: 1px solid rgba(255, 255, 255, 0.7); }
 .wipe-controls { margin: 0.5em 0; } .wipe-controls input { width: 320px; vertical-align: middle; }
 img.change { max-width: 512px; } th { text-align: left; padding-right: 12px; }
 """
@@ -180,8 +182,10 @@ def _numbers_table(a: Side, b: Side, depth_change: np.ndarray | None, exposure: 
         if finite.size:
             rows.append(f"<tr><td>depth B &#8722; A, last frame</td><td colspan=2>mean {finite.mean():+.4g} m, "
                         f"range {finite.min():+.4g} to {finite.max():+.4g} m</td></tr>")
-    rows.append(f"<tr><td>exposure (shared)</td><td colspan=2>{exposure.factor:.4g} "
-                f"({html.escape(tonemap.CURVE_NAME)}), metered on {exposure.metered_luminance:.4g}</td></tr>")
+    rows.append(f"<tr><td>exposure (shared)</td><td colspan=2>&#215;{exposure.factor:.4g}, then "
+                f"{html.escape(tonemap.CURVE_NAME)}; from sunlit-snow luminance {exposure.metered_luminance:.3f} "
+                f"(A {a.exposure.metered_luminance:.3f}, B {b.exposure.metered_luminance:.3f}, geometric mean)"
+                "</td></tr>")
     return "<table>" + "\n".join(rows) + "</table>"
 
 
@@ -197,7 +201,8 @@ def _body(a: Side, b: Side, media: dict[str, dict[str, str]], depth_change: np.n
         parts.append("</div>")
     last_a, last_b = html.escape(media["A"]["last"]), html.escape(media["B"]["last"])
     parts.append(f'<h3>last frame: wipe</h3><div class="wipe"><img class="under" id="wipe-b" src="{last_b}" '
-                 f'alt="B, last frame"><img class="over" id="wipe-a" src="{last_a}" alt="A, last frame"></div>'
+                 f'alt="B, last frame"><img class="over" id="wipe-a" src="{last_a}" alt="A, last frame">'
+                 '<div class="wipe-line" id="wipe-line"></div></div>'
                  f'<div class="wipe-controls">A &#9664; <input type="range" id="wipe-position" min="0" max="100" '
                  f'value="50"> &#9654; B <button id="wipe-toggle" type="button">toggle A / B</button></div>')
     parts.append('<div class="media">')

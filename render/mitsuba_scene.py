@@ -23,10 +23,11 @@ log = logging.getLogger(__name__)
 
 # Bounces: diffuse snow under a sun and sky converges well before this.
 MAX_DEPTH = 6
-# Samples per pixel of the snow matte pass: one primary and one shadow ray each, so 16 costs
-# a few percent of a 64-spp beauty in a JIT variant. The scalar variant runs the pass in
-# Python, one sample at a time, so it takes 2 (a coarser edge, still a matte).
-MATTE_SPP_JIT, MATTE_SPP_SCALAR = 16, 2
+# Samples per pixel of the snow matte pass (one primary and one shadow ray each). The film's
+# Gaussian filter spreads every sample over 5 x 5 pixels, so 4 give smooth edges, and the pass
+# costs under a tenth of a 64-spp beauty in a JIT variant. The scalar variant runs the pass in
+# Python, one sample at a time, so it takes 2.
+MATTE_SPP_JIT, MATTE_SPP_SCALAR = 4, 2
 # "Sunlit" for exposure metering: the sun reaches the snow within 60 degrees of its normal,
 # so the snow gets at least half of the sun's full irradiance.
 SUNLIT_MIN_COS = 0.5

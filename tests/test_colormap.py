@@ -36,22 +36,24 @@ def test02_equal_changes_either_way_get_mirrored_colours() -> None:
     assert tuple(nan[0, 0]) == tuple(round(c * 255) for c in colormap.NO_DATA_RGB)
 
 
-@pytest.mark.parametrize("value, nice", [(0.0, 1e-3), (0.013, 0.02), (0.2, 0.2), (0.21, 0.25), (3.1, 5.0), (7.0, 10.0)])
-def test03_nice_limit_rounds_up_to_a_1_2_25_5_step(value: float, nice: float) -> None:
+@pytest.mark.parametrize("value, nice", [(0.0, 1e-3), (0.013, 0.015), (0.2, 0.2), (0.21, 0.25), (0.3166, 0.4),
+                                         (3.1, 4.0), (8.5, 10.0)])
+def test03_nice_limit_rounds_up_to_a_round_step(value: float, nice: float) -> None:
     assert colormap.nice_limit(value) == pytest.approx(nice)
 
 
 def test04_depth_change_png_has_the_map_a_title_and_a_labelled_scale_bar(tmp_path: Path) -> None:
     change = np.zeros((40, 64))
-    change[:, :32] = -0.03
+    change[:, :32] = -0.025
     change[:, 32:] = 0.01
+    change[5, 5] = -0.03
     change[0, 0] = np.nan
     path = colormap.write_depth_change_png(change, tmp_path / "change.png", title="B - A")
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp file left
     buf = oiio.ImageBuf(str(path))
     spec = buf.spec()
-    assert spec.getattribute("snowpipe:limit_m") == "0.05"  # max |change| 0.03, rounded up
-    assert "-0.05 to +0.05 m" in spec.getattribute("ImageDescription")
+    assert spec.getattribute("snowpipe:limit_m") == "0.03"  # max |change|, already a round step
+    assert "-0.03 to +0.03 m" in spec.getattribute("ImageDescription")
     px = buf.get_pixels(oiio.UINT8)
     rep = colormap.MIN_WIDTH // 64  # narrow maps are scaled up to MIN_WIDTH
     assert spec.width == colormap.MIN_WIDTH
