@@ -1,6 +1,6 @@
 """Seconds per turntable frame: the snowpipe render pipeline against a bare Mitsuba script.
 
-    .venv/bin/python bench/render.py [OUT_DIR] [--frames N] [--res 512] [--spp 64]
+    .venv/bin/python bench/render.py [OUT_DIR] [--frames N] [--res 512] [--spp 64] [--repeat R]
 
 OUT_DIR is a published shot (default out/fig10_bunny; ``--fixture`` uses a small built-in
 one). For each variant (llvm_ad_rgb and scalar_rgb) it renders N turntable frames through
@@ -114,8 +114,9 @@ def bare_seconds(out_dir: Path, settings: RenderSettings, frames: int, threads: 
 
 
 def _steady(seconds: list[float]) -> float:
-    # The fastest steady-state frame: on a shared machine, other jobs only ever add time.
-    return min(seconds[1:] if len(seconds) > 1 else seconds)
+    # The fastest steady-state frame (frame 1 of each run is already dropped): on a shared
+    # machine, other jobs only ever add time.
+    return min(seconds)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -127,7 +128,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--spp", type=int, default=64)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--variants", nargs="+", default=["llvm_ad_rgb", "scalar_rgb"])
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="alternate pipeline and bare runs this many times (a shared machine's load "
+                             "then falls on both alike); the fastest steady frame of all counts")
     args = parser.parse_args(argv)
+    if args.frames < 2:
+        parser.error("--frames must be >= 2: frame 1 of a run holds JIT compilation and scene loading")
     with tempfile.TemporaryDirectory(prefix="snowpipe-bench-") as tmp:
         scratch = Path(tmp)
         if args.fixture:
@@ -143,18 +149,20 @@ def main(argv: list[str] | None = None) -> int:
         rows = []
         for variant in args.variants:
             settings = RenderSettings(resolution=(args.res, args.res), spp=args.spp, variant=variant)
+            ours, bare = [], []
             try:
-                ours = pipeline_seconds(_scratch_copy(source, scratch / f"run_{variant}"), settings,
-                                        args.frames, args.threads)
-                bare = bare_seconds(source, settings, args.frames, args.threads, scratch)
+                for run in range(max(1, args.repeat)):
+                    ours += pipeline_seconds(_scratch_copy(source, scratch / f"run_{variant}_{run}"), settings,
+                                             args.frames, args.threads)[1:]
+                    bare += bare_seconds(source, settings, args.frames, args.threads, scratch)[1:]
             except backend.BackendError as exc:
                 rows.append((variant, float("nan"), float("nan"), float("nan"), f"skipped: {exc}"))
                 continue
             ratio = _steady(ours) / _steady(bare)
             verdict = "ok" if ratio <= TARGET_RATIO else f"over {TARGET_RATIO}x"
             rows.append((variant, _steady(ours), _steady(bare), ratio, verdict))
-    print(f"turntable frames at {args.res}x{args.res}, {args.spp} spp, {args.frames} frames per run "
-          f"(fastest of frames 2..N), shot {source if not args.fixture else 'fixture'}")
+    print(f"turntable frames at {args.res}x{args.res}, {args.spp} spp, {args.frames} frames per run, "
+          f"{max(1, args.repeat)} runs each (fastest of frames 2..N), shot {source if not args.fixture else 'fixture'}")
     print(f"{'variant':<14}{'pipeline s/frame':>18}{'bare s/frame':>14}{'overhead':>10}  note")
     for variant, ours_s, bare_s, ratio, note in rows:
         print(f"{variant:<14}{ours_s:>18.3f}{bare_s:>14.3f}{ratio:>9.2f}x  {note}")
