@@ -70,7 +70,9 @@ private:
 /// snow: on the voxels where phi_dynamic lies at least @a min_thickness_m below phi_static (thinner
 /// slivers are renormalization noise), grown by @a half_width_voxels. Everything else, the solids'
 /// interiors included, is inactive and outside (background +half_width voxels), so no snow can
-/// hide inside a solid.
+/// hide inside a solid. Snow thinner than a voxel reaches down into the solid under it until it is
+/// one voxel thick (never deeper): a level set cannot hold a thinner layer, and without that the
+/// first frames of a buildup mesh as scattered flecks instead of the dusting they hold.
 openvdb::FloatGrid::Ptr snow_level_set(const openvdb::FloatGrid& phi_dynamic,
                                        const openvdb::FloatGrid& phi_static,
                                        double min_thickness_m, int half_width_voxels);

@@ -115,7 +115,30 @@ SlidSnow limit_to_angle_of_repose(openvdb::FloatGrid& phi_dynamic, const openvdb
                 mask.setValueOn(ijk);
             }
             if (removed <= 0.0) continue;
-            out.points.push_back(phi_dynamic.transform().indexToWorld(openvdb::Vec3d(i, j, new_top / dx)));
+            // Down the stable surface to where it levels off: the snow keeps sliding while each
+            // step still drops by more than half what the limit allows.
+            int ca = a, cb = b;
+            bool off = false;
+            for (int step = 0; step < 4 * (nx + ny) && !off; ++step) {
+                int best_a = ca, best_b = cb;
+                float lowest = envelope[index(ca, cb)] - static_cast<float>(0.5 * rise);
+                for (int di = -1; di <= 1 && !off; ++di)
+                    for (int dj = -1; dj <= 1; ++dj) {
+                        if (!di && !dj) continue;
+                        const int qa = ca + di, qb = cb + dj;
+                        const bool inside = qa >= 0 && qb >= 0 && qa < nx && qb < ny;
+                        const float q = inside ? envelope[index(qa, qb)] : kNoTop;
+                        if (std::isnan(q)) { off = true; best_a = qa; best_b = qb; break; }
+                        if (q < lowest) { lowest = q; best_a = qa; best_b = qb; }
+                    }
+                if (best_a == ca && best_b == cb) break;
+                ca = best_a;
+                cb = best_b;
+            }
+            const float rest_z = off ? new_top : envelope[index(ca, cb)];
+            out.destinations.push_back(phi_dynamic.transform().indexToWorld(
+                openvdb::Vec3d(box.min()[0] + ca, box.min()[1] + cb, rest_z / dx)));
+            out.fell_off.push_back(off ? 1 : 0);
             out.volumes_m3.push_back(removed * dx * dx * dx);
             out.total_m3 += removed * dx * dx * dx;
         }

@@ -20,7 +20,11 @@ namespace snowpipe {
 
 /// Snow taken off by limit_to_angle_of_repose, column by column in a fixed order.
 struct SlidSnow {
-    std::vector<openvdb::Vec3d> points;  ///< the lowered top of each column that lost snow, metres
+    /// Where each column's snow comes to rest, metres: down the stable surface, steepest descent
+    /// from column to column, to the first column where it levels off (the foot of the slope, a
+    /// drip line beside a wall or a body). A point off the scene's columns means it fell off.
+    std::vector<openvdb::Vec3d> destinations;
+    std::vector<uint8_t> fell_off;       ///< the slope ran off the edge of every surface below
     std::vector<double> volumes_m3;      ///< the snow each of those columns lost
     double total_m3 = 0.0;
 };

@@ -18,7 +18,8 @@ double seconds_since(Clock::time_point t0)
     return std::chrono::duration<double>(Clock::now() - t0).count();
 }
 
-constexpr int kReposeRounds = 3;
+/// Deposits that overlap any point of open ground in one frame's snowfall, at least.
+constexpr double kDepositsPerFrame = 4.0;
 
 DepositSettings deposit_settings(const SimulationSettings& s)
 {
@@ -27,7 +28,11 @@ DepositSettings deposit_settings(const SimulationSettings& s)
     DepositSettings d;
     d.angle_of_repose_deg = angle_of_repose(s.temperature_c);
     d.package_radius_m = s.package_radius_m;
-    d.deposit_height_m = s.deposit_height_voxels * s.voxel_size_m;
+    // A frame's snowfall must cover the ground with several overlapping deposits, or a thin frame
+    // (a long shot, light snow) publishes a lattice of separate caps; never below a tenth of a voxel.
+    const double per_frame = s.snowfall_depth_m / std::max(1, s.frame_count);
+    const double covering = per_frame / (kDepositsPerFrame * shape_volume_coefficient(s.alpha));
+    d.deposit_height_m = std::max(0.1 * s.voxel_size_m, std::min(s.deposit_height_voxels * s.voxel_size_m, covering));
     d.alpha = s.alpha;
     d.min_remainder_fraction = s.min_remainder_fraction;
     return d;
@@ -178,7 +183,7 @@ FrameTimings SnowSimulation::simulate_frame()
     drain_queue(timings);
     // Deposits side by side may leave the snow steeper than theta_AOR allows; what lies above
     // the stable surface slides on, and may itself land somewhere too steep: a few rounds.
-    for (int round = 0; round < kReposeRounds && release_unstable_snow(timings) > 0; ++round)
+    for (int round = 0; round < s.repose_rounds && release_unstable_snow(timings) > 0; ++round)
         drain_queue(timings);
     if (s.settle_iterations > 0) {
         const auto t0 = Clock::now();
@@ -229,26 +234,27 @@ size_t SnowSimulation::release_unstable_snow(FrameTimings& timings)
                                                    0.1 * m_settings.voxel_size_m, changed);
     renormalize_local(*m_phi_dynamic, *m_phi_static, changed);
     timings.deposit_s += seconds_since(t0);
-    if (slid.points.empty()) return 0;
+    if (slid.destinations.empty()) return 0;
     m_solids_changed = true;
     m_accounting.volume_deposited -= slid.total_m3;
     m_accounting.volume_slid += slid.total_m3;
-    // The snow leaves as slide packages of about a package's volume each, from the columns it
-    // came off, in column order; each restarts on the surface a quarter radius above it.
+    // The snow goes on as packages of about a package's volume each, gathered in column order,
+    // from where it comes to rest: as slide packages a quarter radius above the surface there, or,
+    // where its slope ran off every surface, falling from the edge as flakes.
     const double package = m_deposition.package_volume();
-    const openvdb::Vec3d lift(0.0, 0.0, 0.25 * m_settings.package_radius_m);
+    const double r = m_settings.package_radius_m;
     size_t made = 0;
     double carried = 0.0, handed_out = 0.0;
-    for (size_t c = 0; c < slid.points.size(); ++c) {
+    for (size_t c = 0; c < slid.destinations.size(); ++c) {
         carried += slid.volumes_m3[c];
-        const bool last = c + 1 == slid.points.size();
+        const bool last = c + 1 == slid.destinations.size();
         if (carried < package && !last) continue;
         SnowPackage p;
         p.id = m_next_id++;
-        p.kind = PackageKind::slide_package;
+        p.kind = slid.fell_off[c] ? PackageKind::wind_package : PackageKind::slide_package;
         // The last one takes what is left to the last bit, so that the books balance exactly.
         p.volume_m3 = last ? slid.total_m3 - handed_out : carried;
-        p.flake.position = slid.points[c] + lift;
+        p.flake.position = slid.destinations[c] + openvdb::Vec3d(0.0, 0.0, (slid.fell_off[c] ? 1.0 : 0.25) * r);
         uint64_t stream = p.id;
         p.rng_state = splitmix64(stream);
         p.has_deposited = 1;

@@ -26,13 +26,16 @@ struct SimulationSettings {
     double fall_speed_mps = 1.0;
     bool localized_renormalization = true;
     /// Peak height h of one package's deposit on level ground, in voxels (snow.deposit_height_voxels):
-    /// a package carries V_s(h) = pi r_wp^2 C_alpha h (paper 4.5), a thin layer, not a sphere.
+    /// a package carries V_s(h) = pi r_wp^2 C_alpha h (paper 4.5), a thin layer, not a sphere. Lower
+    /// where a frame's snowfall would otherwise be covered by fewer than four deposits.
     double deposit_height_voxels = 1.0;
     /// A remainder is "significant" (paper 4.4) from this fraction of a package's volume; smaller
     /// ones cannot be resolved and are counted as lost (unresolved).
     double min_remainder_fraction = 0.01;
     /// Curvature-flow steps of settle_snow at the end of each frame (0: none).
     int settle_iterations = 2;
+    /// Rounds of limit_to_angle_of_repose per frame, each followed by the packages it sheds.
+    int repose_rounds = 3;
     /// Half thickness given to open sheets, in voxels: thick enough that central differences
     /// of phi never straddle both faces of the sheet.
     double sheet_half_thickness_voxels = 1.5;

@@ -107,6 +107,7 @@ void bind_simulation(nb::module_& m)
         .def_rw("deposit_height_voxels", &SimulationSettings::deposit_height_voxels)
         .def_rw("min_remainder_fraction", &SimulationSettings::min_remainder_fraction)
         .def_rw("settle_iterations", &SimulationSettings::settle_iterations)
+        .def_rw("repose_rounds", &SimulationSettings::repose_rounds)
         .def_rw("sheet_half_thickness_voxels", &SimulationSettings::sheet_half_thickness_voxels);
 
     nb::class_<SnowSimulation>(m, "SnowSimulation", "Dual level sets + snow packages for one shot")
