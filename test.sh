@@ -3,4 +3,4 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 ./setup.sh --no-demo
-exec .venv/bin/python -m pytest -n "${SNOWPIPE_TEST_WORKERS:-2}" "$@"
+exec .venv/bin/python -m pytest -n "${SNOWPIPE_TEST_WORKERS:-2}" --dist loadgroup "$@"

@@ -182,7 +182,10 @@ double SnowDeposition::propagate(openvdb::FloatGrid& phi_dynamic, const DepositS
         reach[a] = lateral * std::sqrt(std::max(0.0, 1.0 - n_s[a] * n_s[a])) + along * std::abs(n_s[a]);
     const openvdb::Coord lo = openvdb::Coord::floor(xform.worldToIndex(c - reach));
     const openvdb::Coord hi = openvdb::Coord::ceil(xform.worldToIndex(c + reach));
-    const float edge = band - static_cast<float>(1.5 * dx);  // beyond: neighbours sit at the band's clamp
+    const float near = std::min(band - static_cast<float>(1.5 * dx), static_cast<float>(3.0 * dx));
+    const double aor = m_settings.angle_of_repose_deg * M_PI / 180.0;
+    const double unstable_below = std::sin(aor);
+    const double uncapped_from = std::sin(std::min(0.5 * M_PI, aor + std::atan(h_max / r)));
     auto acc = phi_dynamic.getAccessor();
     openvdb::Vec3d normal_sum(0.0);
     openvdb::Coord ijk;
@@ -197,7 +200,9 @@ double SnowDeposition::propagate(openvdb::FloatGrid& phi_dynamic, const DepositS
                 const bool on = acc.probeValue(ijk, phi);
                 if (phi <= -band + 1e-6f) continue;  // deep inside: stays at the clamp
                 openvdb::Vec3d n = n_s, cp = x - zn * n_s;
-                if (on && std::abs(phi) < edge) {
+                // Near the surface each voxel follows its own closest point; further out, where
+                // only collisions and the band's extent read phi, the site's frame will do.
+                if (on && std::abs(phi) < near) {
                     const openvdb::Vec3d g(acc.getValue(ijk.offsetBy(1, 0, 0)) - acc.getValue(ijk.offsetBy(-1, 0, 0)),
                                            acc.getValue(ijk.offsetBy(0, 1, 0)) - acc.getValue(ijk.offsetBy(0, -1, 0)),
                                            acc.getValue(ijk.offsetBy(0, 0, 1)) - acc.getValue(ijk.offsetBy(0, 0, -1)));
@@ -206,13 +211,16 @@ double SnowDeposition::propagate(openvdb::FloatGrid& phi_dynamic, const DepositS
                         n = g / (2.0 * dx * len);
                         cp = x - double(phi) * n;
                     }
-                } else if (zn <= 0.0) {
+                } else if (!on && zn <= 0.0) {
                     continue;  // the band only needs to grow on the snow's side of the site
                 }
                 if (n.dot(n_s) < kSameSurfaceCos) continue;
                 const double d = (cp - c).length();
                 if (d >= r) continue;
-                const double cap = stable_height(surface_angle_deg(n), m_settings.angle_of_repose_deg, r);
+                if (n[2] <= unstable_below) continue;
+                // Only slopes within atan(h / r) of theta_AOR cap the deposit below h (paper 4.5).
+                const double cap = n[2] >= uncapped_from
+                    ? h_max : stable_height(surface_angle_deg(n), m_settings.angle_of_repose_deg, r);
                 if (cap <= 0.0) continue;
                 if (can_receive && !(*can_receive)(cp)) continue;
                 const float shape = static_cast<float>(shape_function(d, 1.0, r, alpha));
@@ -248,12 +256,15 @@ double SnowDeposition::propagate(openvdb::FloatGrid& phi_dynamic, const DepositS
     }
     if (!(g_lo > 0.0)) return 0.0;
 
+    // Renormalization needs to look only where the surface moved: the voxels within a few of it.
+    // Further out every voxel moved with the line of voxels it belongs to and stays a distance.
     auto mask = changed.getAccessor();
+    const float renormalize_within = static_cast<float>(3.0 * dx);
     for (const auto& cell : fp.cells) {
         const float value = fp.lowered(cell, h_lo);
         if (value < cell.old_value) {
             acc.setValue(cell.ijk, value);
-            mask.setValueOn(cell.ijk);
+            if (std::abs(value) < renormalize_within) mask.setValueOn(cell.ijk);
         }
     }
     return g_lo;
@@ -289,8 +300,9 @@ DepositOutcome SnowDeposition::deposit(openvdb::FloatGrid& phi_dynamic, const De
         if (len > kLevelSine) {
             const double r = m_settings.package_radius_m;
             out.remainder_moves = true;
-            // A little above the surface, so that the closest point lands on this side of it.
-            out.next_position = site.point + r * downhill / len + 0.25 * r * terrain;
+            out.next_position = site.point;
+            const double dx = phi_dynamic.voxelSize()[0];
+            out.glide_steps = static_cast<uint16_t>(std::min(1000.0, std::ceil(r / dx)));
         }
     }
     return out;

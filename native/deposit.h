@@ -73,11 +73,14 @@ struct DepositOutcome {
     double deposited_m3 = 0.0;   ///< the volume phi_dynamic gained (never more than offered)
     double remainder_m3 = 0.0;   ///< what the site could not hold
     int propagations = 0;
-    /// The remainder is worth moving on: it starts as a slide package at @a next_position, one
-    /// footprint radius downhill along the terrain. Otherwise it is dropped (unresolved, or no
-    /// surface around the site runs downhill).
+    /// The remainder is worth moving on: it leaves the site as a slide package that must first
+    /// slide @a glide_steps voxel steps along the surface (so it cannot settle where it was full),
+    /// from @a next_position, the site. Otherwise it is dropped (unresolved, or no surface around
+    /// the site runs downhill). Sliding along the surface, it obeys the trace's edges and walls,
+    /// so a remainder never jumps into shelter under an overhang.
     bool remainder_moves = false;
     openvdb::Vec3d next_position{0.0};
+    uint16_t glide_steps = 0;
 };
 
 /// Stability, the site search and the propagation for one shot's settings. Stateless beyond

@@ -24,13 +24,14 @@ int narrow_band_half_width(double package_radius_m, double voxel_size_m)
 
 openvdb::FloatGrid::Ptr snow_level_set(const openvdb::FloatGrid& phi_dynamic,
                                        const openvdb::FloatGrid& phi_static,
-                                       double min_thickness_m, int half_width_voxels)
+                                       double min_thickness_m, int half_width_voxels,
+                                       double cover_thickness_m)
 {
     const double dx = phi_dynamic.voxelSize()[0];
     const float band = static_cast<float>(half_width_voxels * dx);
     const float thickness = static_cast<float>(min_thickness_m);
     const float outside = static_cast<float>(0.5 * dx) + 1e-6f;
-    const float voxel = static_cast<float>(dx);
+    const float cover = static_cast<float>(cover_thickness_m);
     // Where there is snow: phi_D clearly below phi_S, inside the snow or near its top.
     openvdb::MaskGrid::Ptr where = openvdb::MaskGrid::create(false);
     where->setTransform(phi_dynamic.transform().copy());
@@ -57,9 +58,7 @@ openvdb::FloatGrid::Ptr snow_level_set(const openvdb::FloatGrid& phi_dynamic,
                 const float d = dynamic.getValue(ijk), s = solid.getValue(ijk);
                 // Thinner than min_thickness is bare solid: at least half a voxel outside, so that
                 // no voxel of a bare surface counts as part inside (and no sliver starts there).
-                // Thinner than a voxel, the layer's bottom goes down into the solid until it is
-                // one voxel thick: the grid cannot hold a thinner one, and its top is what shows.
-                const float depth_into_solid = std::max(0.0f, voxel - (s - d));
+                const float depth_into_solid = std::max(0.0f, cover - (s - d));
                 const float value = s - d > thickness ? std::max(d, -s - depth_into_solid)
                                                       : std::max({d, -s, outside});
                 it.setValue(openvdb::math::Clamp(value, -band, band));

@@ -70,12 +70,15 @@ private:
 /// snow: on the voxels where phi_dynamic lies at least @a min_thickness_m below phi_static (thinner
 /// slivers are renormalization noise), grown by @a half_width_voxels. Everything else, the solids'
 /// interiors included, is inactive and outside (background +half_width voxels), so no snow can
-/// hide inside a solid. Snow thinner than a voxel reaches down into the solid under it until it is
-/// one voxel thick (never deeper): a level set cannot hold a thinner layer, and without that the
-/// first frames of a buildup mesh as scattered flecks instead of the dusting they hold.
+/// hide inside a solid. With @a cover_thickness_m > 0, snow thinner than that reaches down into
+/// the solid under it until it is that thick (never deeper): a level set cannot hold a layer much
+/// thinner than a voxel, and a mesh of the first frames of a buildup would otherwise show
+/// scattered flecks instead of the dusting they hold. Its top, the surface that shows, stays put;
+/// its volume grows by what it reaches into the solid, so measure volumes with 0.
 openvdb::FloatGrid::Ptr snow_level_set(const openvdb::FloatGrid& phi_dynamic,
                                        const openvdb::FloatGrid& phi_static,
-                                       double min_thickness_m, int half_width_voxels);
+                                       double min_thickness_m, int half_width_voxels,
+                                       double cover_thickness_m = 0.0);
 
 /// Renormalize phi_dynamic only where @a changed (plus one voxel) says the last flush touched it
 /// (the paper's suggested future work, section 6), then restore phi_D <= phi_S. The tracker runs
@@ -88,7 +91,7 @@ void renormalize_local(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid
 /// Settle the snow: @a iterations steps of curvature flow, phi += lambda * (discrete Laplacian),
 /// on the voxels of phi_dynamic within three voxels of its surface where the snow is at least
 /// one voxel thick (at full strength from two), then one uniform correction that gives back the
-/// volume the flow moved (by inside_volume), and a local renormalization. Grid-scale roughness
+/// volume the flow moved (by inside_volume); phi_D <= phi_S is restored. Grid-scale roughness
 /// (two-voxel waves halve each step) goes; the solid, bare ground and thin cap edges stay put,
 /// and smoothing never steepens a slope, so theta_AOR still holds. Returns the voxels touched.
 size_t settle_snow(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static, int iterations);

@@ -131,13 +131,13 @@ size_t settle_snow(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& ph
             acc.setValue(region[i].ijk, values[i]);
         }
     }
-    openvdb::MaskGrid changed(false);
-    changed.setTransform(phi_dynamic.transform().copy());
-    {
-        auto mask = changed.getAccessor();
-        for (const auto& v : region) mask.setValueOn(v.ijk);
-    }
-    renormalize_local(phi_dynamic, phi_static, changed);
+    // The flow of a distance field by its own Laplacian keeps it one up to the curvature it
+    // smooths away, so no renormalization follows (the next flush's takes care of what is left);
+    // phi_D <= phi_S must hold all the same.
+    auto solid = phi_static.getConstAccessor();
+    const float band = phi_dynamic.background();
+    for (size_t i = 0; i < region.size(); ++i)
+        acc.setValue(region[i].ijk, solid_bounded(values[i], solid.getValue(region[i].ijk), band));
     return region.size();
 }
 

@@ -71,9 +71,15 @@ SlidSnow limit_to_angle_of_repose(openvdb::FloatGrid& phi_dynamic, const openvdb
         float limit = e;
         for (const Offset& o : kNeighbours) {
             const int qa = a + sign * o.di, qb = b + sign * o.dj;
-            if (qa < 0 || qb < 0 || qa >= nx || qb >= ny) continue;
+            if (qa < 0 || qb < 0 || qa >= nx || qb >= ny) {
+                limit = std::min(limit, static_cast<float>(floor_z + rise * o.length));
+                continue;
+            }
+            // A neighbour with no surface under it is a drop-off: the snow must come down to the
+            // solid's own top at the edge.
             const float q = envelope[index(qa, qb)];
-            if (!std::isnan(q)) limit = std::min(limit, static_cast<float>(q + rise * o.length));
+            const float from = std::isnan(q) ? floor_z : q;
+            limit = std::min(limit, static_cast<float>(from + rise * o.length));
         }
         limit = std::max(limit, floor_z);
         if (limit < e) { e = limit; return true; }

@@ -111,10 +111,11 @@ double SnowSimulation::volume_in_flight() const
     return v;
 }
 
-openvdb::FloatGrid::Ptr SnowSimulation::phi_snow() const
+openvdb::FloatGrid::Ptr SnowSimulation::phi_snow(double cover_thickness_voxels) const
 {
     // Slivers thinner than a twentieth of a voxel are renormalization noise, not snow.
-    return snow_level_set(*m_phi_dynamic, *m_phi_static, 0.05 * m_settings.voxel_size_m, m_half_width);
+    return snow_level_set(*m_phi_dynamic, *m_phi_static, 0.05 * m_settings.voxel_size_m, m_half_width,
+                          cover_thickness_voxels * m_settings.voxel_size_m);
 }
 
 double SnowSimulation::snow_volume() const
@@ -325,6 +326,7 @@ void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceRes
             rest.kind = PackageKind::slide_package;
             rest.flake.position = outcome.next_position;
             rest.flake.velocity = openvdb::Vec3d(0.0);
+            rest.glide_steps = outcome.glide_steps;
             // The steps carry over: the whole lineage shares one step budget, so a remainder whose
             // sites hold nothing cannot cycle for ever.
             requeue.push_back(rest);

@@ -20,7 +20,7 @@ struct SimulationSettings {
     double temperature_c = -5.0;
     double alpha = 0.8;
     double snowfall_depth_m = 0.25;   ///< fresh depth on open flat ground by the last frame
-    int propagation_buffer = 1024;
+    int propagation_buffer = 4096;
     uint64_t seed = 1;
     int frame_count = 1;
     double fall_speed_mps = 1.0;
@@ -87,7 +87,8 @@ public:
 
     const openvdb::FloatGrid& phi_static() const { return *m_phi_static; }
     const openvdb::FloatGrid& phi_dynamic() const { return *m_phi_dynamic; }
-    openvdb::FloatGrid::Ptr phi_snow() const;
+    /// The snow layer (snow_level_set); @a cover_thickness_voxels > 0 for a mesh of thin snow.
+    openvdb::FloatGrid::Ptr phi_snow(double cover_thickness_voxels = 0.0) const;
     /// Measured snow volume, m^3: what the grid holds, inside_volume(phi_dynamic) -
     /// inside_volume(phi_static); it checks the accounting against renormalization and clamps.
     double snow_volume() const;

@@ -136,10 +136,14 @@ TraceResult trace_package(SnowPackage& package, const LevelSetSampler& phi_dynam
             fall_from(package, x, n, r + dx);
             continue;
         }
-        const DepositSite site = settings.deposition->find_site(phi_dynamic, x, can_receive);
-        if (site.accepted) {
-            ++package.steps;
-            return {TraceOutcome::stable, site};
+        if (package.glide_steps > 0) {
+            --package.glide_steps;
+        } else {
+            const DepositSite site = settings.deposition->find_site(phi_dynamic, x, can_receive);
+            if (site.accepted) {
+                ++package.steps;
+                return {TraceOutcome::stable, site};
+            }
         }
         if (n[2] < kDetachSine) {  // a wall: the package falls past it instead of creeping down
             fall_from(package, x, n, r + dx);

@@ -28,6 +28,7 @@ struct SnowPackage {
     uint64_t rng_state = 0;       ///< per-package stream (splitmix64), so order never matters
     uint32_t steps = 0;           ///< steps taken so far; bounded by TraceSettings::max_steps
     uint8_t has_deposited = 0;    ///< some of its snow (or its lineage's) is in the snow already
+    uint16_t glide_steps = 0;     ///< steps to slide before it may settle (a full site's remainder)
 };
 
 /// splitmix64 step; the package random streams (emission offsets, flutter).

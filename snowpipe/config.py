@@ -222,8 +222,9 @@ class SnowSection:
     snowfall_depth_m: float = _key(_float(0.0, 100.0, lo_open=True, unit="metres"), 0.25)
     # The shape-function smoothing alpha is defined on (0, 1]; the paper uses 0.8 throughout.
     alpha: float = _key(_float(0.0, 1.0, lo_open=True), 0.8)
-    # The paper's 128 is for packages carrying a whole sphere; thin deposits carry ~1/20 of that.
-    propagation_buffer: int = _key(_int(1, 1_000_000, unit="propagations"), 1024)
+    # The paper's 128 is for packages carrying a whole sphere; thin deposits carry ~1/20 of that,
+    # and each renormalizes only where it moved the surface, so a larger buffer costs little.
+    propagation_buffer: int = _key(_int(1, 1_000_000, unit="propagations"), 4096)
     seed: int = _key(_int(0), 1)
     # Peak height of one package's deposit on level ground: a thin layer, so that overlapping
     # deposits average to a smooth surface. Below a tenth of a voxel a deposit is lost in the

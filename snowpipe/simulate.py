@@ -114,6 +114,12 @@ def stage_info(cfg: ShotConfig, geometry: SceneGeometry) -> StageInfo:
     )
 
 
+#: /Snow/Mesh gives snow thinner than this many voxels this thickness, reaching into the solid under it
+#: (its top stays put): the first frames of a buildup then mesh as the dusting they hold, not as flecks.
+#: The VDB's ``snow`` grid keeps the true layer, so that its volume is the snow's.
+MESH_COVER_VOXELS = 1.0
+
+
 def snow_mesh(snow_level_set: Any, geometry: SceneGeometry) -> SnowMesh:
     """The snow surface (phi_snow = 0) as a mesh in the stage's units and axes."""
     points, normals, triangles, quads = snow_level_set.mesh()
@@ -366,7 +372,8 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
                 write_frame_vdb(out_dir, frame, cfg, geometry, snow, sim.phi_dynamic, dx, wind)
                 depth = write_frame_depth(out_dir, frame, sim, geometry, ground=ground)
                 kill_point("publish", frame)
-                publish_frame(out_dir, frame, info, snow_mesh(snow, geometry), wind=is_fluid(wind))
+                publish_frame(out_dir, frame, info, snow_mesh(sim.phi_snow(MESH_COVER_VOXELS), geometry),
+                              wind=is_fluid(wind))
                 result.frames_published.append(frame)
                 published.add(frame)
                 timings["publish"] = time.perf_counter() - t0

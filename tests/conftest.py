@@ -34,7 +34,7 @@ def rotate_x(points: np.ndarray, degrees: float) -> np.ndarray:
 def make_simulation(points: np.ndarray, triangles: np.ndarray, *, voxel_size: float,
                     radius: float, depth: float, frames: int = 1, temperature: float = -5.0,
                     receive: np.ndarray | None = None, wind: tuple[float, float, float] = (0, 0, 0),
-                    seed: int = 1, alpha: float = 0.8, buffer: int = 1024, localized: bool = True) -> Any:
+                    seed: int = 1, alpha: float = 0.8, buffer: int = 4096, localized: bool = True) -> Any:
     from snowpipe import _native
 
     s = _native.SimulationSettings()

@@ -56,6 +56,7 @@ void bind_deposit(nb::module_& m)
             out["propagations"] = o.propagations;
             out["remainder_moves"] = o.remainder_moves;
             out["next_position"] = tuple3(o.next_position);
+            out["glide_steps"] = o.glide_steps;
             out["changed_voxels"] = changed.activeVoxelCount();
             return out;
         }, "phi_dynamic"_a, "x_s"_a, "volume_m3"_a,

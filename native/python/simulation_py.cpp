@@ -37,7 +37,8 @@ nb::dict accounting_dict(const SnowSimulation& sim)
     return d;
 }
 
-// Packages as plain arrays for checkpoints: ints (id, kind | has_deposited << 8, steps, rng) and doubles
+// Packages as plain arrays for checkpoints: ints (id, kind | has_deposited << 8 | glide_steps << 16, steps,
+// rng) and doubles
 // (volume, position, velocity, flutter phase, flutter frequency, time).
 nb::tuple packages_arrays(const SnowSimulation& sim)
 {
@@ -45,7 +46,7 @@ nb::tuple packages_arrays(const SnowSimulation& sim)
     std::vector<uint64_t> ints;
     std::vector<double> reals;
     for (const auto& p : packages) {
-        ints.insert(ints.end(), {p.id, uint64_t(p.kind) | (uint64_t(p.has_deposited) << 8), uint64_t(p.steps), p.rng_state});
+        ints.insert(ints.end(), {p.id, uint64_t(p.kind) | (uint64_t(p.has_deposited) << 8) | (uint64_t(p.glide_steps) << 16), uint64_t(p.steps), p.rng_state});
         reals.insert(reals.end(), {p.volume_m3, p.flake.position[0], p.flake.position[1], p.flake.position[2],
                                    p.flake.velocity[0], p.flake.velocity[1], p.flake.velocity[2],
                                    p.flake.flutter_phase, p.flake.flutter_frequency, p.flake.time});
@@ -65,6 +66,7 @@ std::vector<SnowPackage> packages_from_arrays(
         p.id = ints(i, 0);
         p.kind = static_cast<PackageKind>(ints(i, 1) & 0xff);
         p.has_deposited = static_cast<uint8_t>(ints(i, 1) >> 8);
+        p.glide_steps = static_cast<uint16_t>(ints(i, 1) >> 16);
         p.steps = static_cast<uint32_t>(ints(i, 2));
         p.rng_state = ints(i, 3);
         p.volume_m3 = reals(i, 0);
@@ -153,10 +155,12 @@ void bind_simulation(nb::module_& m)
         .def_prop_ro("phi_dynamic", [](const SnowSimulation& s) {
             return std::shared_ptr<openvdb::FloatGrid>(s.phi_dynamic().deepCopy());
         }, "A copy of phi_dynamic (the simulation keeps changing its own)")
-        .def("phi_snow", [](const SnowSimulation& s) {
+        .def("phi_snow", [](const SnowSimulation& s, double cover_thickness_voxels) {
             nb::gil_scoped_release release;
-            return std::shared_ptr<openvdb::FloatGrid>(s.phi_snow());
-        })
+            return std::shared_ptr<openvdb::FloatGrid>(s.phi_snow(cover_thickness_voxels));
+        }, "cover_thickness_voxels"_a = 0.0,
+           "The snow layer; with cover_thickness_voxels > 0 thinner snow reaches that far into the solid "
+           "(for a mesh of the first frames; volumes want 0)")
         .def("snow_volume", [](const SnowSimulation& s) { nb::gil_scoped_release r; return s.snow_volume(); },
              "Measured snow volume, m^3: volume(phi_dynamic) - volume(phi_static)")
         .def("packages", &packages_arrays)
