@@ -211,8 +211,10 @@ double SnowDeposition::propagate(openvdb::FloatGrid& phi_dynamic, const DepositS
                         n = g / (2.0 * dx * len);
                         cp = x - double(phi) * n;
                     }
-                } else if (!on && zn <= 0.0) {
-                    continue;  // the band only needs to grow on the snow's side of the site
+                } else if (zn <= 0.0 && phi > 0.0) {
+                    // Below the site and outside: the far side of a thin sheet, or air under a
+                    // ledge. (And the band only needs to grow on the snow's side of the site.)
+                    continue;
                 }
                 if (n.dot(n_s) < kSameSurfaceCos) continue;
                 const double d = (cp - c).length();

@@ -125,11 +125,11 @@ TraceResult trace_package(SnowPackage& package, const LevelSetSampler& phi_dynam
             flake_step(package.flake, wind, settings.flake, dt);
             continue;
         }
-        // Slide package: back on the surface first (paper 4.2: CPT before and after each step).
+        const openvdb::Vec3d before = x;
         x = phi_dynamic.closest_point(x);
         const openvdb::Vec3d n = phi_dynamic.normal(x);
         if (n.lengthSqr() == 0.0 || std::abs(phi_dynamic.value(x)) > 0.5 * r + dx) {
-            fall_from(package, x, openvdb::Vec3d(0.0), 0.0);  // slid off into open air
+            fall_from(package, before, openvdb::Vec3d(0.0), 0.0);
             continue;
         }
         if (n[2] < kOverhangZ) {
@@ -153,7 +153,8 @@ TraceResult trace_package(SnowPackage& package, const LevelSetSampler& phi_dynam
         if (tangent.length() < 1e-3) return {TraceOutcome::lost, {}};  // level, and it may not stay
         tangent.normalize();
         const openvdb::Vec3d next = phi_dynamic.closest_point(x + dx * tangent);
-        if (phi_dynamic.normal(next).dot(n) < kEdgeCos) {  // slid over an edge: fall from it
+        const openvdb::Vec3d n_next = phi_dynamic.normal(next);
+        if (n_next.dot(n) < kEdgeCos || n_next[2] < kDetachSine) {
             fall_from(package, x, n, r + dx);
             continue;
         }

@@ -230,8 +230,11 @@ BUNNY = __import__("conftest").SHARED / "assets" / "bunny" / "bunny.usdc"
 @pytest.mark.skipif(not BUNNY.exists(), reason=f"needs {BUNNY} (../shared/assets, not in the repo)")
 def test14_ground_under_the_bunny_stays_bare() -> None:
     """With vertical snowfall on the bunny on a plane (the fig10 scene), no path from the sky
-    reaches the ground under its belly: it stays bare, apart from a drip line, one r_wp wide,
-    along the silhouette where snow slides off."""
+    reaches the ground under its belly: it stays bare, apart from a drip line along the
+    silhouette where snow slides off. The drip line's snow lands at the silhouette (to within
+    the voxel the map resolves it to) and spreads over its footprint, r_wp. Beyond r_wp plus a
+    voxel the ground under the belly is bare: under a twentieth of the open-ground depth
+    anywhere (half a voxel here) and a hundredth on average."""
     from snowpipe import simulate
     from snowpipe.config import load_shot
     from snowpipe.ingest import load_scene
@@ -257,14 +260,19 @@ def test14_ground_under_the_bunny_stays_bare() -> None:
         under[inside] = z
     clearance = 0.05
     bunny_above = (np.asarray(sim.phi_static.top_heights(xy, -0.1, 1.2)) > ground_top + 0.02).reshape(len(xs), -1)
-    inside_drip_line = _eroded(bunny_above, int(math.ceil(r / dx))).reshape(-1)
+    inside_drip_line = _eroded(bunny_above, int(math.ceil(r / dx)) + 1).reshape(-1)
     deep = inside_drip_line & (under > ground_top + clearance)
-    assert deep.sum() >= 30  # 50 columns of belly at 128 voxels
+    assert deep.sum() >= 20  # 30 columns of belly at 128 voxels
     from snowpipe.depthmap import column_depths
 
     snow = column_depths(sim, xy[deep], ground_top - 0.05, ground_top + 0.9 * clearance)
     assert np.all(np.isfinite(snow))  # the search starts in the air under the belly
-    assert float(np.max(snow)) < 0.5 * dx  # bare: less than half a voxel anywhere
+    corners = np.array([[sx * a, sy * b] for sx in (-1, 1) for sy in (-1, 1)
+                        for a in (0.6, 0.65, 0.7) for b in (0.6, 0.65, 0.7)])  # the plane's open corners
+    open_ground = float(np.mean(column_depths(sim, corners, -0.1, 0.5)))
+    assert open_ground == pytest.approx(0.1, rel=0.1)
+    assert float(np.max(snow)) <= 0.05 * open_ground
+    assert float(np.mean(snow)) <= 0.01 * open_ground
 
 
 def _eroded(mask: np.ndarray, steps: int) -> np.ndarray:

@@ -93,7 +93,8 @@ def test04_accounting_is_exact_and_measured_volume_matches() -> None:
         a = sim.accounting()
         total = a["volume_deposited"] + a["volume_in_flight"] + a["volume_lost"]
         assert total == pytest.approx(a["volume_emitted"], rel=1e-9)
-        assert a["packages_emitted"] == a["packages_deposited"] + a["packages_lost"] + a["packages_in_flight"]
+        assert (a["packages_emitted"] + a["packages_slid"] ==
+                a["packages_deposited"] + a["packages_lost"] + a["packages_in_flight"])
     assert a["volume_deposited"] > 0.3 * a["volume_emitted"]
     # phi_D <= phi_S, so vol(phi_snow) = vol(phi_D) - vol(phi_S) exactly for the sets; both are
     # LevelSetMeasure volumes of true distance fields (the CSG max itself is not one at the
