@@ -203,6 +203,7 @@ def frame_record(frame: int, sim: Any, snow: Any, timings: dict[str, float]) -> 
             "in_flight": a["packages_in_flight"],
             "deposited": a["packages_deposited"],
             "lost": a["packages_lost"],
+            "slid": a["packages_slid"],
             "propagations": a["propagations"],
         },
         "volume_m3": {
@@ -211,6 +212,7 @@ def frame_record(frame: int, sim: Any, snow: Any, timings: dict[str, float]) -> 
             "in_flight": a["volume_in_flight"],
             "lost": a["volume_lost"],
             "lost_unresolved": a["volume_unresolved"],
+            "slid": a["volume_slid"],
             "measured": sim.snow_volume(),
         },
         "active_voxels": {"snow": snow.active_voxel_count},
