@@ -22,6 +22,8 @@ find_package(Python 3.11 COMPONENTS Interpreter Development.Module REQUIRED)
 find_package(nanobind CONFIG REQUIRED)
 find_package(TBB REQUIRED)
 find_package(OpenVDB REQUIRED)
+# Debian's Embree 3 (libembree-dev), never the copy inside Mitsuba's wheel.
+find_package(embree 3 REQUIRED)
 
 # One translation unit per concept: OpenVDB tools headers are heavy, so splitting keeps
 # incremental rebuilds and the 2-core CI build short.
@@ -40,11 +42,14 @@ add_library(snowpipe_core STATIC
   native/fluid_wind.cpp
   native/flake.cpp
   native/vdb_io.cpp
+  native/ray_scene.cpp
+  native/floors.cpp
+  native/exposure.cpp
 )
 target_include_directories(snowpipe_core PUBLIC native)
-# No Embree: inside/outside comes from generalized winding numbers (native/detail/winding_number.h),
-# which handle holes without casting rays.
-target_link_libraries(snowpipe_core PUBLIC OpenVDB::openvdb TBB::tbb Imath-3_1)
+# Inside/outside comes from generalized winding numbers (native/detail/winding_number.h), which
+# handle holes without casting rays; Embree casts the exposure method's rays (native/ray_scene.h).
+target_link_libraries(snowpipe_core PUBLIC OpenVDB::openvdb TBB::tbb Imath-3_1 embree)
 target_compile_options(snowpipe_core PRIVATE -Wall -Wno-deprecated-declarations)
 
 nanobind_add_module(_native STABLE_ABI NB_STATIC
@@ -53,6 +58,7 @@ nanobind_add_module(_native STABLE_ABI NB_STATIC
   native/python/deposit_py.cpp
   native/python/simulation_py.cpp
   native/python/fluid_py.cpp
+  native/python/exposure_py.cpp
 )
 target_link_libraries(_native PRIVATE snowpipe_core)
 # Export only the module's entry point: our copies of OpenVDB's inline statics (GNU unique

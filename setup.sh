@@ -9,7 +9,7 @@ cd "$(dirname "$0")"
 APT_PACKAGES=(
   build-essential python3 python3-venv python3-dev
   libopenvdb-dev libopenvdb-tools libboost-dev libboost-iostreams-dev libtbb-dev
-  libimath-dev libllvm19 ffmpeg chromium
+  libimath-dev libembree-dev libllvm19 ffmpeg chromium
 )
 
 log() { printf '%s setup: %s\n' "$(date -u +%Y-%m-%dT%H:%M:%S)" "$*" >&2; }

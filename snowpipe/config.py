@@ -30,6 +30,8 @@ log = logging.getLogger(__name__)
 
 CURRENT_SCHEMA = 2
 SHOT_FILE = "shot.toml"
+#: snow.method: the paper's snow packages, or the exposure preview.
+METHODS = ("packages", "exposure")
 
 # Bumped when the payload hashed by config_hash changes shape, so old checkpoints stop matching.
 _HASH_FORMAT = 1
@@ -231,6 +233,13 @@ class SnowSection:
     # grid's noise (and the package count explodes); above 4 voxels the snow turns lumpy.
     deposit_height_voxels: float = _key(_float(0.1, 4.0, unit="voxels"), 1.0)
     fall_speed_mps: float = _key(_float(0.0, 10.0, lo_open=True, unit="m/s"), 1.0)
+    # "packages" traces snow packages (the paper's method); "exposure" is the fast preview
+    # (native/exposure.h): rays up the snowfall direction, no packages.
+    method: str = _key(_Choice(options=METHODS), "packages")
+    # The exposure method's cone of snowfall directions (flutter, turbulence): a half-angle. Past
+    # 45 degrees a tilted snowfall's cone reaches below the horizon, and "the snowfall
+    # direction" no longer means much.
+    spread_deg: float = _key(_float(0.0, 45.0, unit="degrees"), 10.0)
 
 
 @dataclass(frozen=True)
@@ -301,8 +310,10 @@ class ShotConfig:
         return (self.shot_dir / self.shot.scene).resolve()
 
     def default_out_dir(self) -> Path:
-        """``out/<shot name>``, relative to the current directory."""
-        return Path("out") / self.shot.name
+        """``out/<shot name>``, relative to the current directory; ``out/<shot name>-preview`` for
+        the exposure method, so that a preview never takes the place of the full simulation."""
+        suffix = "-preview" if self.snow.method == "exposure" else ""
+        return Path("out") / f"{self.shot.name}{suffix}"
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """TOML-native nested dict of every key (unset grid key omitted)."""
@@ -473,7 +484,18 @@ def _build(raw: dict[str, Any], sources: dict[str, str], path: Path) -> ShotConf
     if "shot" not in raw:
         raise ConfigError(f"{file_src}: missing required section [shot] (with name and scene)")
     sections = {s: _section_values(s, raw.get(s, {}), sources, file_src) for s in SECTIONS}
+    _check_method_wind(sections["snow"], sections["wind"], sources, file_src)
     return ShotConfig(path=path, **sections)
+
+
+def _check_method_wind(snow: SnowSection, wind: WindSection, sources: dict[str, str], default_source: str) -> None:
+    """The exposure method tilts its snowfall by one constant wind; it cannot follow a fluid's
+    field around the scene, so that pair is refused rather than silently simplified."""
+    if snow.method == "exposure" and wind.mode == "fluid":
+        src = sources.get("snow.method", sources.get("wind.mode", default_source))
+        raise ConfigError(f"{src}: snow.method = 'exposure' with wind.mode = 'fluid': the exposure preview "
+                          f"tilts the snowfall by a constant wind only; use wind.mode = 'constant' (with "
+                          f"wind.velocity_mps) for the preview, or snow.method = 'packages'")
 
 
 # --------------------------------------------------------------------------------------------

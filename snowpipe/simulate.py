@@ -89,9 +89,14 @@ def simulation_settings(cfg: ShotConfig, voxel_size_m: float) -> Any:
 
 def build_simulation(cfg: ShotConfig, geometry: SceneGeometry, localized_renormalization: bool = True,
                      wind: Any = None) -> Any:
-    """Scan-convert the scene and set up the dual level sets for ``cfg``."""
+    """Scan-convert the scene and set up the dual level sets for ``cfg``: a native SnowSimulation,
+    or for ``snow.method = "exposure"`` an ``ExposurePreview`` that answers the same calls."""
     lo, hi = geometry.bounds()
     dx = voxel_size(cfg, lo, hi)
+    if cfg.snow.method == "exposure":
+        from snowpipe.exposure import build_exposure
+
+        return build_exposure(cfg, geometry, dx, wind_velocity_sim(cfg, geometry))
     settings = simulation_settings(cfg, dx)
     settings.localized_renormalization = localized_renormalization
     if wind is None:
@@ -195,17 +200,25 @@ def scene_record(geometry: SceneGeometry) -> dict[str, Any]:
 
 
 def frame_record(frame: int, sim: Any, snow: Any, timings: dict[str, float]) -> dict[str, Any]:
+    """stats.json's record of a frame: the method's counts (``packages``, or ``exposure`` for the
+    exposure method), the volumes (the same keys for both methods), voxels and wall times."""
+    from snowpipe.exposure import ExposurePreview
+
     a = sim.accounting()
-    return {
-        "frame": frame,
-        "packages": {
+    if isinstance(sim, ExposurePreview):
+        counts: dict[str, Any] = {"exposure": sim.counts()}
+    else:
+        counts = {"packages": {
             "emitted": a["packages_emitted"],
             "in_flight": a["packages_in_flight"],
             "deposited": a["packages_deposited"],
             "lost": a["packages_lost"],
             "slid": a["packages_slid"],
             "propagations": a["propagations"],
-        },
+        }}
+    return {
+        "frame": frame,
+        **counts,
         "volume_m3": {
             "emitted": a["volume_emitted"],
             "deposited": a["volume_deposited"],
@@ -346,6 +359,7 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
     stats: dict[str, Any] = {
         "shot": cfg.shot.name,
         "snowpipe_version": __version__,
+        "method": cfg.snow.method,
         "settings": cfg.to_dict(),
         "voxel_size_m": dx,
         "angle_of_repose_deg": sim.angle_of_repose_deg,
@@ -396,15 +410,13 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
             lease.check()
             checkpoint.save(out_dir, state, sim, native(), wind)
         with log_context(frame=frame, phase="simulate"):
-            a = record["packages"]
-            log.info("frame %d: %d emitted, %d deposited, %d lost, %d in flight; snow %.4g m3 (%.2fs)",
-                     frame, a["emitted"], a["deposited"], a["lost"], a["in_flight"],
+            log.info("frame %d: %s; snow %.4g m3 (%.2fs)", frame, _frame_summary(record),
                      record["volume_m3"]["measured"], timings["total"])
         if on_frame is not None:
             on_frame(frame, record)
         if bar is not None:
             bar.update(1)
-            bar.set_postfix(packages=a["emitted"], lost=a["lost"])
+            bar.set_postfix(snow_m3=f"{record['volume_m3']['measured']:.3g}")
         if stop and frame < publish_to:
             if bar is not None:
                 bar.close()
@@ -424,6 +436,16 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
         clear_publishing(out_dir)
     result.stats = stats
     return result
+
+
+def _frame_summary(record: dict[str, Any]) -> str:
+    """The log's words for a frame record: its packages, or the exposure's rays and volumes."""
+    if "packages" in record:
+        a = record["packages"]
+        return f"{a['emitted']} emitted, {a['deposited']} deposited, {a['lost']} lost, {a['in_flight']} in flight"
+    v = record["volume_m3"]
+    return (f"{record['exposure']['rays']} rays, {v['deposited']:.4g} m3 held of {v['emitted']:.4g} m3 caught, "
+            f"{v['lost']:.4g} m3 lost")
 
 
 @contextmanager

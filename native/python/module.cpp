@@ -11,6 +11,7 @@ void bind_levelset(nb::module_& m);
 void bind_deposit(nb::module_& m);
 void bind_simulation(nb::module_& m);
 void bind_fluid(nb::module_& m);
+void bind_exposure(nb::module_& m);
 
 NB_MODULE(_native, m) {
     openvdb::initialize();
@@ -19,6 +20,7 @@ NB_MODULE(_native, m) {
     bind_deposit(m);
     bind_simulation(m);
     bind_fluid(m);
+    bind_exposure(m);
 
     // One process-wide cap; a farm slot's --threads must bound every TBB pool we start.
     static std::unique_ptr<tbb::global_control> thread_cap;
