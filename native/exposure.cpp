@@ -20,10 +20,10 @@ using Clock = std::chrono::steady_clock;
 double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
 
 constexpr double kMaxSpreadDeg = 45.0;
-/// Floors whose normal has a smaller z are sampled as walls: a column meets them too rarely.
-constexpr double kFloorMinNz = 0.1;
-/// Rays start this many voxels off the surface, clear of the level set's rounding of the mesh.
+/// Rays start this many voxels off the surface, clear of the level set's rounding of the mesh,
+/// and at most kMaxRayLiftVoxels along a grazing ray.
 constexpr double kRayOffsetVoxels = 0.75;
+constexpr double kMaxRayLiftVoxels = 4.0;
 /// A snow top this close (in voxels) to what theta_AOR allows counts as holding.
 constexpr double kSlopeToleranceVoxels = 1e-4;
 constexpr int kSettleRounds = 6;
@@ -72,9 +72,8 @@ ExposureSnow::ExposureSnow(const ExposureSettings& settings, const std::vector<o
     m_phi_dynamic = m_scan.phi_static->deepCopy();
     m_phi_dynamic->setName("surface");
     m_rays = std::make_unique<RayScene>(points_m, triangles);
-    m_floors = std::make_unique<FloorSet>(*m_scan.phi_static, [&](const openvdb::Vec3d& x, const openvdb::Vec3d& n) {
-        return n[2] >= kFloorMinNz && surface_angle_deg(n) >= m_angle_of_repose && receives(x);
-    });
+    m_floors = std::make_unique<FloorSet>(*m_scan.phi_static, m_angle_of_repose,
+                                          [&](const openvdb::Vec3d& x) { return receives(x); });
 }
 
 bool ExposureSnow::receives(const openvdb::Vec3d& x) const
@@ -118,7 +117,9 @@ openvdb::FloatGrid::Ptr ExposureSnow::phi_snow() const
 
 double ExposureSnow::snow_volume() const
 {
-    return inside_volume_difference(*m_phi_dynamic, *m_scan.phi_static);
+    // Deep snow's interior is inside tiles of phi_dynamic where phi_static has outside ones, so
+    // the whole grids are compared (inside_volume_difference sums their leaves only).
+    return inside_volume(*m_phi_dynamic) - inside_volume(*m_scan.phi_static);
 }
 
 void ExposureSnow::rebuild_phi_dynamic()
@@ -141,13 +142,28 @@ void ExposureSnow::compute_final_depth()
     expose(releases);
     settle(releases);
     smooth();
+    // Snow that slides or falls lands in piles, whose relaxation may send more over an edge:
+    // a few rounds of both. What still moves after the last one is reported as unresolved.
     for (int round = 0; round < kSettleRounds; ++round) {
         shave_free_edges(releases);
         spread_piles(releases);
         if (releases.empty()) break;
+        if (round + 1 == kSettleRounds) {
+            for (const Release& r : releases) m_totals.unresolved += r.volume_m3;
+            releases.clear();
+            break;
+        }
         settle(releases);
     }
+    // Snow cannot rise into the solid above it (an overhang's underside).
     const double dx = m_settings.voxel_size_m;
+    for (size_t f = 0; f < m_depth.size(); ++f) {
+        const double room = (*m_floors)[f].ceiling - (*m_floors)[f].z;
+        if (m_depth[f] > room) {
+            m_totals.unresolved += (m_depth[f] - room) * dx * dx;
+            m_depth[f] = room;
+        }
+    }
     m_totals.deposited = 0.0;
     for (double d : m_depth) m_totals.deposited += d * dx * dx;
     m_computed = true;
@@ -183,7 +199,10 @@ void ExposureSnow::expose(std::vector<Release>& releases)
                 const double facing = n.dot(w);
                 if (facing <= 0.0) continue;
                 ++rays;
-                if (!m_rays->occluded(x + offset * n, w)) seen += facing;
+                // Start on the ray's own line, a voxel's fraction clear of the surface: an offset
+                // along the normal would move a tilted snowfall's shadow by offset * tan(tilt).
+                const double lift = std::min(offset / facing, kMaxRayLiftVoxels * dx);
+                if (!m_rays->occluded(x + lift * w, w)) seen += facing;
             }
         }
         return level > 0.0 ? seen / level : 0.0;
@@ -195,7 +214,7 @@ void ExposureSnow::expose(std::vector<Release>& releases)
     tbb::parallel_for(tbb::blocked_range<size_t>(0, floors.size(), 256), [&](const auto& r) {
         for (size_t f = r.begin(); f < r.end(); ++f) {
             const openvdb::Vec3d& n = floors[f].normal;
-            if (n[2] < kFloorMinNz) continue;  // sampled as a wall
+            if (n[2] < FloorSet::kMinFloorNz) continue;  // sampled as a wall
             floor_volume[f] = s.snowfall_depth_m * exposure(floors.point(f), n, f, floor_rays[f]) * dx * dx / n[2];
         }
     });
@@ -213,7 +232,7 @@ void ExposureSnow::expose(std::vector<Release>& releases)
                 if (std::abs(value) >= dx) continue;
                 const openvdb::Vec3d x = phi.transform().indexToWorld(it.getCoord());
                 const openvdb::Vec3d n = sampler.normal(x);
-                if (n.lengthSqr() == 0.0 || n[2] >= kFloorMinNz || n.dot(axis) <= -std::sin(s.spread_deg * M_PI / 180.0))
+                if (n.lengthSqr() == 0.0 || n[2] >= FloorSet::kMinFloorNz || n.dot(axis) <= -std::sin(s.spread_deg * M_PI / 180.0))
                     continue;  // a floor, or facing away from every snowfall direction
                 per_leaf[l].push_back({it.getCoord(), dx * dx * (1.0 - std::abs(value) / dx), x - value * n, n});
             }
@@ -235,10 +254,10 @@ void ExposureSnow::expose(std::vector<Release>& releases)
     // Held where it fell, or released to slide: in index order, so the sums never depend on threads.
     for (size_t f = 0; f < floors.size(); ++f) {
         m_totals.rays += floor_rays[f];
-        if (floors[f].normal[2] < kFloorMinNz) continue;
+        if (floors[f].normal[2] < FloorSet::kMinFloorNz) continue;
         ++m_totals.floor_samples;
         m_totals.caught += floor_volume[f];
-        if (floors[f].holding) m_depth[f] += floor_volume[f] / (dx * dx);
+        if (floors[f].holding()) m_depth[f] += floor_volume[f] / (dx * dx);
         else if (floor_volume[f] > 0.0) releases.push_back({int64_t(f), floor_volume[f]});
     }
     for (size_t w = 0; w < walls.size(); ++w) {
@@ -250,7 +269,10 @@ void ExposureSnow::expose(std::vector<Release>& releases)
         openvdb::Vec3d out(walls[w].normal[0], walls[w].normal[1], 0.0);
         if (out.lengthSqr() > 0.0) out.normalize();
         const openvdb::Vec3d x = walls[w].point + dx * out;
-        releases.push_back({floors.below(int(std::lround(x[0] / dx)), int(std::lround(x[1] / dx)), x[2]), wall_volume[w]});
+        int64_t start = floors.below(int(std::lround(x[0] / dx)), int(std::lround(x[1] / dx)), x[2]);
+        if (start >= 0 && floors[size_t(start)].ceiling < x[2])  // out there is solid (a crease): slide from the wall's own column
+            start = floors.below(int(std::lround(walls[w].point[0] / dx)), int(std::lround(walls[w].point[1] / dx)), x[2]);
+        releases.push_back({start, wall_volume[w]});
     }
 }
 
@@ -261,7 +283,7 @@ int64_t ExposureSnow::slide_from(int64_t f) const
     for (size_t step = 0; step < max_steps; ++step) {
         if (f < 0) return kOffScene;
         const Floor& floor = floors[size_t(f)];
-        if (floor.holding) return f;
+        if (floor.holding()) return f;
         // Steepest descent over the neighbouring floors; past the scene's edge is steepest.
         int64_t next = kUnresolved;
         double steepest = 0.0;
@@ -326,7 +348,7 @@ void ExposureSnow::smooth()
             for (size_t f = r.begin(); f < r.end(); ++f) {
                 for (int k = 0; k < 2; ++k) {
                     const int64_t g = floors.neighbour(f, 2 * k);
-                    const bool pair = floors[f].holding && g >= 0 && floors[size_t(g)].holding;
+                    const bool pair = floors[f].holding() && g >= 0 && floors[size_t(g)].holding();
                     flux[2 * f + k] = pair ? kSmoothingWeight * (m_depth[f] - m_depth[size_t(g)]) : 0.0;
                 }
             }
@@ -346,8 +368,9 @@ void ExposureSnow::smooth()
 namespace {
 /// The free edge of floor @a f's snow towards neighbour @a n, if there is one: the highest its
 /// snow top may stand there, and the floor that takes what stands above it (-1: it falls off
-/// the scene). The edge lies half a column out, and the top may rise @a max_slope per metre
-/// from it; snow on the floor beyond the edge props it up.
+/// the scene). On a stable floor the edge lies half a column out and the top may rise
+/// @a max_slope per metre from it; an unstable floor keeps nothing of its own. Snow on the
+/// floor beyond the edge props the top up.
 struct FreeEdge {
     bool applies = false;
     double top_limit = 0.0;
@@ -358,24 +381,24 @@ FreeEdge free_edge(const FloorSet& floors, const std::vector<double>& depth, dou
 {
     const Floor& floor = floors[f];
     const double reach = max_slope * floors.distance(n);
-    const double brink = floor.z + 0.5 * reach;
+    const double own = floor.stable ? floor.z + 0.5 * reach : floor.z;
     FreeEdge edge;
     switch (floors.link(f, n)) {
     case FloorLink::step_up:
         break;  // the foot of a wall: the wall props the snow
     case FloorLink::none:
-        edge = {true, brink, -1};
+        edge = {true, own, -1};
         break;
     case FloorLink::drop: {
         const int64_t g = floors.below(floor.i + FloorSet::kOffsets[n][0], floor.j + FloorSet::kOffsets[n][1], floor.z);
-        edge = {true, g >= 0 ? std::max(brink, floors[size_t(g)].z + depth[size_t(g)] + reach) : brink, g};
+        edge = {true, g >= 0 ? std::max(own, floors[size_t(g)].z + depth[size_t(g)] + reach) : own, g};
         break;
     }
     case FloorLink::connected: {
         const int64_t g = floors.neighbour(f, n);
         const Floor& other = floors[size_t(g)];
-        // Two holding floors are a pair (spread_piles); a steep rise props the snow.
-        if (!other.holding && other.z <= floor.z) edge = {true, std::max(brink, other.z + reach), g};
+        // Two receiving floors are a pair (spread_piles); a steep rise props the snow.
+        if (!other.receives && other.z <= floor.z) edge = {true, std::max(own, other.z + reach), g};
         break;
     }
     }
@@ -385,8 +408,8 @@ FreeEdge free_edge(const FloorSet& floors, const std::vector<double>& depth, dou
 
 void ExposureSnow::shave_free_edges(std::vector<Release>& releases)
 {
-    // The highest snow top each holding floor may have: the lower envelope of cones of slope
-    // max_slope over the free edges (multi-source Dijkstra across holding floors). What stands
+    // The highest snow top each receiving floor may have: the lower envelope of cones of slope
+    // max_slope over the free edges (multi-source Dijkstra across receiving floors). What stands
     // above it falls over the free edge that bounds it.
     const FloorSet& floors = *m_floors;
     const size_t count = floors.size();
@@ -396,7 +419,7 @@ void ExposureSnow::shave_free_edges(std::vector<Release>& releases)
     using Item = std::pair<double, size_t>;
     std::priority_queue<Item, std::vector<Item>, std::greater<Item>> queue;
     for (size_t f = 0; f < count; ++f) {
-        if (!floors[f].holding) continue;
+        if (!floors[f].receives) continue;
         for (int n = 0; n < FloorSet::kNeighbours; ++n) {
             const FreeEdge edge = free_edge(floors, m_depth, m_max_slope, f, n);
             if (edge.applies && edge.top_limit < limit[f]) {
@@ -412,7 +435,7 @@ void ExposureSnow::shave_free_edges(std::vector<Release>& releases)
         if (value > limit[f]) continue;
         for (int n = 0; n < FloorSet::kNeighbours; ++n) {
             const int64_t g = floors.neighbour(f, n);
-            if (g < 0 || !floors[size_t(g)].holding) continue;
+            if (g < 0 || !floors[size_t(g)].receives) continue;
             const double reached = value + m_max_slope * floors.distance(n);
             if (reached < limit[size_t(g)]) {
                 limit[size_t(g)] = reached;
@@ -440,14 +463,18 @@ void ExposureSnow::spread_piles(std::vector<Release>& releases)
     const double dx = m_settings.voxel_size_m;
     const double tolerance = kSlopeToleranceVoxels * dx;
     using Excess = std::array<double, FloorSet::kNeighbours>;
-    const auto excesses = [&](size_t f, Excess& e) {
+    // Each neighbour's excess e, and the room r it has below its ceiling (infinite off the pairs).
+    const auto excesses = [&](size_t f, Excess& e, Excess& room) {
         const double top = floors[f].z + m_depth[f];
         double largest = 0.0;
         for (int n = 0; n < FloorSet::kNeighbours; ++n) {
             e[n] = 0.0;
+            room[n] = kInf;
             const int64_t g = floors.neighbour(f, n);
-            if (g >= 0 && floors[size_t(g)].holding) {
-                e[n] = top - (floors[size_t(g)].z + m_depth[size_t(g)]) - m_max_slope * floors.distance(n);
+            if (g >= 0 && floors[size_t(g)].receives) {
+                const double other = floors[size_t(g)].z + m_depth[size_t(g)];
+                room[n] = std::max(0.0, floors[size_t(g)].ceiling - other);
+                if (room[n] > tolerance) e[n] = top - other - m_max_slope * floors.distance(n);
             } else {
                 const FreeEdge edge = free_edge(floors, m_depth, m_max_slope, f, n);
                 if (edge.applies) e[n] = top - edge.top_limit;
@@ -459,21 +486,22 @@ void ExposureSnow::spread_piles(std::vector<Release>& releases)
 
     std::vector<size_t> active;
     for (size_t f = 0; f < count; ++f)
-        if (floors[f].holding && m_depth[f] > 0.0) active.push_back(f);
+        if (floors[f].receives && m_depth[f] > 0.0) active.push_back(f);
     std::vector<Excess> shed;
     std::vector<uint8_t> touched(count, 0);
     for (int iteration = 0; iteration < kMaxPileIterations && !active.empty(); ++iteration) {
         shed.assign(active.size(), Excess{});
         tbb::parallel_for(tbb::blocked_range<size_t>(0, active.size(), 256), [&](const auto& r) {
-            Excess e;
+            Excess e, room;
             for (size_t a = r.begin(); a < r.end(); ++a) {
                 const size_t f = active[a];
-                const double largest = excesses(f, e);
+                const double largest = excesses(f, e, room);
                 if (!(largest > tolerance)) continue;
                 const double total = std::min(m_depth[f], 0.5 * largest);
                 double positive = 0.0;
                 for (double x : e) positive += std::max(0.0, x);
-                for (int n = 0; n < FloorSet::kNeighbours; ++n) shed[a][n] = total * std::max(0.0, e[n]) / positive;
+                for (int n = 0; n < FloorSet::kNeighbours; ++n)
+                    shed[a][n] = std::min(room[n], total * std::max(0.0, e[n]) / positive);
             }
         });
         std::vector<size_t> next;
@@ -491,7 +519,7 @@ void ExposureSnow::spread_piles(std::vector<Release>& releases)
                 m_depth[f] -= v;
                 mark(f);
                 const int64_t g = floors.neighbour(f, n);
-                if (g >= 0 && floors[size_t(g)].holding) {
+                if (g >= 0 && floors[size_t(g)].receives) {
                     m_depth[size_t(g)] += v;
                     mark(size_t(g));
                 } else {
@@ -504,7 +532,7 @@ void ExposureSnow::spread_piles(std::vector<Release>& releases)
         for (size_t k = 0; k < changed; ++k)
             for (int n = 0; n < FloorSet::kNeighbours; ++n) {
                 const int64_t g = floors.neighbour(next[k], n);
-                if (g >= 0 && floors[size_t(g)].holding) mark(size_t(g));
+                if (g >= 0 && floors[size_t(g)].receives) mark(size_t(g));
             }
         for (size_t f : next) touched[f] = 0;
         std::sort(next.begin(), next.end());
@@ -513,9 +541,9 @@ void ExposureSnow::spread_piles(std::vector<Release>& releases)
             if (m_depth[f] > 0.0) active.push_back(f);
     }
     double worst = 0.0;
-    Excess e;
+    Excess e, room;
     for (size_t f = 0; f < count; ++f)
-        if (floors[f].holding && m_depth[f] > 0.0) worst = std::max(worst, excesses(f, e));
+        if (floors[f].receives && m_depth[f] > 0.0) worst = std::max(worst, excesses(f, e, room));
     m_totals.slope_excess_m = worst;
 }
 

@@ -23,7 +23,7 @@ constexpr double kVisibleDepthVoxels = 0.01;
 constexpr double kMinSlopeFactor = 0.2;
 } // namespace
 
-FloorSet::FloorSet(const openvdb::FloatGrid& phi_static, const FloorTest& holds)
+FloorSet::FloorSet(const openvdb::FloatGrid& phi_static, double angle_of_repose_deg, const ReceiveTest& receives)
     : m_dx(phi_static.voxelSize()[0])
 {
     openvdb::tree::LeafManager<const openvdb::FloatTree> leaves(phi_static.tree());
@@ -44,7 +44,8 @@ FloorSet::FloorSet(const openvdb::FloatGrid& phi_static, const FloorTest& holds)
                 f.z = (c.z() + double(below) / double(below - above)) * m_dx;
                 const openvdb::Vec3d x(f.i * m_dx, f.j * m_dx, f.z);
                 f.normal = sampler.normal(x);
-                f.holding = f.normal.lengthSqr() > 0.0 && holds(x, f.normal);
+                f.stable = f.normal[2] >= kMinFloorNz && surface_angle_deg(f.normal) >= angle_of_repose_deg;
+                f.receives = f.normal[2] > 0.0 && receives(x);
                 found[l].push_back(f);
             }
         }
@@ -66,6 +67,28 @@ FloorSet::FloorSet(const openvdb::FloatGrid& phi_static, const FloorTest& holds)
     m_column_start.assign(size_t(m_ni) * m_nj + 1, 0);
     for (const Floor& f : m_floors) ++m_column_start[size_t(f.i - m_i0) * m_nj + (f.j - m_j0) + 1];
     for (size_t c = 1; c < m_column_start.size(); ++c) m_column_start[c] += m_column_start[c - 1];
+    // A floor's ceiling: the underside of the solid whose top is the next floor up its column
+    // (none above the column's top floor), where phi turns inside again.
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, m_floors.size(), 1024), [&](const auto& r) {
+        auto acc = phi_static.getConstAccessor();
+        for (size_t f = r.begin(); f < r.end(); ++f) {
+            Floor& floor = m_floors[f];
+            floor.ceiling = std::numeric_limits<double>::infinity();
+            if (f + 1 == m_floors.size() || m_floors[f + 1].i != floor.i || m_floors[f + 1].j != floor.j) continue;
+            const int k_top = int(std::floor(m_floors[f + 1].z / m_dx));
+            openvdb::Coord c(floor.i, floor.j, int(std::floor(floor.z / m_dx)) + 1);
+            float previous = acc.getValue(c);
+            for (; c.z() < k_top; ++c.z()) {
+                const float value = acc.getValue(c.offsetBy(0, 0, 1));
+                if (previous > 0.0f && value <= 0.0f) {
+                    floor.ceiling = (c.z() + double(previous) / double(previous - value)) * m_dx;
+                    break;
+                }
+                previous = value;
+            }
+            if (!std::isfinite(floor.ceiling)) floor.ceiling = m_floors[f + 1].z;
+        }
+    });
     link_neighbours();
 }
 
@@ -109,8 +132,12 @@ void FloorSet::link_neighbours()
                 if (std::abs(rise) <= limit) {
                     link = FloorLink::connected;
                     m_neighbour[f * kNeighbours + n] = int64_t(nearest);
+                } else if (rise < 0.0 && m_floors[nearest].ceiling >= floor.z - 0.5 * m_dx) {
+                    link = FloorLink::drop;
                 } else {
-                    link = rise < 0.0 ? FloorLink::drop : FloorLink::step_up;
+                    // Higher, or lower but under a solid that reaches this floor's height: the
+                    // solid goes on beside this floor, as a wall does.
+                    link = FloorLink::step_up;
                 }
             }
         }

@@ -8,6 +8,7 @@
 /// x = i dx, y = j dx of phi_static's transform (voxel centres sit at integer index coordinates).
 #pragma once
 
+#include "deposit.h"
 #include "levelset.h"
 
 #include <array>
@@ -21,20 +22,27 @@ namespace snowpipe {
 struct Floor {
     int32_t i = 0, j = 0;       ///< the column
     double z = 0.0;             ///< height of the bare surface, metres
+    /// Height of the next solid above in the column (the underside of an overhang), metres;
+    /// infinity under open sky.
+    double ceiling = 0.0;
     openvdb::Vec3d normal{0.0}; ///< unit, phi_static's gradient at the floor point
-    bool holding = false;       ///< may keep snow: stable (paper 4.1) and snowpipe:receive
+    bool stable = false;        ///< theta >= theta_AOR (paper 4.1), and not a wall (n_z >= kMinFloorNz)
+    bool receives = false;      ///< snowpipe:receive: snow may lie here (at all)
+    /// Snow that falls here stays: stable and receiving. Snow on a receiving floor that is not
+    /// stable is only ever fill, propped up by the snow around it.
+    bool holding() const { return stable && receives; }
 };
 
 /// How a floor meets the column beside it.
 enum class FloorLink : uint8_t {
     none,       ///< the neighbouring column has no floor at all: past the scene's edge
     connected,  ///< the same surface goes on there (a floor within kConnectSlope of this one)
-    drop,       ///< its nearest floor lies far below: a roof's or a board's edge, a cliff
-    step_up,    ///< its nearest floor lies far above: the foot of a wall
+    drop,       ///< its nearest floor lies far below in open air: a roof's or a board's edge, a cliff
+    step_up,    ///< a solid goes on beside this floor: the foot of a wall, or the underside of an overhang
 };
 
-/// Whether a floor at @a point with unit normal @a normal may keep snow.
-using FloorTest = std::function<bool(const openvdb::Vec3d& point, const openvdb::Vec3d& normal)>;
+/// Whether snow may lie on the surface at @a point (snowpipe:receive).
+using ReceiveTest = std::function<bool(const openvdb::Vec3d& point)>;
 
 class FloorSet {
 public:
@@ -44,10 +52,13 @@ public:
     /// Two floors of neighbouring columns lie on one surface when their heights differ by at most
     /// this many times the columns' distance (a 76 degree slope), plus half a voxel.
     static constexpr double kConnectSlope = 4.0;
+    /// A floor whose normal has a smaller z is a wall: a column meets it too rarely to sample it.
+    static constexpr double kMinFloorNz = 0.1;
 
     /// Every upward crossing of @a phi_static's zero level set (phi <= 0 below, > 0 above) along
-    /// the voxel columns, sorted by column and height; @a holds decides each floor's holding flag.
-    FloorSet(const openvdb::FloatGrid& phi_static, const FloorTest& holds);
+    /// the voxel columns, sorted by column and height. @a angle_of_repose_deg sets the floors'
+    /// stability, @a receives their snowpipe:receive flag.
+    FloorSet(const openvdb::FloatGrid& phi_static, double angle_of_repose_deg, const ReceiveTest& receives);
 
     size_t size() const { return m_floors.size(); }
     const Floor& operator[](size_t f) const { return m_floors[f]; }
@@ -77,8 +88,7 @@ private:
     std::vector<FloorLink> m_link;
 };
 
-/// phi_dynamic for snow lying on @a floors with vertical depth @a depth_m[f] (metres; a floor
-/// that does not hold snow must have depth 0): phi_static united with the snow, each floor's
+/// phi_dynamic for snow lying on @a floors with vertical depth @a depth_m[f] (metres): phi_static united with the snow, each floor's
 /// snow a column from the floor to its top. Values are vertical distances scaled by the top's
 /// slope, a first-order signed distance that renormalize_local() then corrects; every voxel
 /// whose value differs from phi_static is set in @a changed. @a half_width_voxels: phi_static's

@@ -32,22 +32,24 @@ nb::dict totals_dict(const ExposureSnow& snow)
     return d;
 }
 
-// (points (N,3) metres, depth (N,) metres, holding (N,) uint8) of every floor: the final depth.
+// (points (N,3) metres, final depth (N,) metres, holding (N,) uint8, ceiling (N,) metres) per floor.
 nb::tuple floors_arrays(const ExposureSnow& snow)
 {
     const FloorSet& floors = snow.floors();
     const std::vector<double>& depth = snow.final_depth();
-    std::vector<double> points(3 * floors.size()), depths(floors.size(), 0.0);
+    std::vector<double> points(3 * floors.size()), depths(floors.size(), 0.0), ceilings(floors.size());
     std::vector<uint8_t> holding(floors.size());
     for (size_t f = 0; f < floors.size(); ++f) {
         const openvdb::Vec3d x = floors.point(f);
         for (int k = 0; k < 3; ++k) points[3 * f + k] = x[k];
         if (f < depth.size()) depths[f] = depth[f];
-        holding[f] = floors[f].holding ? 1 : 0;
+        holding[f] = floors[f].holding() ? 1 : 0;
+        ceilings[f] = floors[f].ceiling;
     }
     return nb::make_tuple(snowpipe::py::to_numpy(points.data(), floors.size(), 3),
                           snowpipe::py::to_numpy(depths.data(), floors.size(), 0),
-                          snowpipe::py::to_numpy(holding.data(), floors.size(), 0));
+                          snowpipe::py::to_numpy(holding.data(), floors.size(), 0),
+                          snowpipe::py::to_numpy(ceilings.data(), floors.size(), 0));
 }
 
 } // namespace
@@ -98,7 +100,7 @@ void bind_exposure(nb::module_& m)
             snow.restore(frames_done);
         }, "frames_done"_a)
         .def("totals", &totals_dict, "Where the snowfall went so far, m^3, and the sample and ray counts")
-        .def("floors", &floors_arrays, "(points, final depth, holding) per floor")
+        .def("floors", &floors_arrays, "(points, final depth, holding, ceiling) per floor: metres, sim frame; ceiling inf under open sky")
         .def_prop_ro("frames_done", &ExposureSnow::frames_done)
         .def_prop_ro("angle_of_repose_deg", &ExposureSnow::angle_of_repose_deg)
         .def_prop_ro("half_width_voxels", &ExposureSnow::half_width_voxels)
