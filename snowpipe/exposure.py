@@ -14,12 +14,14 @@ checkpoints, renders, farms and makes dailies exactly as a full simulation does.
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from snowpipe.config import ShotConfig
-from snowpipe.ingest import SceneGeometry
+
+if TYPE_CHECKING:
+    from snowpipe.ingest import SceneGeometry
 
 #: The level sets' narrow band, voxels: no package radius to hold, only the renormalization's
 #: stencil (3) and a margin, so the band stays thin at any resolution.

@@ -98,14 +98,18 @@ def estimate(cfg: ShotConfig, bounds_min_m: Sequence[float], bounds_max_m: Seque
     horizontal extent (nothing for snow to fall on).
     """
     voxel = voxel_size(cfg, bounds_min_m, bounds_max_m)
-    half_width = narrow_band_half_width(cfg.snow.package_radius_m, voxel)
+    exposure = cfg.snow.method == "exposure"
+    if exposure:  # no packages, and a band for the renormalization only (snowpipe.exposure)
+        from snowpipe.exposure import HALF_WIDTH_VOXELS as half_width
+    else:
+        half_width = narrow_band_half_width(cfg.snow.package_radius_m, voxel)
     patch_area = emission_patch_area(cfg, bounds_min_m, bounds_max_m)
     # Each level set is a shell of 2*half_width+1 voxels around its surface: the scene's
     # surface, plus the snow's top surface, which covers about the emission patch.
     shell_area = max(0.0, float(surface_area_m2)) + patch_area
     active_voxels = math.ceil(LEVEL_SET_COUNT * shell_area / voxel**2 * (2 * half_width + 1) * LEAF_OVERHEAD)
     package_volume = 4.0 / 3.0 * math.pi * cfg.snow.package_radius_m**3
-    packages = math.ceil(cfg.snow.snowfall_depth_m * patch_area / package_volume)
+    packages = 0 if exposure else math.ceil(cfg.snow.snowfall_depth_m * patch_area / package_volume)
     memory = active_voxels * BYTES_PER_VOXEL + packages * BYTES_PER_PACKAGE + RUNTIME_BYTES
     result = ResourceEstimate(voxel_size_m=voxel, active_voxels=active_voxels, packages=packages,
                               memory_bytes=memory)

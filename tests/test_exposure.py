@@ -8,6 +8,7 @@ of a voxel as renormalization noise, and a column's depth is read to about that.
 """
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -310,3 +311,39 @@ def test14_fluid_wind_is_refused_with_a_hint(tmp_path: Path) -> None:
     proc = _sim_cli(tmp_path / "o", "--set", "wind.mode=fluid")
     assert proc.returncode == 2
     assert "wind.mode = 'constant'" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test15_preview_publishes_like_a_full_run(tmp_path: Path) -> None:
+    """Issue 12: `snowpipe run ... --preview` publishes exactly as the full method does: the
+    `snow` and `surface` grids, /Snow/Mesh through value clips, stats.json with `method` and the
+    packages method's volume keys; validate passes. `--preview` with `--set snow.method` is a
+    usage error (exit 2)."""
+    from pxr import Usd, UsdGeom
+
+    out = tmp_path / "preview"
+    small = ["--set", "grid.resolution=48", "--set", "shot.frames=[1,2]", "-q"]
+    assert main(["run", str(DEMO), "--preview", "--no-render", "--out", str(out), *small]) == 0
+    assert main(["validate", str(out)]) == 0
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["method"] == "exposure"
+    frame = stats["frames"][-1]
+    assert set(frame["volume_m3"]) == {"emitted", "deposited", "in_flight", "lost", "lost_unresolved", "measured"}
+    assert frame["exposure"]["rays"] > 0 and "packages" not in frame
+    assert {"exposure", "level_set", "publish"} <= set(frame["wall_time_s"])
+    assert _native.vdb_grid_names(str(out / "vdb" / "snow.0002.vdb")) == ["snow", "surface"]
+    stage = Usd.Stage.Open(str(out / "shot_snow.usda"))
+    assert len(UsdGeom.Mesh(stage.GetPrimAtPath("/Snow/Mesh")).GetPointsAttr().Get(2)) > 0
+    with pytest.raises(SystemExit) as usage:
+        main(["run", str(DEMO), "--preview", "--set", "snow.method=packages", "--out", str(out)])
+    assert usage.value.code == 2
+
+
+def test16_preview_has_its_own_default_folder() -> None:
+    """A preview never takes the place of a full simulation: its default output folder is
+    out/<shot name>-preview; the keys default to the packages method and a 10 degree cone."""
+    from snowpipe.config import load_shot
+
+    full = load_shot(DEMO)
+    assert (full.snow.method, full.snow.spread_deg) == ("packages", 10.0)
+    assert full.default_out_dir() == Path("out") / "demo"
+    assert load_shot(DEMO, ["snow.method=exposure"]).default_out_dir() == Path("out") / "demo-preview"

@@ -19,12 +19,24 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
                         help="output folder (default: out/<shot name>)")
     add_overrides(parser)
+    parser.add_argument("--preview", action="store_true",
+                        help="the fast exposure preview: shorthand for --set snow.method=exposure "
+                             "(default output folder out/<shot name>-preview)")
     parser.add_argument("--no-render", action="store_true", help="stop after the published USD")
     parser.add_argument("--restart", action="store_true",
                         help="discard OUT/checkpoint and simulate from the first frame")
     add_threads(parser)
     add_lock_wait(parser)
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if args.preview:
+        if any(text.partition("=")[0].strip() == "snow.method" for text in args.overrides):
+            parser.error("--preview sets snow.method itself; drop --preview or --set snow.method")
+        args.overrides.append(PREVIEW_OVERRIDE)
+    return args
+
+
+#: What ``--preview`` stands for.
+PREVIEW_OVERRIDE = "snow.method=exposure"
 
 
 def run_shot(shot: str | Path, out_dir: Path | None = None, overrides: Sequence[str] = (),
