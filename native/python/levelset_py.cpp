@@ -38,7 +38,9 @@ nb::ndarray<nb::numpy, double> sample_grid(const openvdb::FloatGrid& grid, const
 }
 
 // Highest z in [z_low, z_high] where phi crosses from outside (> 0) to inside, per (x, y);
-// NaN where the column never enters the solid. Marches half a voxel, then bisects.
+// NaN where the column never enters the solid. Marches down by 0.9 phi (phi is at most the
+// distance to the nearest surface, so no surface is stepped over) but at least half a voxel,
+// then bisects: the empty air above a scene costs a few steps, not one per half voxel.
 nb::ndarray<nb::numpy, double> top_heights(const openvdb::FloatGrid& grid,
                                            nb::ndarray<const double, nb::shape<-1, 2>, nb::c_contig> xy,
                                            double z_low, double z_high)
@@ -55,7 +57,8 @@ nb::ndarray<nb::numpy, double> top_heights(const openvdb::FloatGrid& grid,
             for (size_t i = r.begin(); i < r.end(); ++i) {
                 const auto at = [&](double z) { return sampler.value({columns[i][0], columns[i][1], z}); };
                 double z_prev = z_high, phi_prev = at(z_high);
-                for (double z = z_high - step; z >= z_low; z -= step) {
+                for (double z = z_high - std::max(step, 0.9 * phi_prev); z >= z_low;
+                     z -= std::max(step, 0.9 * phi_prev)) {
                     const double phi = at(z);
                     if (phi_prev > 0.0 && phi <= 0.0) {
                         double lo = z, hi = z_prev;
