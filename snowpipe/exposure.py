@@ -23,6 +23,10 @@ from snowpipe.config import ShotConfig
 if TYPE_CHECKING:
     from snowpipe.ingest import SceneGeometry
 
+#: What ExposurePreview reads straight from the native ExposureSnow.
+_PASS_THROUGH = ("phi_dynamic", "phi_static", "frames_done", "angle_of_repose_deg", "half_width_voxels",
+                 "volume_components", "sheet_components")
+
 #: The level sets' narrow band, voxels: no package radius to hold, only the renormalization's
 #: stencil (3) and a margin, so the band stays thin at any resolution.
 HALF_WIDTH_VOXELS = 5
@@ -82,36 +86,14 @@ class ExposurePreview:
             self._phi_snow = self._snow.phi_snow()
         return self._phi_snow
 
-    @property
-    def phi_dynamic(self) -> Any:
-        return self._snow.phi_dynamic
-
-    @property
-    def phi_static(self) -> Any:
-        return self._snow.phi_static
-
     def snow_volume(self) -> float:
         return float(self._snow.snow_volume())
 
-    @property
-    def frames_done(self) -> int:
-        return int(self._snow.frames_done)
-
-    @property
-    def angle_of_repose_deg(self) -> float:
-        return float(self._snow.angle_of_repose_deg)
-
-    @property
-    def half_width_voxels(self) -> int:
-        return int(self._snow.half_width_voxels)
-
-    @property
-    def volume_components(self) -> int:
-        return int(self._snow.volume_components)
-
-    @property
-    def sheet_components(self) -> int:
-        return int(self._snow.sheet_components)
+    def __getattr__(self, name: str) -> Any:
+        # The grids and the numbers the loop logs read as they are on the native object.
+        if name in _PASS_THROUGH:
+            return getattr(self._snow, name)
+        raise AttributeError(f"{type(self).__name__} has no attribute {name!r}")
 
     @property
     def native(self) -> Any:
@@ -124,9 +106,10 @@ class ExposurePreview:
         t = self._snow.totals()
         lost = t["volume_lost_off_scene"] + t["volume_unresolved"]
         counts = dict.fromkeys(("packages_emitted", "packages_deposited", "packages_lost", "packages_stuck",
-                                "packages_in_flight", "propagations", "flushes"), 0)
+                                "packages_slid", "packages_in_flight", "propagations", "flushes"), 0)
         return {**counts, "volume_emitted": t["volume_caught"], "volume_deposited": t["volume_deposited"],
-                "volume_lost": lost, "volume_unresolved": t["volume_unresolved"], "volume_in_flight": 0.0}
+                "volume_lost": lost, "volume_unresolved": t["volume_unresolved"], "volume_slid": t["volume_moved"],
+                "volume_in_flight": 0.0}
 
     def counts(self) -> dict[str, Any]:
         """stats.json's ``exposure`` block of a frame: samples, rays, and the snow that moved."""
