@@ -30,6 +30,9 @@ constexpr int kSettleRounds = 6;
 constexpr int kMaxPileIterations = 4000;
 /// Diffusion weight per neighbour pair and pass (stable below 1/4 for four neighbours).
 constexpr double kSmoothingWeight = 0.125;
+/// Snow slides over floors that do not hold it only where they fall away by more than this
+/// (tan 2 degrees): on a level one that may not keep snow it stays unresolved, not going round.
+constexpr double kSlideSlope = 0.0349;
 /// Where snow that finds no holding floor ends.
 constexpr int64_t kOffScene = -1, kUnresolved = -2;
 const double kInf = std::numeric_limits<double>::infinity();
@@ -40,6 +43,9 @@ const double kInf = std::numeric_limits<double>::infinity();
 struct ExposureSnow::Release {
     int64_t floor;
     double volume_m3;
+    /// The floor that shed it, -1 for snow that never lay on one: should the slide bring it
+    /// back there, that floor cannot keep it and it stays unresolved (no going round).
+    int64_t source = -1;
 };
 
 ExposureSnow::ExposureSnow(const ExposureSettings& settings, const std::vector<openvdb::Vec3d>& points_m,
@@ -108,11 +114,11 @@ void ExposureSnow::restore(int frames_done)
     rebuild_phi_dynamic();
 }
 
-openvdb::FloatGrid::Ptr ExposureSnow::phi_snow() const
+openvdb::FloatGrid::Ptr ExposureSnow::phi_snow(double cover_thickness_voxels) const
 {
     // Slivers thinner than a twentieth of a voxel are renormalization noise, not snow.
     return snow_level_set(*m_phi_dynamic, *m_scan.phi_static, 0.05 * m_settings.voxel_size_m,
-                          m_settings.half_width_voxels);
+                          m_settings.half_width_voxels, cover_thickness_voxels * m_settings.voxel_size_m);
 }
 
 double ExposureSnow::snow_volume() const
@@ -298,12 +304,12 @@ int64_t ExposureSnow::slide_from(int64_t f) const
             case FloorLink::none: break;
             }
             const double slope = g < 0 ? kInf : (floor.z - floors[size_t(g)].z) / floors.distance(n);
-            if (slope > steepest) {
+            if (slope > steepest && slope > kSlideSlope) {
                 steepest = slope;
                 next = g;
             }
         }
-        if (next == kUnresolved) return kUnresolved;  // nowhere lower: a level floor that keeps no snow
+        if (next == kUnresolved) return kUnresolved;  // nowhere downhill: a level floor that keeps no snow
         f = next;
     }
     return kUnresolved;
@@ -312,16 +318,22 @@ int64_t ExposureSnow::slide_from(int64_t f) const
 void ExposureSnow::settle(std::vector<Release>& releases)
 {
     // One slide per starting floor: the path depends on nothing else.
-    std::stable_sort(releases.begin(), releases.end(), [](const Release& a, const Release& b) { return a.floor < b.floor; });
+    std::stable_sort(releases.begin(), releases.end(), [](const Release& a, const Release& b) {
+        return a.floor != b.floor ? a.floor < b.floor : a.source < b.source;
+    });
     std::vector<Release> starts;
     for (const Release& r : releases) {
-        if (!starts.empty() && starts.back().floor == r.floor) starts.back().volume_m3 += r.volume_m3;
+        if (!starts.empty() && starts.back().floor == r.floor && starts.back().source == r.source)
+            starts.back().volume_m3 += r.volume_m3;
         else starts.push_back(r);
     }
     releases.clear();
     std::vector<int64_t> landing(starts.size());
     tbb::parallel_for(tbb::blocked_range<size_t>(0, starts.size(), 64), [&](const auto& r) {
-        for (size_t k = r.begin(); k < r.end(); ++k) landing[k] = slide_from(starts[k].floor);
+        for (size_t k = r.begin(); k < r.end(); ++k) {
+            landing[k] = slide_from(starts[k].floor);
+            if (landing[k] >= 0 && landing[k] == starts[k].source) landing[k] = kUnresolved;
+        }
     });
     const double dx = m_settings.voxel_size_m;
     for (size_t k = 0; k < starts.size(); ++k) {
@@ -397,8 +409,9 @@ FreeEdge free_edge(const FloorSet& floors, const std::vector<double>& depth, dou
     case FloorLink::connected: {
         const int64_t g = floors.neighbour(f, n);
         const Floor& other = floors[size_t(g)];
-        // Two receiving floors are a pair (spread_piles); a steep rise props the snow.
-        if (!other.receives && other.z <= floor.z) edge = {true, std::max(own, other.z + reach), g};
+        // Two receiving floors are a pair (spread_piles). Snow may lean on one that keeps none up
+        // to its height, and no higher.
+        if (!other.receives) edge = {true, std::max(own, other.z + reach), g};
         break;
     }
     }
@@ -449,7 +462,7 @@ void ExposureSnow::shave_free_edges(std::vector<Release>& releases)
         const double excess = floors[f].z + m_depth[f] - std::max(floors[f].z, limit[f]);
         if (!(excess > tolerance)) continue;
         m_depth[f] -= excess;
-        releases.push_back({origin[f], excess * dx * dx});
+        releases.push_back({origin[f], excess * dx * dx, int64_t(f)});
     }
 }
 
@@ -523,7 +536,8 @@ void ExposureSnow::spread_piles(std::vector<Release>& releases)
                     m_depth[size_t(g)] += v;
                     mark(size_t(g));
                 } else {
-                    releases.push_back({free_edge(floors, m_depth, m_max_slope, f, n).release_floor, v * dx * dx});
+                    releases.push_back({free_edge(floors, m_depth, m_max_slope, f, n).release_floor, v * dx * dx,
+                                        int64_t(f)});
                 }
             }
         }

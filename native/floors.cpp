@@ -188,8 +188,11 @@ openvdb::FloatGrid::Ptr snow_covered_surface(const openvdb::FloatGrid& phi_stati
     // The snow alone, as its own level set, with every value (band, interior, outside) from the
     // columns themselves: no flood fill (phi_static's tiles come from winding numbers, and a
     // flood fill across a snow column's unbanded sides would leak its sign). A voxel's value is
-    // its own column's distance, or, beside a taller neighbouring column, the gap to that column.
-    const auto value_at = [&](const openvdb::Coord& c) {
+    // its own column's distance, or, beside a taller neighbouring column, the gap to that
+    // column's snow; over a free edge that snow's side stands flush with the solid under it
+    // (phi_static here, just below the neighbour's floor): a cap ends where its roof does, not
+    // half a voxel out in the air.
+    const auto value_at = [&](const openvdb::Coord& c, const LevelSetSampler& solid) {
         const double z = c.z() * dx;
         const auto [first, last] = floors.column(c.x(), c.y());
         double value = std::numeric_limits<double>::infinity();
@@ -201,7 +204,11 @@ openvdb::FloatGrid::Ptr snow_covered_surface(const openvdb::FloatGrid& phi_stati
             for (size_t g = g0; g < g1; ++g) {
                 if (!has_snow(g)) continue;
                 const double dz = std::max({0.0, z - top(g), bottom(g) - z});
-                value = std::min(value, std::sqrt(0.25 * dx * dx + dz * dz));
+                // In the air beside the solid under the neighbour's snow: the gap to that solid's
+                // side; beside more of its own solid: the gap between the two columns.
+                const double beside = solid.value(openvdb::Vec3d(c.x() * dx, c.y() * dx, bottom(g)));
+                const double gap = beside > 0.0 ? std::max(0.05 * dx, beside) : 0.5 * dx;
+                value = std::min(value, std::sqrt(gap * gap + dz * dz));
             }
         }
         return value;
@@ -227,6 +234,7 @@ openvdb::FloatGrid::Ptr snow_covered_surface(const openvdb::FloatGrid& phi_stati
     std::vector<std::unique_ptr<Leaf>> made(blocks.size());
     std::vector<uint8_t> interior(blocks.size(), 0);
     tbb::parallel_for(tbb::blocked_range<size_t>(0, blocks.size(), 16), [&](const auto& r) {
+        const LevelSetSampler solid(phi_static);
         for (size_t b = r.begin(); b < r.end(); ++b) {
             const openvdb::Coord& o = blocks[b];
             const double z_lo = o.z() * dx, z_hi = (o.z() + kLeaf - 1) * dx;
@@ -247,7 +255,7 @@ openvdb::FloatGrid::Ptr snow_covered_surface(const openvdb::FloatGrid& phi_stati
             auto leaf = std::make_unique<Leaf>(o, band, false);
             bool any = false;
             for (openvdb::Index pos = 0; pos < Leaf::SIZE; ++pos) {
-                const double value = value_at(leaf->offsetToGlobalCoord(pos));
+                const double value = value_at(leaf->offsetToGlobalCoord(pos), solid);
                 if (std::abs(value) < band) {
                     leaf->setValueOn(pos, float(value));
                     any = true;

@@ -2,6 +2,7 @@
 #include "arrays.h"
 
 #include "exposure.h"
+#include "snow_grids.h"
 
 #include <nanobind/stl/shared_ptr.h>
 #include <nanobind/stl/tuple.h>
@@ -75,7 +76,8 @@ void bind_exposure(nb::module_& m)
         .def_rw("half_width_voxels", &ExposureSettings::half_width_voxels)
         .def_rw("sheet_half_thickness_voxels", &ExposureSettings::sheet_half_thickness_voxels);
 
-    nb::class_<ExposureSnow>(m, "ExposureSnow", "The exposure method's snow for one shot (exposure.h)")
+    nb::class_<ExposureSnow> exposure(m, "ExposureSnow", "The exposure method's snow for one shot (exposure.h)");
+    snowpipe::py::bind_snow_grids<ExposureSnow>(exposure)
         .def("__init__", [](ExposureSnow* self, const ExposureSettings& settings, const Rows3<double>& points,
                             const Rows3<int32_t>& triangles, const Column<uint8_t>& receive) {
             const auto xs = snowpipe::py::to_points(points);
@@ -101,25 +103,8 @@ void bind_exposure(nb::module_& m)
         }, "frames_done"_a)
         .def("totals", &totals_dict, "Where the snowfall went so far, m^3, and the sample and ray counts")
         .def("floors", &floors_arrays, "(points, final depth, holding, ceiling) per floor: metres, sim frame; ceiling inf under open sky")
-        .def_prop_ro("frames_done", &ExposureSnow::frames_done)
-        .def_prop_ro("angle_of_repose_deg", &ExposureSnow::angle_of_repose_deg)
-        .def_prop_ro("half_width_voxels", &ExposureSnow::half_width_voxels)
         .def_prop_ro("snowfall_direction", [](const ExposureSnow& s) {
             const openvdb::Vec3d& d = s.snowfall_direction();
             return nb::make_tuple(d[0], d[1], d[2]);
-        }, "unit vector the snow travels along (sim frame)")
-        .def_prop_ro("volume_components", [](const ExposureSnow& s) { return s.scan().volume_components; })
-        .def_prop_ro("sheet_components", [](const ExposureSnow& s) { return s.scan().sheet_components; })
-        .def_prop_ro("phi_static", [](const ExposureSnow& s) {
-            return std::const_pointer_cast<openvdb::FloatGrid>(s.scan().phi_static);
-        })
-        .def_prop_ro("phi_dynamic", [](const ExposureSnow& s) {
-            return std::shared_ptr<openvdb::FloatGrid>(s.phi_dynamic().deepCopy());
-        }, "A copy of phi_dynamic")
-        .def("phi_snow", [](const ExposureSnow& s) {
-            nb::gil_scoped_release release;
-            return std::shared_ptr<openvdb::FloatGrid>(s.phi_snow());
-        })
-        .def("snow_volume", [](const ExposureSnow& s) { nb::gil_scoped_release r; return s.snow_volume(); },
-             "Measured snow volume, m^3: volume(phi_dynamic) - volume(phi_static)");
+        }, "unit vector the snow travels along (sim frame)");
 }

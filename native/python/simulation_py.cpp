@@ -2,6 +2,7 @@
 #include "arrays.h"
 
 #include "simulation.h"
+#include "snow_grids.h"
 
 #include <nanobind/stl/shared_ptr.h>
 #include <nanobind/stl/string.h>
@@ -112,7 +113,8 @@ void bind_simulation(nb::module_& m)
         .def_rw("repose_rounds", &SimulationSettings::repose_rounds)
         .def_rw("sheet_half_thickness_voxels", &SimulationSettings::sheet_half_thickness_voxels);
 
-    nb::class_<SnowSimulation>(m, "SnowSimulation", "Dual level sets + snow packages for one shot")
+    nb::class_<SnowSimulation> simulation(m, "SnowSimulation", "Dual level sets + snow packages for one shot");
+    snowpipe::py::bind_snow_grids<SnowSimulation>(simulation)
         .def("__init__", [](SnowSimulation* self, const SimulationSettings& settings,
                             const Rows3<double>& points, const Rows3<int32_t>& triangles,
                             const Column<uint8_t>& receive, std::shared_ptr<WindField> wind) {
@@ -136,33 +138,14 @@ void bind_simulation(nb::module_& m)
             return d;
         }, "Emit this frame's packages and trace them all; returns wall seconds per phase")
         .def("accounting", &accounting_dict)
-        .def_prop_ro("frames_done", &SnowSimulation::frames_done)
         .def_prop_ro("initial_wind_s", &SnowSimulation::initial_wind_s,
                      "seconds construction spent in the wind's first update_solids (a fluid's initial solve)")
-        .def_prop_ro("angle_of_repose_deg", &SnowSimulation::angle_of_repose_deg)
         .def_prop_ro("package_volume", &SnowSimulation::package_volume, "m^3 of snow one wind package carries")
-        .def_prop_ro("half_width_voxels", &SnowSimulation::half_width_voxels)
-        .def_prop_ro("volume_components", [](const SnowSimulation& s) { return s.scan().volume_components; })
-        .def_prop_ro("sheet_components", [](const SnowSimulation& s) { return s.scan().sheet_components; })
         .def("packages_for_frame", &SnowSimulation::packages_for_frame, "frame_index"_a)
         .def_prop_ro("emission_patch", [](const SnowSimulation& s) {
             const EmissionPatch& p = s.emission_patch();
             return nb::make_tuple(p.lo[0], p.lo[1], p.hi[0], p.hi[1], p.z);
         })
-        .def_prop_ro("phi_static", [](const SnowSimulation& s) {
-            return std::const_pointer_cast<openvdb::FloatGrid>(s.scan().phi_static);
-        })
-        .def_prop_ro("phi_dynamic", [](const SnowSimulation& s) {
-            return std::shared_ptr<openvdb::FloatGrid>(s.phi_dynamic().deepCopy());
-        }, "A copy of phi_dynamic (the simulation keeps changing its own)")
-        .def("phi_snow", [](const SnowSimulation& s, double cover_thickness_voxels) {
-            nb::gil_scoped_release release;
-            return std::shared_ptr<openvdb::FloatGrid>(s.phi_snow(cover_thickness_voxels));
-        }, "cover_thickness_voxels"_a = 0.0,
-           "The snow layer; with cover_thickness_voxels > 0 thinner snow reaches that far into the solid "
-           "(for a mesh of the first frames; volumes want 0)")
-        .def("snow_volume", [](const SnowSimulation& s) { nb::gil_scoped_release r; return s.snow_volume(); },
-             "Measured snow volume, m^3: volume(phi_dynamic) - volume(phi_static)")
         .def("packages", &packages_arrays)
         .def_prop_ro("next_package_id", &SnowSimulation::next_package_id)
         .def("restore", [](SnowSimulation& sim, std::shared_ptr<openvdb::FloatGrid> phi_dynamic,
