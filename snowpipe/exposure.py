@@ -81,7 +81,9 @@ class ExposurePreview:
         timings["level_set"] += time.perf_counter() - t0
         return timings
 
-    def phi_snow(self) -> Any:
+    def phi_snow(self, cover_thickness_voxels: float = 0.0) -> Any:
+        if cover_thickness_voxels:
+            return self._snow.phi_snow(cover_thickness_voxels)
         if self._phi_snow is None:
             self._phi_snow = self._snow.phi_snow()
         return self._phi_snow

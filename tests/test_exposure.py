@@ -327,7 +327,7 @@ def test15_preview_publishes_like_a_full_run(tmp_path: Path) -> None:
     stats = json.loads((out / "stats.json").read_text())
     assert stats["method"] == "exposure"
     frame = stats["frames"][-1]
-    assert set(frame["volume_m3"]) == {"emitted", "deposited", "in_flight", "lost", "lost_unresolved", "measured"}
+    assert set(frame["volume_m3"]) == {"emitted", "deposited", "in_flight", "lost", "lost_unresolved", "measured", "slid"}
     assert frame["exposure"]["rays"] > 0 and "packages" not in frame
     assert {"exposure", "level_set", "publish"} <= set(frame["wall_time_s"])
     assert _native.vdb_grid_names(str(out / "vdb" / "snow.0002.vdb")) == ["snow", "surface"]
