@@ -242,6 +242,7 @@ public:
     bool initial_solve_pending() const { return m_initial_solve_pending; }
     const FluidWindParams& params() const { return m_params; }
     const FluidStats& stats() const { return m_solver.stats(); }
+    void set_interrupter(std::function<bool()> interrupter) override { m_solver.set_interrupter(std::move(interrupter)); }
     const FluidSolver& solver() const { return m_solver; }
     FluidSolver& solver() { return m_solver; }
 

@@ -196,6 +196,7 @@ FrameTimings SnowSimulation::simulate_frame()
     if (m_solids_changed) {
         const auto t0 = Clock::now();
         m_wind->update_solids(*m_phi_dynamic);
+        check_interrupter();  // a solve the interrupter stopped left the wind half solved
         m_solids_changed = false;
         timings.wind_s += seconds_since(t0);
     }
@@ -203,10 +204,22 @@ FrameTimings SnowSimulation::simulate_frame()
     return timings;
 }
 
+void SnowSimulation::set_interrupter(std::function<bool()> interrupter)
+{
+    m_interrupter = std::move(interrupter);
+    m_wind->set_interrupter(m_interrupter);
+}
+
+void SnowSimulation::check_interrupter() const
+{
+    if (m_interrupter && m_interrupter()) throw SimulationInterrupted();
+}
+
 void SnowSimulation::drain_queue(FrameTimings& timings)
 {
     const TraceSettings trace = trace_settings();
     while (!m_queue.empty()) {
+        check_interrupter();
         const size_t n = std::min<size_t>(m_queue.size(), size_t(m_settings.propagation_buffer));
         std::vector<SnowPackage> batch(m_queue.begin(), m_queue.begin() + n);
         m_queue.erase(m_queue.begin(), m_queue.begin() + n);
@@ -292,7 +305,9 @@ void SnowSimulation::flush(std::vector<SnowPackage>& batch, std::vector<TraceRes
     const ReceiveTest receive = [&](const openvdb::Vec3d& x) { return can_receive(x, solid, closest); };
     const ReceiveTest* footprint_receive = m_all_receive ? nullptr : &receive;
     // Carried out in sequence (paper 4.4): each propagation sees the ones before it.
+    constexpr size_t kInterruptEvery = 256;
     for (size_t i = 0; i < batch.size(); ++i) {
+        if (i % kInterruptEvery == kInterruptEvery - 1) check_interrupter();
         SnowPackage& package = batch[i];
         const TraceResult& result = results[i];
         if (result.outcome == TraceOutcome::lost || result.outcome == TraceOutcome::stuck) {

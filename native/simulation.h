@@ -10,6 +10,8 @@
 #include "wind.h"
 
 #include <deque>
+#include <functional>
+#include <stdexcept>
 #include <vector>
 
 namespace snowpipe {
@@ -62,6 +64,12 @@ struct FrameTimings {
     double trace_s = 0.0, deposit_s = 0.0, renormalize_s = 0.0, wind_s = 0.0;
 };
 
+/// Thrown out of simulate_frame when the interrupter asked to stop: the frame is abandoned and
+/// the simulation's state is not to be used again (restore a checkpoint instead).
+struct SimulationInterrupted : std::runtime_error {
+    SimulationInterrupted() : std::runtime_error("the frame was interrupted") {}
+};
+
 class SnowSimulation {
 public:
     /// @param points_m    scene vertices, metres, sim frame
@@ -74,7 +82,12 @@ public:
                    WindFieldPtr wind);
 
     /// Emit this frame's share of the packages and trace them to completion.
+    /// @throw SimulationInterrupted when the interrupter fires (polled between flushes, every 256
+    /// propagations and by the wind's solves), within a fraction of a second.
     FrameTimings simulate_frame();
+    /// Optional cancellation check (true = stop), called on the thread that runs simulate_frame;
+    /// the wind gets it too. Empty: never stop.
+    void set_interrupter(std::function<bool()> interrupter);
 
     int frames_done() const { return m_frame; }
     /// Seconds the constructor spent in the wind's first update_solids (a fluid's initial solve).
@@ -135,7 +148,9 @@ private:
     Accounting m_accounting;
     uint64_t m_next_id = 0;
     int m_frame = 0;
-    bool m_solids_changed = false;  ///< phi_dynamic changed since the wind last saw it
+    bool m_solids_changed = false;
+    std::function<bool()> m_interrupter;
+    void check_interrupter() const;  ///< phi_dynamic changed since the wind last saw it
     double m_initial_wind_s = 0.0;
 };
 

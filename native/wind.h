@@ -7,6 +7,7 @@
 #pragma once
 
 #include <openvdb/openvdb.h>
+#include <functional>
 #include <memory>
 
 namespace snowpipe {
@@ -28,6 +29,9 @@ public:
     /// (paper 4: "recomputed whenever a change in internal fluid cell classification occurs").
     /// Returns the number of cells whose classification changed. Not called concurrently.
     virtual size_t update_solids(const openvdb::FloatGrid& /*phi_dynamic*/) { return 0; }
+    /// Cancellation for long solves (true = stop): polled by a fluid between its steps. A solve
+    /// it stopped is incomplete, so its caller must not go on with the field.
+    virtual void set_interrupter(std::function<bool()> /*interrupter*/) {}
 };
 
 /// mode "none" and "constant": the same velocity everywhere ("none" is the zero vector).

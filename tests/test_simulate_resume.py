@@ -338,3 +338,67 @@ def test12_fluid_shot_resumes_exactly(tmp_path: Path) -> None:
     assert "resuming after frame 2" in resumed.stderr
     assert "holds no fluid state" not in resumed.stderr
     assert_same_outputs(reference, out)
+
+
+def _signal_twice_when(out: Path, shot: Path, settings: list[str], ready: Any,
+                       signum: signal.Signals) -> tuple[int, float, str]:
+    """Run ``sim``; when a --log-json line satisfies ``ready``, send ``signum``, then again 0.2 s
+    later. Returns the exit code, the seconds from the second signal to the exit, and stderr."""
+    import threading
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "snowpipe", "sim", str(shot), "--out", str(out), *settings, "--log-json"],
+        cwd=REPO, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
+    )
+    assert proc.stderr is not None
+    lines: list[str] = []
+    for line in proc.stderr:
+        lines.append(line)
+        if line.startswith("{") and ready(json.loads(line)):
+            break
+    reader = threading.Thread(target=lambda: lines.extend(proc.stderr.readlines()))
+    reader.start()
+    proc.send_signal(signum)
+    time.sleep(0.2)
+    second = time.monotonic()
+    proc.send_signal(signum)
+    code = proc.wait(timeout=60)
+    waited = time.monotonic() - second
+    reader.join()
+    return code, waited, "".join(lines)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test13_second_signal_abandons_a_frame_within_a_second(tmp_path: Path, signum: signal.Signals) -> None:
+    """Issue 13: the second SIGINT/SIGTERM ends the process within 1 s in the middle of a native
+    frame (the core polls Python's signal handlers between flushes and every 256 propagations),
+    and the checkpoint of the last complete frame stays as it was."""
+    out = tmp_path / "out"
+    settings = ["--set", "shot.frames=[1,3]", "--set", "snow.snowfall_depth_m=0.6", "--threads", "2"]
+    first = sim(out, "--frames", "1-1", settings=settings)
+    assert first.returncode == 0, first.stderr
+    before = {p.relative_to(out): p.read_bytes() for p in (out / "checkpoint").rglob("*") if p.is_file()}
+    code, waited, stderr = _signal_twice_when(
+        out, DEMO, settings, lambda r: r.get("phase") == "resume", signum)
+    assert code == 3, stderr
+    assert waited < 1.0, stderr
+    assert "abandoned the current frame" in stderr.splitlines()[-1]
+    after = {p.relative_to(out): p.read_bytes() for p in (out / "checkpoint").rglob("*") if p.is_file()}
+    assert after == before
+    assert checkpoint.load(out).frames_done == 1
+
+
+def test14_second_signal_stops_a_fluid_solve_within_a_second(tmp_path: Path) -> None:
+    """The fluid's initial steady solve (about 20 s on fig12 at full size) polls the same
+    handlers between its steps: a second SIGTERM ends it within 1 s, before anything is written."""
+    out = tmp_path / "out"
+    shot = REPO / "shots" / "fig12_buildings"
+    settings = ["--set", "grid.resolution=48", "--set", "wind.fluid_resolution=48", "--threads", "2"]
+    code, waited, stderr = _signal_twice_when(
+        out, shot, settings, lambda r: r.get("phase") == "ingest" and "triangles" in r.get("message", ""),
+        signal.SIGTERM)
+    assert code == 3, stderr
+    assert waited < 1.0, stderr
+    assert not (out / "checkpoint" / checkpoint.MANIFEST_NAME).exists()
+    assert not list(out.glob("frames/*"))

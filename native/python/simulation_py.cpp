@@ -80,6 +80,26 @@ std::vector<SnowPackage> packages_from_arrays(
     return out;
 }
 
+/// An interrupter for the native core that lets Python's signal handlers run: on the thread that
+/// called in (the main one), CPython runs them only when asked, and snowpipe's handler raises
+/// Interrupted on the second SIGINT/SIGTERM. Sets @a stopped when one did.
+std::function<bool()> python_signals(std::shared_ptr<bool> stopped)
+{
+    return [stopped] {
+        if (*stopped) return true;
+        nb::gil_scoped_acquire acquire;
+        if (PyErr_CheckSignals() != 0) *stopped = true;
+        return *stopped;
+    };
+}
+
+/// Re-raise the Python exception a signal handler raised (or a plain KeyboardInterrupt).
+[[noreturn]] void raise_interrupted()
+{
+    if (PyErr_Occurred()) throw nb::python_error();
+    throw nb::builtin_exception(nb::exception_type::runtime_error, "the frame was interrupted");
+}
+
 } // namespace
 
 void bind_simulation(nb::module_& m)
@@ -121,15 +141,30 @@ void bind_simulation(nb::module_& m)
             const auto xs = snowpipe::py::to_points(points);
             const auto tris = snowpipe::py::to_triangles(triangles);
             std::vector<uint8_t> flags(receive.data(), receive.data() + receive.shape(0));
-            nb::gil_scoped_release release;
-            new (self) SnowSimulation(settings, xs, tris, flags, std::move(wind));
+            // A fluid's initial solve runs in here (20 s on fig12): it polls Python's signals too.
+            const auto stopped = std::make_shared<bool>(false);
+            if (wind) wind->set_interrupter(python_signals(stopped));
+            {
+                nb::gil_scoped_release release;
+                new (self) SnowSimulation(settings, xs, tris, flags, wind);
+            }
+            if (wind) wind->set_interrupter(nullptr);
+            if (*stopped) {
+                self->~SnowSimulation();
+                raise_interrupted();
+            }
         }, "settings"_a, "points"_a, "triangles"_a, "receive"_a, "wind"_a.none())
         .def("simulate_frame", [](SnowSimulation& sim) {
             FrameTimings t;
-            {
+            sim.set_interrupter(python_signals(std::make_shared<bool>(false)));
+            try {
                 nb::gil_scoped_release release;
                 t = sim.simulate_frame();
+            } catch (const SimulationInterrupted&) {
+                sim.set_interrupter(nullptr);
+                raise_interrupted();
             }
+            sim.set_interrupter(nullptr);
             nb::dict d;
             d["trace"] = t.trace_s;
             d["deposit"] = t.deposit_s;
