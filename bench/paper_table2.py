@@ -45,7 +45,7 @@ PAPER = {
 }
 DEFAULT_SHOTS = list(PAPER)
 RENORM_SHOT = "fig10_bunny"
-TARGET_SHOT, TARGET_S = "fig10_bunny", 20.0  # fig10 simulated in under 20 s on 2 cores
+TARGET_SHOT, TARGET_S = "fig10_bunny", 10.0  # issue 10: fig10 at its snowfall simulated in 10 s on 2 cores
 WIND_TARGET_SHOT, WIND_TARGET_S = "fig12_buildings", 60.0  # the wind issue: under 60 s on 2 cores
 
 
@@ -79,6 +79,7 @@ def _child_run(shot: str, out: str, frames: str | None, threads: int | None) -> 
         "sim_s": setup + stats["sim_time_s"],  # ingest + scan conversion + simulate_frame calls
         "total_s": total,  # the whole run_simulation, publish and assemble included
         "emitted": last["packages"]["emitted"],
+        "propagations": last["packages"]["propagations"],
         "lost": last["packages"]["lost"],
         "active_voxels": last["active_voxels"]["snow"],
         "snow_m3": last["volume_m3"]["measured"],
@@ -201,10 +202,11 @@ def main(argv: list[str] | None = None) -> int:
         fig, paper_time = PAPER.get(shot, ("-", "-"))
         rows.append([shot, fig, f"{record['resolution']}^3", f"{record['r_wp']:g} m", f"{record['temperature_c']:g} C",
                      f"{record['frames'][0]}-{record['frames'][1]}", _fmt_s(record["sim_s"]), _fmt_s(record["total_s"]),
-                     f"{rss:.0f}", f"{record['emitted']:,}", f"{record['active_voxels']:,}",
-                     f"{record['snow_m3']:.4g}", paper_time])
+                     f"{rss:.0f}", f"{record['emitted']:,}", f"{record['propagations']:,}",
+                     f"{1000.0 * record['sim_s'] / max(1, record['propagations']):.3f}",
+                     f"{record['active_voxels']:,}", f"{record['snow_m3']:.4g}", paper_time])
     header = ["shot", "paper", "res", "r_wp", "temp", "frames", "sim s", "total s", "peak RSS MiB",
-              "packages", "active voxels", "snow m3", "paper time"]
+              "packages", "propagations", "sim ms/propagation", "active voxels", "snow m3", "paper time"]
     print(_table(rows, header))
     for record in records:
         if record["fluid_s"] > 0.05:
