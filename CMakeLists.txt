@@ -61,6 +61,11 @@ nanobind_add_module(_native STABLE_ABI NB_STATIC
   native/python/exposure_py.cpp
 )
 target_link_libraries(_native PRIVATE snowpipe_core)
+# snowpipe.core refuses a module built for another version of the Python package.
+if(NOT SKBUILD_PROJECT_VERSION)
+  message(FATAL_ERROR "build through pip (scikit-build-core), which passes the package version")
+endif()
+target_compile_definitions(_native PRIVATE SNOWPIPE_VERSION="${SKBUILD_PROJECT_VERSION}")
 # Export only the module's entry point: our copies of OpenVDB's inline statics (GNU unique
 # symbols) would otherwise bind libopenvdb's references to them and openvdb::initialize() crashes.
 target_link_options(_native PRIVATE "-Wl,--version-script=${CMAKE_SOURCE_DIR}/native/python/exports.map")

@@ -41,7 +41,8 @@ def _solver(native, n: int, preconditioner: str, tolerance: float, max_iteration
 
 def main(argv: list[str] | None = None) -> int:
     args = _parsed_args(argv)
-    from snowpipe import _native
+    from snowpipe.core import native
+    _native = native()
 
     header = f"{'grid':>8} {'preconditioner':>14} {'iterations':>10} {'rel. residual':>14} " \
              f"{'max |div| h/U':>14} {'seconds':>9}"

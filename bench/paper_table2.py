@@ -92,7 +92,7 @@ def _child_renorm(shot: str, frames: str | None, threads: int | None, localized:
     """The shot's frames through a bare simulate_frame loop, no publish."""
     from snowpipe.config import load_shot
     from snowpipe.ingest import load_scene
-    from snowpipe.simulate import build_simulation, set_threads
+    from snowpipe.snowmodel import build_simulation, set_threads
 
     cfg = load_shot(SHOTS / shot)
     set_threads(threads)

@@ -62,8 +62,9 @@ def depth_table() -> list[tuple[str, float, float]]:
     from snow_scenes import BALL_CENTRE, BALL_RADIUS, BLOCK, BOARD, RETENTION_SETTINGS, make_retention_simulation, \
         retention_scene
 
-    from snowpipe import _native
-    from snowpipe.depthmap import column_depths
+    from snowpipe.core import native
+    _native = native()
+    from snowpipe.publish.depthmap import column_depths
 
     dx = RETENTION_SETTINGS["voxel_size"]
     packages = make_retention_simulation(frames=1)

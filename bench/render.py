@@ -28,6 +28,7 @@ sys.path.insert(0, str(REPO))
 from render import backend, camera, display, tonemap, usdscene  # noqa: E402
 from render.pipeline import SNOW_ALBEDO, ShotGeometry, camera_for, FrameJob, render_shot  # noqa: E402
 from render.settings import RenderSettings  # noqa: E402
+from snowpipe.publish.layout import shot_layer_path  # noqa: E402
 
 TARGET_RATIO = 1.3
 
@@ -137,13 +138,14 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="snowpipe-bench-") as tmp:
         scratch = Path(tmp)
         if args.fixture:
-            from render.testing import publish_fixture
+            sys.path.insert(0, str(REPO / "tests"))  # a test helper, not part of the product
+            from published_fixture import publish_fixture
 
             source = publish_fixture(scratch / "fixture")
         else:
             source = args.out_dir
-        if not (source / usdscene.SHOT_LAYER).is_file():
-            print(f"bench/render.py: error: {source / usdscene.SHOT_LAYER} not found "
+        if not shot_layer_path(source).is_file():
+            print(f"bench/render.py: error: {shot_layer_path(source)} not found "
                   "[hint: run 'snowpipe sim' for that shot, or pass --fixture]", file=sys.stderr)
             return 2
         rows = []

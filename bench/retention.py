@@ -104,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--temperatures", nargs="+", type=float, default=[-5.0])
     parser.add_argument("--threads", type=int, default=0, help="native threads (0: all)")
     args = parser.parse_args(argv)
-    from snowpipe import _native
+    from snowpipe.core import native
+    _native = native()
 
     _native.set_thread_count(args.threads)
     for name in args.scenes:

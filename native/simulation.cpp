@@ -67,31 +67,51 @@ SnowSimulation::SnowSimulation(const SimulationSettings& settings,
     m_initial_wind_s = seconds_since(wind_start);
 
     for (const auto& p : points_m) m_static_bounds.expand(p);
-    const openvdb::Vec3d lo = m_static_bounds.min(), hi = m_static_bounds.max();
-    const double extent = std::max(hi[0] - lo[0], hi[1] - lo[1]);
-    const double margin = std::max(2.0 * s.package_radius_m, 0.05 * extent);
-    m_footprint.lo = openvdb::Vec2d(lo[0] - margin, lo[1] - margin);
-    m_footprint.hi = openvdb::Vec2d(hi[0] + margin, hi[1] + margin);
-    place_patch(hi[2] + s.package_radius_m + (m_half_width + 2) * s.voxel_size_m);
-    m_total_packages = static_cast<size_t>(
-        std::llround(s.snowfall_depth_m * m_patch.area() / m_deposition.package_volume()));
+    const EmissionPlan plan = plan_emission(s, m_static_bounds, m_wind->global_velocity());
+    m_patch = plan.patch;
+    m_total_packages = static_cast<size_t>(plan.total_packages);
 }
 
-void SnowSimulation::place_patch(double z_emit)
+EmissionPatch emission_patch(const SimulationSettings& s, const openvdb::BBoxd& bounds_m,
+                             const openvdb::Vec3d& u, double z_emit)
 {
+    const openvdb::Vec3d lo = bounds_m.min(), hi = bounds_m.max();
+    const double extent = std::max(hi[0] - lo[0], hi[1] - lo[1]);
+    const double margin = std::max(2.0 * s.package_radius_m, 0.05 * extent);
+    const openvdb::Vec2d footprint_lo(lo[0] - margin, lo[1] - margin);
+    const openvdb::Vec2d footprint_hi(hi[0] + margin, hi[1] + margin);
     // Packages drift with the wind while they fall, so the patch sits upwind of the footprint
     // and is stretched by the difference in drift between landing on the ground and on the top
     // of the scene: both then see the footprint's full share of snowfall. Its area does not
     // depend on z_emit, so the package count stays that of snowfall_depth_m.
-    // The far-field wind: the scene's centre may sit in a building's wake.
-    const openvdb::Vec3d u = m_wind->global_velocity();
-    const double t_low = (z_emit - m_static_bounds.min()[2]) / m_settings.fall_speed_mps;
-    const double t_high = (z_emit - m_static_bounds.max()[2]) / m_settings.fall_speed_mps;
-    m_patch.z = z_emit;
+    // u is the far-field wind: the scene's centre may sit in a building's wake.
+    const double t_low = (z_emit - lo[2]) / s.fall_speed_mps;
+    const double t_high = (z_emit - hi[2]) / s.fall_speed_mps;
+    EmissionPatch patch;
+    patch.z = z_emit;
     for (int a = 0; a < 2; ++a) {
-        m_patch.lo[a] = m_footprint.lo[a] - std::max(u[a] * t_low, u[a] * t_high);
-        m_patch.hi[a] = m_footprint.hi[a] - std::min(u[a] * t_low, u[a] * t_high);
+        patch.lo[a] = footprint_lo[a] - std::max(u[a] * t_low, u[a] * t_high);
+        patch.hi[a] = footprint_hi[a] - std::min(u[a] * t_low, u[a] * t_high);
     }
+    return patch;
+}
+
+EmissionPlan plan_emission(const SimulationSettings& s, const openvdb::BBoxd& bounds_m,
+                           const openvdb::Vec3d& wind_mps)
+{
+    EmissionPlan plan;
+    plan.half_width_voxels = narrow_band_half_width(s.package_radius_m, s.voxel_size_m);
+    plan.patch = emission_patch(s, bounds_m, wind_mps,
+                                bounds_m.max()[2] + s.package_radius_m + (plan.half_width_voxels + 2) * s.voxel_size_m);
+    plan.package_volume_m3 = SnowDeposition(deposit_settings(s)).package_volume();
+    plan.total_packages = static_cast<uint64_t>(
+        std::llround(s.snowfall_depth_m * plan.patch.area() / plan.package_volume_m3));
+    return plan;
+}
+
+void SnowSimulation::place_patch(double z_emit)
+{
+    m_patch = snowpipe::emission_patch(m_settings, m_static_bounds, m_wind->global_velocity(), z_emit);
 }
 
 size_t SnowSimulation::packages_for_frame(int frame_index) const

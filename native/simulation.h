@@ -64,6 +64,29 @@ struct FrameTimings {
     double trace_s = 0.0, deposit_s = 0.0, renormalize_s = 0.0, wind_s = 0.0;
 };
 
+/// What a shot emits (paper 4.2), known before anything is scanned: the emission patch at the
+/// first frame's height, the level sets' half-width, the snow one package carries and the
+/// shot's package count. SnowSimulation uses exactly this; the resource estimate reads it too.
+struct EmissionPlan {
+    EmissionPatch patch;          ///< metres, sim frame
+    int half_width_voxels = 0;    ///< narrow_band_half_width(r_wp, voxel)
+    double package_volume_m3 = 0.0;
+    uint64_t total_packages = 0;  ///< over all frames
+};
+
+/// The emission patch over @a bounds_m (the scene's bound, metres, sim frame) at height
+/// @a z_emit: the footprint grown by max(2 r_wp, 5 % of the larger horizontal extent) on each
+/// side, shifted upwind and stretched by the drift of the far-field wind @a wind_mps (m/s)
+/// between landing on the bound's bottom and on its top, so that both get the footprint's full
+/// share of snowfall. Its area does not depend on @a z_emit.
+EmissionPatch emission_patch(const SimulationSettings& settings, const openvdb::BBoxd& bounds_m,
+                             const openvdb::Vec3d& wind_mps, double z_emit);
+
+/// The plan SnowSimulation's constructor follows for @a settings over @a bounds_m (metres, sim
+/// frame) in the far-field wind @a wind_mps (m/s). @throw std::invalid_argument for bad settings.
+EmissionPlan plan_emission(const SimulationSettings& settings, const openvdb::BBoxd& bounds_m,
+                           const openvdb::Vec3d& wind_mps);
+
 /// Thrown out of simulate_frame when the interrupter asked to stop: the frame is abandoned and
 /// the simulation's state is not to be used again (restore a checkpoint instead).
 struct SimulationInterrupted : std::runtime_error {
@@ -140,7 +163,6 @@ private:
     SnowDeposition m_deposition;
     bool m_all_receive = true;
     int m_half_width = 0;
-    EmissionPatch m_footprint;  ///< scene footprint plus margin, at no particular height
     EmissionPatch m_patch;
     size_t m_total_packages = 0;
     openvdb::BBoxd m_static_bounds;

@@ -2,7 +2,6 @@
 
 #include "fluid.h"
 
-#include <openvdb/tools/LevelSetSphere.h>
 
 #include <cstdio>
 #include <fstream>
@@ -149,12 +148,6 @@ std::vector<std::string> vdb_grid_names(const std::string& path)
     for (auto it = file.beginName(); it != file.endName(); ++it) names.push_back(it.gridName());
     file.close();
     return names;
-}
-
-openvdb::FloatGrid::Ptr make_sphere(double radius_m, double voxel_size_m, float half_width_voxels)
-{
-    return openvdb::tools::createLevelSetSphere<openvdb::FloatGrid>(
-        float(radius_m), openvdb::Vec3f(0.0f), float(voxel_size_m), half_width_voxels);
 }
 
 } // namespace snowpipe

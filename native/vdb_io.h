@@ -42,7 +42,4 @@ std::map<std::string, std::string> read_vdb_metadata(const std::string& path);
 /// Names of the grids in @a path.
 std::vector<std::string> vdb_grid_names(const std::string& path);
 
-/// A level set sphere (test helper for readers of our files).
-openvdb::FloatGrid::Ptr make_sphere(double radius_m, double voxel_size_m, float half_width_voxels);
-
 } // namespace snowpipe

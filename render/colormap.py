@@ -1,12 +1,12 @@
 """Top-view maps as PNGs with a labelled scale bar: snow depth, and the change in snow depth.
 
 One helper for both sides of the project. render/ owns it and imports nothing from the
-simulation; snowpipe/ may import it (``snowpipe.depthmap`` draws its depth maps with it, and
+simulation; snowpipe/ may import it (``snowpipe.publish.depthmap`` draws its depth maps with it, and
 the drift maps draw their depth change with :func:`write_depth_change_png`). It needs numpy,
 and OpenImageIO only when it writes a file.
 
 Arrays are maps seen from above: ``values[row, col]``, row 0 at the top (the largest y), as
-``snowpipe.depthmap.depth_map`` lays them out. NaN marks columns with no data.
+``snowpipe.publish.depthmap.depth_map`` lays them out. NaN marks columns with no data.
 
 Usage, from either side::
 

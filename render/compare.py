@@ -30,8 +30,9 @@ from render import colormap, display, tonemap
 from render.dailies import (depth_plot_svg, key_numbers, page_html, read_stats, unique_slug,
                             video_figure)
 from render.errors import RenderInputError
-from render.files import write_text
 from render.pipeline import RENDER_DIR, SEQUENCES, read_manifest, sequence_numbers
+from snowpipe.plumbing.fsutil import atomic_write_text as write_text
+from snowpipe.publish.layout import depth_exr_path, stats_path
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +67,7 @@ def _side(label: str, out_dir: Path) -> Side:
         raise RenderInputError(f"{out_dir / RENDER_DIR / 'render.json'}: not found; render {label} first")
     stats = read_stats(out_dir)
     if not isinstance(stats.get("scene"), dict):
-        raise RenderInputError(f"{out_dir / 'stats.json'}: no 'scene' record (units and bound) to compare; "
+        raise RenderInputError(f"{stats_path(out_dir)}: no 'scene' record (units and bound) to compare; "
                                "re-run 'snowpipe sim' with this version")
     render_dir = out_dir / RENDER_DIR
     for sequence, numbers in sequence_numbers(manifest).items():
@@ -108,7 +109,7 @@ def _read_depth(side: Side) -> tuple[np.ndarray, str] | None:
     """The last frame's depth map (metres) and its footprint, or None when it was not written."""
     import OpenImageIO as oiio
 
-    path = side.out_dir / "depth" / f"depth.{side.last_frame:04d}.exr"
+    path = depth_exr_path(side.out_dir, side.last_frame)
     if not path.is_file():
         log.warning("%s: no depth map for the last frame; the page shows no depth difference", path)
         return None

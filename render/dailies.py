@@ -15,8 +15,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-from render.files import atomic_path, write_text
 from render.pipeline import CONTACT_SHEET, RENDER_DIR, finish_shot, read_manifest
+from snowpipe.plumbing.fsutil import atomic_path
+from snowpipe.plumbing.fsutil import atomic_write_text as write_text
+from snowpipe.publish.layout import DEPTH_DIR, stats_path
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +38,7 @@ class ShotCard:
 
 def read_stats(out_dir: Path) -> dict[str, Any]:
     try:
-        return json.loads((out_dir / "stats.json").read_text())
+        return json.loads(stats_path(out_dir).read_text())
     except (OSError, ValueError) as exc:
         log.warning("%s: no usable stats.json (%s)", out_dir, exc)
         return {}
@@ -100,11 +102,7 @@ def depth_plot_svg(named_frames: Sequence[tuple[str, str, list[dict[str, Any]]]]
 
 
 def _sum_wall_time(frames: list[dict[str, Any]]) -> float:
-    total = 0.0
-    for frame in frames:
-        wall = frame.get("wall_time_s", {})
-        total += float(wall["total"]) if "total" in wall else sum(float(v) for v in wall.values())
-    return total
+    return sum(float(frame["wall_time_s"]["total"]) for frame in frames)
 
 
 def _render_seconds(render_dir: Path) -> float:
@@ -117,17 +115,14 @@ def _render_seconds(render_dir: Path) -> float:
     return total
 
 
-def _first(*values: Any) -> Any:
-    return next((v for v in values if v is not None), None)
-
-
 def key_numbers(out_dir: Path, stats: dict[str, Any], manifest: dict[str, Any]) -> dict[str, str]:
     meta = manifest.get("metadata", {})
     frames = stats.get("frames", [])
     numbers: dict[str, str] = {}
-    temperature = _first(meta.get("snowpipe:temperature_c"), stats.get("temperature_c"))
-    radius = _first(meta.get("snowpipe:package_radius_m"), stats.get("package_radius_m"))
-    grid = _first(meta.get("snowpipe:grid_resolution"), stats.get("grid_resolution"))
+    # The render manifest's metadata holds the simulated settings (from the published stats.json).
+    temperature = meta.get("snowpipe:temperature_c")
+    radius = meta.get("snowpipe:package_radius_m")
+    grid = meta.get("snowpipe:grid_resolution")
     if temperature is not None:
         numbers["temperature"] = f"{float(temperature):g} &#176;C"
     if radius is not None:
@@ -168,7 +163,7 @@ def _card(out_dir: Path, dest: Path, slug: str) -> ShotCard:
         rel = _copy(render_dir / name, media_dir, name, dest)
         if rel:
             card.media[role] = rel
-    depth_maps = sorted((out_dir / "depth").glob("depth.*.png"))
+    depth_maps = sorted((out_dir / DEPTH_DIR).glob("depth.*.png"))
     if depth_maps:
         card.media["depth"] = _copy(depth_maps[-1], media_dir, "depth.png", dest) or ""
     card.plot_svg = volume_plot_svg(stats.get("frames", []))

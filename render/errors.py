@@ -1,4 +1,4 @@
-"""Error types of the renderer (it is a downstream consumer and does not import snowpipe)."""
+"""Error types of the renderer (a downstream consumer: it reads only published output)."""
 from __future__ import annotations
 
 

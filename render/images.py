@@ -10,7 +10,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from render.errors import RenderError
-from render.files import atomic_path
+from snowpipe.plumbing.fsutil import atomic_path
 
 log = logging.getLogger(__name__)
 

@@ -11,7 +11,7 @@ from typing import Iterable
 import numpy as np
 
 from render.errors import RenderError
-from render.files import atomic_path
+from snowpipe.plumbing.fsutil import atomic_path
 
 log = logging.getLogger(__name__)
 

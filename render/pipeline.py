@@ -29,8 +29,8 @@ import numpy as np
 
 from render import camera, display, images, tonemap, usdscene
 from render.errors import RenderInputError
-from render.files import write_text
 from render.settings import RenderSettings
+from snowpipe.plumbing.fsutil import atomic_write_text as write_text
 
 log = logging.getLogger(__name__)
 

@@ -14,12 +14,13 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Usd, UsdGeom
 
-from render import tessellate
 from render.errors import RenderInputError
+from snowpipe.exceptions import MeshError
+from snowpipe.publish.layout import shot_layer_path
+from snowpipe.tessellate import is_surface_gprim, tessellate_gprim
 
 log = logging.getLogger(__name__)
 
-SHOT_LAYER = "shot_snow.usda"
 SNOW_ROOT = "/Snow"
 SNOW_MESH = "/Snow/Mesh"
 DEFAULT_GREY = (0.5, 0.5, 0.5)
@@ -27,6 +28,7 @@ _PREDICATE = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
 _SKIPPED_PURPOSES = (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy)
 
 Color = tuple[float, float, float]
+Triangles = tuple[np.ndarray, np.ndarray]  # points (N,3) float64, faces (M,3) int32
 
 
 @dataclass
@@ -72,7 +74,7 @@ class CameraPose:
 
 
 def open_published(out_dir: Path) -> Usd.Stage:
-    path = Path(out_dir) / SHOT_LAYER
+    path = shot_layer_path(out_dir)
     if not path.is_file():
         raise RenderInputError(f"{path}: published shot layer not found [hint: run 'snowpipe sim' first]")
     stage = Usd.Stage.Open(str(path))
@@ -101,51 +103,18 @@ def up_vector(up_axis: str) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 
-def _mesh_triangles(prim: Usd.Prim, time: Usd.TimeCode) -> tessellate.Triangles | None:
-    mesh = UsdGeom.Mesh(prim)
-    points = mesh.GetPointsAttr().Get(time)
-    counts = mesh.GetFaceVertexCountsAttr().Get(time)
-    indices = mesh.GetFaceVertexIndicesAttr().Get(time)
-    if points is None or counts is None or indices is None or len(points) == 0:
+def _gprim_triangles(prim: Usd.Prim, time: Usd.TimeCode) -> Triangles | None:
+    """A surface gprim's local triangles, tessellated exactly as the simulation collided with them
+    (``snowpipe.tessellate``: the one tessellator, int32 indices, right-handed); None for prim
+    types that have no surface to draw."""
+    if not is_surface_gprim(prim):
+        if prim.IsA(UsdGeom.Gprim):
+            log.debug("%s: %s is not drawn (no surface to triangulate)", prim.GetPath(), prim.GetTypeName())
         return None
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    holes = mesh.GetHoleIndicesAttr().Get(time)
-    left = mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded
     try:
-        faces = tessellate.triangulate(np.asarray(counts), np.asarray(indices),
-                                       np.asarray(holes) if holes else None, left)
-    except ValueError as exc:
-        raise RenderInputError(f"{prim.GetPath()}: {exc}") from None
-    if len(faces) and (faces.min() < 0 or faces.max() >= len(pts)):
-        raise RenderInputError(f"{prim.GetPath()}: faceVertexIndices out of range for {len(pts)} points")
-    return pts, faces
-
-
-def _gprim_triangles(prim: Usd.Prim, time: Usd.TimeCode) -> tessellate.Triangles | None:
-    """The implicit shapes, tessellated; None for prim types the renderer does not draw."""
-    def get(name: str) -> float:
-        return float(prim.GetAttribute(name).Get(time))
-
-    def axis() -> str:
-        return str(prim.GetAttribute("axis").Get(time) or "Z")
-
-    if prim.IsA(UsdGeom.Mesh):
-        return _mesh_triangles(prim, time)
-    if prim.IsA(UsdGeom.Cube):
-        return tessellate.cube(get("size"))
-    if prim.IsA(UsdGeom.Sphere):
-        return tessellate.sphere(get("radius"))
-    if prim.IsA(UsdGeom.Cylinder):
-        return tessellate.cylinder(get("radius"), get("height"), axis())
-    if prim.IsA(UsdGeom.Cone):
-        return tessellate.cone(get("radius"), get("height"), axis())
-    if prim.IsA(UsdGeom.Capsule):
-        return tessellate.capsule(get("radius"), get("height"), axis())
-    if prim.IsA(UsdGeom.Plane):
-        return tessellate.plane(get("width"), get("length"), axis())
-    if prim.IsA(UsdGeom.Gprim):
-        log.debug("%s: %s is not drawn (no surface to triangulate)", prim.GetPath(), prim.GetTypeName())
-    return None
+        return tessellate_gprim(prim, time, str(prim.GetPath()))
+    except MeshError as exc:
+        raise RenderInputError(str(exc)) from None
 
 
 def _display_color(prim: Usd.Prim, time: Usd.TimeCode) -> Color:
@@ -292,7 +261,9 @@ def gather_snow(stage: Usd.Stage, frame: float, albedo: float) -> TriMesh:
     if not prim or not prim.IsA(UsdGeom.Mesh):
         raise RenderInputError(f"{stage.GetRootLayer().identifier}: no UsdGeom.Mesh at {SNOW_MESH}")
     time = Usd.TimeCode(frame)
-    tris = _mesh_triangles(prim, time)
+    if not UsdGeom.Mesh(prim).GetPointsAttr().Get(time):  # no snow has landed yet
+        return TriMesh.empty(color)
+    tris = _gprim_triangles(prim, time)
     if tris is None or len(tris[1]) == 0:
         return TriMesh.empty(color)
     to_world = np.array(UsdGeom.XformCache(time).GetLocalToWorldTransform(prim))

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from snowpipe.config import ShotConfig
+from snowpipe.core import native
 
 if TYPE_CHECKING:
     from snowpipe.ingest import SceneGeometry
@@ -34,8 +35,6 @@ HALF_WIDTH_VOXELS = 5
 
 def exposure_settings(cfg: ShotConfig, voxel_size_m: float, wind_sim_mps: np.ndarray) -> Any:
     """``_native.ExposureSettings`` for ``cfg``; ``wind_sim_mps``: the constant wind in the sim frame."""
-    from snowpipe.simulate import native
-
     s = native().ExposureSettings()
     s.voxel_size_m = voxel_size_m
     s.temperature_c = cfg.snow.temperature_c
@@ -61,8 +60,6 @@ class ExposurePreview:
     next_package_id = 0
 
     def __init__(self, settings: Any, geometry: SceneGeometry) -> None:
-        from snowpipe.simulate import native
-
         self._snow = native().ExposureSnow(
             settings,
             np.ascontiguousarray(geometry.points, dtype=np.float64),

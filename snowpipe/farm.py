@@ -27,9 +27,9 @@ from typing import Any, Sequence
 
 from snowpipe.config import ShotConfig
 from snowpipe.exceptions import OutputError
-from snowpipe.fsutil import atomic_write_text
-from snowpipe.lock import LEASE_TTL_S
-from snowpipe.resources import ResourceEstimate
+from snowpipe.plumbing.fsutil import atomic_write_text
+from snowpipe.plumbing.lock import LEASE_TTL_S
+from snowpipe.plumbing.resources import ResourceEstimate
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +41,7 @@ OPENJD_SPEC = "jobtemplate-2023-09"
 # (e.g. "--set grid.resolution=32"), which one argv entry cannot carry; bash splits them.
 _WITH_EXTRA_WORDS = 'eval "extra=($1)"; shift; exec "$0" "$@" "${extra[@]}"'
 # A Sim retried on another host after its first host was lost finds that host's lease on OUT
-# still valid for up to one TTL: it waits that out rather than failing (snowpipe.lock).
+# still valid for up to one TTL: it waits that out rather than failing (snowpipe.plumbing.lock).
 SIM_LOCK_WAIT_ARGS = ["--wait", f"{2 * LEASE_TTL_S:g}"]
 
 
@@ -266,11 +266,11 @@ def write_opencue(job: FarmJob, path: Path) -> Path:
 def estimate_for_shot(cfg: ShotConfig) -> ResourceEstimate:
     """Resource estimate from the shot's scene (loads it through snowpipe.ingest)."""
     from snowpipe.ingest import load_scene
-    from snowpipe.resources import estimate
+    from snowpipe.plumbing.resources import estimate
 
     scene = load_scene(cfg.scene_path)
     lo, hi = scene.bounds()
-    return estimate(cfg, lo, hi, scene.surface_area())
+    return estimate(cfg, lo, hi, scene.surface_area(), scene.up_axis)
 
 
 def write_job(job: FarmJob, engine: str, path: Path) -> Path:

@@ -46,17 +46,11 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
 
 from snowpipe import __version__, units
 from snowpipe.exceptions import OutputError, SceneError
-from snowpipe.fsutil import atomic_path
+from snowpipe.plumbing.fsutil import atomic_path
 from snowpipe.ingest import scene_time_code
-from snowpipe.lock import check_published
-from snowpipe.publish import (
-    SNOW_PRIM_PATH,
-    STATS_NAME,
-    frame_layer_path,
-    relative_asset_path,
-    reload_layers_under,
-    snow_layer_path,
-)
+from snowpipe.plumbing.lock import check_published
+from snowpipe.publish.layout import STATS_NAME, frame_layer_path, snow_layer_path
+from snowpipe.publish.usd import SNOW_PRIM_PATH, relative_asset_path, reload_layers_under
 from snowpipe.validate import usd_validation
 
 log = logging.getLogger(__name__)

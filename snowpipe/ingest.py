@@ -106,7 +106,31 @@ def open_stage(path: Path) -> Usd.Stage:
     if fatal:
         more = f" (and {len(fatal) - 1} more)" if len(fatal) > 1 else ""
         raise SceneError(f"{path}: unresolved asset: {_one_line(str(fatal[0]))}{more}")
+    for problem in layer_unit_mismatches(stage, path):
+        log.warning("%s", problem)
     return stage
+
+
+def layer_unit_mismatches(stage: Usd.Stage, path: Path) -> list[str]:
+    """One line per layer the stage uses whose own ``metersPerUnit`` or ``upAxis`` differs from the
+    stage's. USD does not rescale or rotate references, so such a layer's geometry is read in the
+    stage's units (a kit authored in inches, referenced into a metre stage, comes out 39x too big)."""
+    root = stage.GetRootLayer()
+    want = {"metersPerUnit": float(UsdGeom.GetStageMetersPerUnit(stage)), "upAxis": str(UsdGeom.GetStageUpAxis(stage))}
+    problems = []
+    for layer in stage.GetUsedLayers():
+        if layer == root or layer.anonymous:
+            continue
+        for key, stage_value in want.items():
+            if not layer.pseudoRoot.HasInfo(key):
+                continue
+            value = layer.pseudoRoot.GetInfo(key)
+            if (float(value) != stage_value) if key == "metersPerUnit" else (str(value) != stage_value):
+                problems.append(
+                    f"{layer.realPath or layer.identifier}: {key} = {value} but the stage {path} says {stage_value}; "
+                    f"USD does not convert referenced layers, so this layer's geometry is read in the stage's "
+                    f"{key}: author the same {key} in both, or scale/rotate the reference")
+    return problems
 
 
 def load_scene(path: Path, time_code: float | None = None) -> SceneGeometry:

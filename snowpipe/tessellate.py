@@ -20,10 +20,13 @@ from snowpipe.exceptions import MeshError
 
 log = logging.getLogger(__name__)
 
-#: Segments around the axis of spheres, cylinders, cones and capsules.
-SEGMENTS = 32
-#: Latitude bands from pole to pole of a sphere (a capsule splits them between its two caps).
-RINGS = 16
+#: Segments around the axis of spheres, cylinders, cones and capsules, and latitude bands from
+#: pole to pole of a sphere (a capsule splits them between its two caps). The renderer draws the
+#: same triangles the simulation collides with, so they must be fine enough that no facet shows:
+#: a sphere's facets sit inside it by r (1 - cos^2(pi/64)) = 0.24 % of r, under half a voxel for
+#: any radius under 208 voxels (fig09's spheres are 64).
+SEGMENTS = 64
+RINGS = 32
 
 Shape = tuple[np.ndarray, np.ndarray]
 
@@ -124,7 +127,7 @@ def surface_of_revolution(radii: Sequence[float], heights: Sequence[float], axis
     rings are joined by quads. Each ring has ``segments`` points, the first on the +X side of
     the Z-built shape, so angles 0, 90, 180 and 270 degrees are exact when 4 divides
     ``segments``. Points lie on the true surface; flat facets sit inside it by at most
-    ``r * (1 - cos(pi / segments))`` (0.48 % of r for 32 segments) across the ring.
+    ``r * (1 - cos(pi / segments))`` (0.12 % of r for 64 segments) across the ring.
     """
     profile = [(float(r), float(h)) for r, h in zip(radii, heights)]
     # Two equal consecutive entries (e.g. a cone tip written twice) would only make slivers.
@@ -160,11 +163,11 @@ def _latitudes(first: int, last: int, rings: int) -> np.ndarray:
 
 
 def sphere(radius: float, segments: int = SEGMENTS, rings: int = RINGS) -> Shape:
-    """UV sphere: ``2 * segments * (rings - 1)`` triangles (960 for 32 x 16).
+    """UV sphere: ``2 * segments * (rings - 1)`` triangles (3968 for 64 x 32).
 
     Poles at +-radius on Z and the equator are exact, so the bound is exact; facet centres sit
-    inside the sphere by at most ``r * (1 - cos(pi/segments) * cos(pi/(2*rings)))``, under 1 %
-    of r for 32 x 16, which is below a voxel for any radius under ~100 voxels.
+    inside the sphere by at most ``r * (1 - cos(pi/segments) * cos(pi/(2*rings)))``, 0.24 % of r
+    for 64 x 32, which is below half a voxel for any radius under 208 voxels.
     """
     theta = _latitudes(0, rings, rings)
     radii = radius * np.sin(theta)
@@ -175,8 +178,8 @@ def sphere(radius: float, segments: int = SEGMENTS, rings: int = RINGS) -> Shape
 def frustum(radius_bottom: float, radius_top: float, height: float, axis: str, segments: int = SEGMENTS) -> Shape:
     """Capped cylinder/cone from -height/2 (radius_bottom) to +height/2 (radius_top) on ``axis``.
 
-    A cylinder is ``4 * segments`` triangles (128), a cone ``2 * segments`` (64). Side facets
-    sit inside the true surface by at most ``r * (1 - cos(pi/segments))`` (0.48 % of r).
+    A cylinder is ``4 * segments`` triangles (256), a cone ``2 * segments`` (128). Side facets
+    sit inside the true surface by at most ``r * (1 - cos(pi/segments))`` (0.12 % of r).
     """
     half = height / 2.0
     return surface_of_revolution([0.0, radius_bottom, radius_top, 0.0], [-half, -half, half, half], axis, segments)
@@ -186,7 +189,7 @@ def capsule(radius_bottom: float, radius_top: float, height: float, axis: str,
             segments: int = SEGMENTS, rings: int = RINGS) -> Shape:
     """Cylinder of length ``height`` capped by hemispheres; total length ``height + rb + rt``.
 
-    ``2 * segments * rings`` triangles (1024 for 32 x 16). Unequal radii (UsdGeomCapsule_1)
+    ``2 * segments * rings`` triangles (4096 for 64 x 32). Unequal radii (UsdGeomCapsule_1)
     are approximated by two hemispheres joined by a cone frustum. Facet error as for ``sphere``.
     """
     half = height / 2.0

@@ -8,7 +8,7 @@ frame from the assembly's start to end time code:
 * each snow mesh sample is well formed (``snowpipe.publish.mesh_problems``) and inside its extent;
 * every VDB a volume field points at exists, opens with ``vdb_print -l`` and holds the grids
   ``snow`` and ``surface`` (plus any other fieldName that points at it);
-* no sim left the folder half republished (``snowpipe.lock.check_published``).
+* no sim left the folder half republished (``snowpipe.plumbing.lock.check_published``).
 
 Problems make the folder unusable; warnings are what ``--strict`` also fails on.
 """
@@ -26,17 +26,9 @@ import numpy as np
 from pxr import Tf, Usd, UsdGeom, UsdValidation, UsdVol
 
 from snowpipe.exceptions import OutputError
-from snowpipe.lock import check_published
-from snowpipe.publish import (
-    FIELD_NAMES,
-    FRAMES_DIR,
-    SNOW_PRIM_PATH,
-    frame_layer_path,
-    mesh_problems,
-    reload_layers_under,
-    shot_layer_path,
-    snow_layer_path,
-)
+from snowpipe.plumbing.lock import check_published
+from snowpipe.publish.layout import FIELD_NAMES, FRAMES_DIR, frame_layer_path, shot_layer_path, snow_layer_path
+from snowpipe.publish.usd import SNOW_PRIM_PATH, mesh_problems, reload_layers_under
 
 log = logging.getLogger(__name__)
 

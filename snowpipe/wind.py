@@ -1,7 +1,8 @@
 """Wind for snow transport: ``wind.mode = "fluid"`` (paper 4, [Sta99]) and flake motion (4.2).
 
-Typed wrappers over ``snowpipe._native``: they check inputs (raising ``ConfigError`` that names the
-offending key) and convert arrays, so the native classes only ever see well-formed data.
+Typed wrappers over the native core (reached through ``snowpipe.core``): they check inputs (raising
+``ConfigError`` that names the offending key) and convert arrays, so the native classes only ever
+see well-formed data.
 
 Frames and units: the simulation frame (metres, right-handed, Z up, gravity along -Z), m/s,
 seconds. Points cross as ``(N, 3)`` float32 arrays.
@@ -13,6 +14,8 @@ from typing import Any, Literal, Sequence, TypedDict
 
 import numpy as np
 
+from snowpipe import units
+from snowpipe.core import native
 from snowpipe.exceptions import ConfigError
 
 Advection = Literal["semi_lagrangian", "maccormack", "bfecc"]
@@ -49,12 +52,6 @@ class FluidStats(TypedDict):
     solid_cells: int
     reclassified_cells: int
     projections_only: int
-
-
-def _native() -> Any:
-    from snowpipe import _native as native
-
-    return native
 
 
 def _vec3(value: Sequence[float], key: str) -> tuple[float, float, float]:
@@ -145,7 +142,7 @@ class FluidSolver(_FluidGrid):
         d = tuple(int(x) for x in dims)
         if len(d) != 3 or min(d) < 1:
             raise ConfigError(f"dims must be three integers >= 1, got {dims!r}")
-        self._s = self._grid = _native().FluidSolver(
+        self._s = self._grid = native().FluidSolver(
             _vec3(origin, "origin"), _positive(cell_size, "cell_size"), d,
             **_settings(viscosity, advection, vorticity_epsilon, cfl, preconditioner,
                         pressure_tolerance, pressure_max_iterations, grain_size))
@@ -240,7 +237,7 @@ class FluidWind(_FluidGrid):
         if int(resolution) != resolution or int(resolution) < 2:
             raise ConfigError(f"wind.fluid_resolution must be an integer >= 2, got {resolution!r}")
         dense = None if phi is None else _dense_phi(phi, "phi")
-        self._w = self._grid = _native().FluidWind(
+        self._w = self._grid = native().FluidWind(
             lo, hi, _vec3(wind, "wind.velocity_mps"), resolution=int(resolution),
             **_settings(viscosity, advection, vorticity_epsilon, cfl, preconditioner,
                         pressure_tolerance, pressure_max_iterations, grain_size),
@@ -356,9 +353,17 @@ def make_fluid_wind(cfg: Any, geometry: Any, wind_sim: Sequence[float]) -> Any:
         classify_hysteresis_voxels=SHOT_CLASSIFY_HYSTERESIS_VOXELS).native
 
 
+def global_wind_sim(cfg: Any, up_axis: str) -> np.ndarray:
+    """The shot's far-field wind, ``wind.velocity_mps`` (stage axes, m/s), in the sim frame; zero
+    for ``wind.mode = "none"``. ``cfg``: the ShotConfig; ``up_axis``: the stage's, "Y" or "Z"."""
+    if cfg.wind.mode == "none":
+        return np.zeros(3)
+    return units.stage_rotation(up_axis) @ np.asarray(cfg.wind.velocity_mps, dtype=float)
+
+
 def is_fluid(wind: Any) -> bool:
     """True for the native ``FluidWind`` a ``wind.mode = "fluid"`` shot traces through."""
-    return isinstance(wind, _native().FluidWind)
+    return isinstance(wind, native().FluidWind)
 
 
 def wind_stats(wind: Any) -> FluidStats | None:
@@ -384,7 +389,7 @@ def flake_trajectory(fall_speed: float, wind_velocity: Sequence[float], dt: floa
     n = int(steps)
     if n < 0:
         raise ConfigError(f"steps must be >= 0, got {steps!r}")
-    return _native().flake_trajectory(_positive(fall_speed, "snow.fall_speed_mps"),
+    return native().flake_trajectory(_positive(fall_speed, "snow.fall_speed_mps"),
                                       _vec3(wind_velocity, "wind_velocity"), _positive(dt, "dt"), n,
                                       int(seed), _positive(flutter, "flutter", allow_zero=True))
 
@@ -392,6 +397,6 @@ def flake_trajectory(fall_speed: float, wind_velocity: Sequence[float], dt: floa
 def flake_max_dt(fall_speed: float, wind_velocity: Sequence[float], *, cell_size: float = math.inf,
                  max_distance: float = math.inf, flutter: float = 0.0, cfl: float = 1.0) -> float:
     """The native ``flake_max_dt`` for a uniform wind with the given cell size (seconds)."""
-    return float(_native().flake_max_dt(_positive(fall_speed, "snow.fall_speed_mps"),
+    return float(native().flake_max_dt(_positive(fall_speed, "snow.fall_speed_mps"),
                                         _vec3(wind_velocity, "wind_velocity"), float(cell_size),
                                         float(max_distance), float(flutter), float(cfl)))

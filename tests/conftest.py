@@ -25,6 +25,20 @@ def box_mesh(lo: Any, hi: Any) -> tuple[np.ndarray, np.ndarray]:
     return (points + 0.5) * (hi - lo) + lo, triangles
 
 
+def sphere_level_set(radius: float, voxel_size: float, half_width: int = 3) -> Any:
+    """A level-set sphere centred on the origin (sim frame, metres): a 256 x 128 UV sphere mesh
+    scan-converted by the core. Its facets lie within r (1 - cos^2(pi/256)) = 1.5e-4 r of the
+    sphere, far under a voxel for the radii the tests use."""
+    from snowpipe import _native
+    from snowpipe.tessellate import sphere
+
+    points, triangles = sphere(radius, 256, 128)
+    phi, _, _ = _native.scan_convert(np.ascontiguousarray(points, np.float64),
+                                     np.ascontiguousarray(triangles, np.int32), voxel_size, half_width,
+                                     1.5 * voxel_size)
+    return phi
+
+
 def rotate_x(points: np.ndarray, degrees: float) -> np.ndarray:
     a = np.radians(degrees)
     m = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])

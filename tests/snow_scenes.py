@@ -110,7 +110,7 @@ def column_tops(sim: Any, xy: np.ndarray, z_low: float, z_high: float, width: fl
 
 def depths_over(sim: Any, lo: Any, hi: Any, z_low: float, z_high: float, spacing: float) -> np.ndarray:
     """Snow depths (metres) on point columns spaced ``spacing`` over the rectangle lo..hi."""
-    from snowpipe.depthmap import column_depths
+    from snowpipe.publish.depthmap import column_depths
 
     return column_depths(sim, _grid(lo, hi, spacing), z_low, z_high)
 

@@ -23,7 +23,7 @@ from render.compare import DEPTH_CHANGE_PNG, write_compare
 from render.errors import RenderInputError
 from render.pipeline import render_shot
 from render.settings import RenderSettings
-from render.testing import SNOW_DEPTH_M, publish_fixture
+from published_fixture import SNOW_DEPTH_M, publish_fixture
 
 REPO = Path(__file__).resolve().parents[1]
 SETTINGS = RenderSettings(resolution=(64, 48), spp=4, turntable_frames=4)

@@ -19,7 +19,6 @@ from snowpipe.config import (
     CURRENT_SCHEMA,
     SECTIONS,
     GridSection,
-    ShotConfig,
     config_hash,
     load_shot,
     parse_override,
@@ -361,7 +360,12 @@ def test18_fuzz_documents_load_or_raise_config_error(tmp_path: Path, doc: dict[s
     except ConfigError as exc:
         assert "\n" not in str(exc)
         return
-    assert isinstance(cfg, ShotConfig)
+    # Whatever loads keeps the schema's invariants (first <= last, one of the two grid keys, the
+    # temperature range of paper 4.1) and round-trips.
+    first, last = cfg.shot.frames
+    assert 0 <= first <= last
+    assert (cfg.grid.resolution is None) != (cfg.grid.voxel_size_m is None)
+    assert -35.0 <= cfg.snow.temperature_c <= 0.0
     assert load_shot(write_shot(tmp_path / "rt", cfg.to_toml())).to_toml() == cfg.to_toml()
 
 
@@ -371,9 +375,16 @@ def test18_fuzz_documents_load_or_raise_config_error(tmp_path: Path, doc: dict[s
 def test19_fuzz_overrides_load_or_raise_config_error(tmp_path: Path, text: str) -> None:
     path = write_shot(tmp_path, MINIMAL)
     try:
-        assert isinstance(load_shot(path, [text]), ShotConfig)
+        cfg = load_shot(path, [text])
     except ConfigError as exc:
         assert "\n" not in str(exc)
+        return
+    # An accepted override changes its own key and nothing else (the grid's two keys go together).
+    base, got = load_shot(path).to_dict(), cfg.to_dict()
+    changed = {(s, k) for s in base for k in set(base[s]) | set(got[s]) if base[s].get(k) != got[s].get(k)}
+    section, key = text.split("=", 1)[0].strip().split(".", 1)
+    allowed = {(section, key)} | ({("grid", "resolution"), ("grid", "voxel_size_m")} if section == "grid" else set())
+    assert changed <= allowed, (text, changed)
 
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -13,7 +13,7 @@ from headless import Chromium, chromium_binary, page_links
 from render.dailies import depth_plot_svg, volume_plot_svg, write_dailies
 from render.pipeline import render_shot
 from render.settings import RenderSettings
-from render.testing import publish_fixture
+from published_fixture import publish_fixture
 
 REPO = Path(__file__).resolve().parents[1]
 SETTINGS = RenderSettings(resolution=(32, 32), spp=2, turntable_frames=3)

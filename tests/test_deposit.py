@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from snowpipe import _native
-from snowpipe.deposit_math import angle_of_repose
-from snowpipe.exceptions import ConfigError
+from snowpipe.core import NativeInputError, angle_of_repose
 
 # Values from the issue, computed by hand from the paper's two-branch formula.
 AOR_TABLE = [(-35, 37.072), (-20, 34.491), (-10, 28.787), (-8, 24.604), (-5, 15.378),
@@ -30,7 +29,9 @@ def test02_angle_of_repose_branches_meet_and_formula() -> None:
 
 @pytest.mark.parametrize("temperature", [-35.01, 0.5, 10.0, -40.0, float("nan")])
 def test03_temperature_outside_range_rejected(temperature: float) -> None:
-    with pytest.raises(ConfigError, match=r"\[-35, 0\]"):
+    """The shot schema rejects these first (test_config's INVALID); the core's guard behind it
+    reaches Python as a bad-input error (exit 2) through the one gateway, not as a ValueError."""
+    with pytest.raises(NativeInputError, match=r"snow\.temperature_c = .*\[-35, 0\]"):
         angle_of_repose(temperature)
     with pytest.raises(ValueError):
         _native.angle_of_repose(temperature)

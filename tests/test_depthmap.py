@@ -1,4 +1,4 @@
-"""snowpipe.depthmap: top-view snow depth maps (paper Fig. 12) and their PNG.
+"""snowpipe.publish.depthmap: top-view snow depth maps (paper Fig. 12) and their PNG.
 
 The layout and the difference of the two level sets are checked on analytic height fields; the
 flat-ground depth on a real (small) simulation in still air, where the buildup is exactly the
@@ -13,7 +13,7 @@ import pytest
 
 from conftest import box_mesh, make_simulation
 
-from snowpipe import depthmap
+from snowpipe.publish import depthmap
 
 
 class _Heights:

@@ -43,7 +43,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from snowpipe import depthmap, simulate
+from snowpipe import snowmodel
+from snowpipe.publish import depthmap
 from snowpipe.config import load_shot
 from snowpipe.ingest import load_scene
 
@@ -56,9 +57,9 @@ X_WINDWARD_WALL, X_LEE_WALL = -2.75, -1.25
 
 def _run(shot: str, **overrides):
     cfg = load_shot(SHOTS / shot).replace(**REDUCED, **overrides)
-    simulate.set_threads(2)
+    snowmodel.set_threads(2)
     geometry = load_scene(cfg.scene_path)
-    sim = simulate.build_simulation(cfg, geometry)
+    sim = snowmodel.build_simulation(cfg, geometry)
     for _ in range(cfg.shot.frames[1] - cfg.shot.frames[0] + 1):
         sim.simulate_frame()
     d = depthmap.depth_map(sim, geometry, 100)

@@ -101,7 +101,7 @@ def test03_no_snow_under_the_bunny_belly() -> None:
     ~0.2 m drift of snow shed off the bunny's flanks slumps in under it at theta_AOR's slope."""
     from snowpipe.config import load_shot
     from snowpipe.ingest import load_scene
-    from snowpipe.simulate import build_simulation
+    from snowpipe.snowmodel import build_simulation
 
     cfg = load_shot(FIG10, ["snow.method=exposure", "shot.frames=[1,1]", "snow.snowfall_depth_m=0.1",
                             "grid.resolution=96"])
@@ -166,7 +166,7 @@ def test05_wind_shifts_the_shelter_by_the_drift() -> None:
     line = np.stack([xs, np.zeros_like(xs)], axis=1)
 
     def shadow_edges(snow: Any) -> tuple[float, float]:
-        from snowpipe.depthmap import column_depths
+        from snowpipe.publish.depthmap import column_depths
 
         d = column_depths(snow, line, -0.5, 0.3)
         low = d < 0.5 * depth
@@ -195,9 +195,9 @@ def test07_agrees_with_the_packages_method_on_the_demo() -> None:
     """Issue 12: on the demo shot (its constant 0.3 m/s wind and its grid included) the two
     methods agree within 10 % on open ground and on the bench seat (a flat roof)."""
     from snowpipe.config import load_shot
-    from snowpipe.depthmap import column_depths
+    from snowpipe.publish.depthmap import column_depths
     from snowpipe.ingest import load_scene
-    from snowpipe.simulate import build_simulation
+    from snowpipe.snowmodel import build_simulation
 
     geometry = None
     measured = {}
@@ -228,7 +228,7 @@ def test08_cap_edges_keep_within_the_angle_of_repose(retention: Any) -> None:
     (x0, y0, _), (x1, y1, z1) = BLOCK
     s = np.arange(0.5 * dx, 0.4, 0.25 * dx)  # distance inside the +x edge
     line = np.stack([x1 - s, np.full_like(s, 0.5 * (y0 + y1))], axis=1)
-    from snowpipe.depthmap import column_depths
+    from snowpipe.publish.depthmap import column_depths
 
     d = column_depths(retention, line, z1 - 0.2, z1 + 1.0)
     assert np.all(d <= MAX_SLOPE * (s + 0.5 * dx) + 0.3 * dx)

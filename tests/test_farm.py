@@ -1,4 +1,4 @@
-"""Tests for snowpipe.resources and snowpipe.farm (OpenJD template, OpenCue spec, farm verb).
+"""Tests for snowpipe.plumbing.resources and snowpipe.farm (OpenJD template, OpenCue spec, farm verb).
 
 OpenJD templates are checked with openjd-model and run with the real `openjd` CLI; with the
 `Snowpipe` job parameter set to `echo`, each task prints the command line it would run.
@@ -18,12 +18,12 @@ import pytest
 import yaml
 from openjd.model import create_job, decode_job_template, preprocess_job_parameters
 
-from snowpipe import resources
+from snowpipe.plumbing import resources
 from snowpipe.cli import farm as farm_cli
 from snowpipe.config import ShotConfig, load_shot
 from snowpipe.exceptions import SceneError
 from snowpipe.farm import FarmJob, frame_chunks, opencue_spec, openjd_template, write_job
-from snowpipe.resources import ResourceEstimate, estimate
+from snowpipe.plumbing.resources import ResourceEstimate, estimate
 
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
@@ -64,32 +64,64 @@ def test01_voxel_size_uses_the_largest_horizontal_extent(cube: ShotConfig) -> No
 
 
 def test02_estimate_follows_the_documented_formula(cube: ShotConfig) -> None:
-    # 10 x 10 m flat ground, area 100 m^2, resolution 100 -> 0.1 m voxels; r = 0.05 m.
+    """10 x 10 m flat ground, area 100 m^2, resolution 100 -> 0.1 m voxels; r = 0.05 m, 20 frames.
+    The package carries V_s = pi r^2 C_alpha h (paper 4.5) with h one voxel, or less where a
+    frame's snowfall would be covered by fewer than four deposits (never under a tenth of a voxel);
+    C_alpha is the closed form test_deposit checks against a numeric integral."""
+    from snowpipe import _native
+
     cfg = cube.replace(**{"grid.resolution": 100, "snow.package_radius_m": 0.05, "snow.snowfall_depth_m": 0.25})
     result = estimate(cfg, (0, 0, 0), (10, 10, 0), 100.0)
     half_width = 1 + 3  # ceil(0.05 / 0.1) + stencil
     patch = (10 + 2 * 0.5) ** 2  # margin max(2 * 0.05, 5 % of 10 m) = 0.5 m per side
     voxels = math.ceil(2 * (100 + patch) / 0.1**2 * (2 * half_width + 1) * 1.3)
-    packages = math.ceil(0.25 * patch / (4 / 3 * math.pi * 0.05**3))
+    c_alpha = _native.shape_volume_coefficient(0.8)
+    h = max(0.1 * 0.1, min(1.0 * 0.1, (0.25 / 20) / (4 * c_alpha)))
+    packages = round(0.25 * patch / (math.pi * 0.05**2 * c_alpha * h))
     assert result == ResourceEstimate(
         voxel_size_m=pytest.approx(0.1), active_voxels=voxels, packages=packages,
-        memory_bytes=voxels * 10 + packages * 128 + 300 * 1024**2)
+        memory_bytes=voxels * 10 + math.ceil(packages / 20) * 128 + 300 * 1024**2, propagations=packages)
 
 
 def test03_halving_the_voxel_size_about_quadruples_the_voxels(cube: ShotConfig) -> None:
-    # A small package radius keeps the band at 4 voxels both times, so voxels ~ 1 / v^2.
-    coarse = estimate(cube.replace(**{"grid.voxel_size_m": 0.2, "snow.package_radius_m": 0.01}), (0, 0, 0), (8, 8, 1), 70.0)
-    fine = estimate(cube.replace(**{"grid.voxel_size_m": 0.1, "snow.package_radius_m": 0.01}), (0, 0, 0), (8, 8, 1), 70.0)
-    assert fine.active_voxels / coarse.active_voxels == pytest.approx(4.0, rel=0.01)
-    assert fine.packages == coarse.packages  # packages depend on snowfall, not on the grid
+    # r = 0.45 m keeps the band at ceil(r / v) + 3 = 6 and 8 voxels: voxels ~ (2 hw + 1) / v^2.
+    coarse = estimate(cube.replace(**{"grid.voxel_size_m": 0.2, "snow.package_radius_m": 0.45}), (0, 0, 0), (8, 8, 1), 70.0)
+    fine = estimate(cube.replace(**{"grid.voxel_size_m": 0.1, "snow.package_radius_m": 0.45}), (0, 0, 0), (8, 8, 1), 70.0)
+    assert fine.active_voxels / coarse.active_voxels == pytest.approx(4.0 * 17 / 13, rel=0.01)
     assert fine.memory_bytes > coarse.memory_bytes
 
 
-def test04_packages_scale_with_snowfall_depth(cube: ShotConfig) -> None:
-    thin = estimate(cube.replace(**{"snow.snowfall_depth_m": 0.1}), (-1, -1, -1), (1, 1, 1), 24.0)
-    thick = estimate(cube.replace(**{"snow.snowfall_depth_m": 1.0}), (-1, -1, -1), (1, 1, 1), 24.0)
-    assert thick.packages / thin.packages == pytest.approx(10.0, rel=1e-3)
+def test04_packages_scale_with_snowfall_depth_and_the_upwind_stretch(cube: ShotConfig) -> None:
+    """Packages grow with the snowfall (the deposit height stays one voxel, 0.02 m, for both: a
+    frame's 0.5 m / 20 covers it with four deposits, 0.025 / (4 C_alpha) = 0.0215 m >= 0.02 m) and with the emission patch, which a wind
+    u stretches upwind by u (H / v_fall) for a bound H tall: 2 m/s over the 2 m cube at 1 m/s fall
+    adds 4 m to the 2 + 2 * 0.1 m patch along x (margin max(2 r_wp, 5 % of 2 m) = 0.1 m)."""
+    cfg = cube.replace(**{"grid.voxel_size_m": 0.02})
+    thin = estimate(cfg.replace(**{"snow.snowfall_depth_m": 0.5}), (-1, -1, -1), (1, 1, 1), 24.0)
+    thick = estimate(cfg.replace(**{"snow.snowfall_depth_m": 1.0}), (-1, -1, -1), (1, 1, 1), 24.0)
+    assert thick.packages / thin.packages == pytest.approx(2.0, rel=1e-3)
     assert thick.active_voxels == thin.active_voxels
+    windy = estimate(cfg.replace(**{"snow.snowfall_depth_m": 1.0, "wind.mode": "constant",
+                                   "wind.velocity_mps": [2.0, 0.0, 0.0]}), (-1, -1, -1), (1, 1, 1), 24.0)
+    assert windy.packages / thick.packages == pytest.approx((2.2 + 4.0) / 2.2, rel=1e-3)
+    assert windy.active_voxels > thick.active_voxels
+
+
+def test04b_guard_rails_refuse_scale_mistakes_with_what_to_change(cube: ShotConfig) -> None:
+    """Issue 13: r_wp under a quarter voxel and more than 1e8 propagations are refused (exit 2) saying
+    which key to change; --force (force=True) goes ahead with a warning."""
+    from snowpipe.exceptions import ResourceError
+
+    tiny = cube.replace(**{"grid.voxel_size_m": 4.9, "snow.package_radius_m": 0.05})
+    est = estimate(tiny, (-10, -10, 0), (10, 10, 5), 400.0)
+    with pytest.raises(ResourceError, match=r"snow\.package_radius_m = 0\.05 is 0\.0102 voxels.*--force") as err:
+        resources.check_scale(tiny, est)
+    assert err.value.exit_code == 2 and "\n" not in str(err.value)
+    resources.check_scale(tiny, est, force=True)
+    huge = cube.replace(**{"grid.voxel_size_m": 0.005, "snow.package_radius_m": 0.02})
+    est = estimate(huge, (-50, -50, 0), (50, 50, 1), 1e4)
+    assert est.propagations > resources.MAX_PROPAGATIONS
+    assert any("propagations" in p and "snow.snowfall_depth_m" in p for p in resources.scale_refusals(huge, est))
 
 
 def test05_a_bound_with_no_footprint_is_a_scene_error(cube: ShotConfig) -> None:

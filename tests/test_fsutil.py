@@ -14,8 +14,7 @@ from pathlib import Path
 import pytest
 from pxr import Sdf
 
-from render.files import atomic_path as render_atomic_path
-from snowpipe.fsutil import atomic_path, atomic_write_text
+from snowpipe.plumbing.fsutil import atomic_path, atomic_write_text
 
 REPO = Path(__file__).resolve().parents[1]
 DEMO = REPO / "shots" / "demo"
@@ -44,15 +43,15 @@ def run_verb(umask: int, *argv: str) -> subprocess.CompletedProcess[str]:
 
 @pytest.mark.parametrize("umask", [0o022, 0o002, 0o077])
 def test01_atomic_writes_get_the_umask_mode(tmp_path: Path, umask: int) -> None:
-    """Plain writes, a USD layer Export (which saves through its own temporary) and render's
-    own copy of the helper all publish 0666 & ~umask."""
+    """Plain writes, a USD layer Export (which saves through its own temporary) and a binary
+    file (what the renderer writes through the same helper) all publish 0666 & ~umask."""
     old = os.umask(umask)
     try:
         atomic_write_text(tmp_path / "a" / "plain.txt", "x")
         layer = Sdf.Layer.CreateAnonymous(".usda")
         with atomic_path(tmp_path / "a" / "layer.usda") as tmp:
             assert layer.Export(str(tmp))
-        with render_atomic_path(tmp_path / "a" / "image.png") as tmp:
+        with atomic_path(tmp_path / "a" / "image.png") as tmp:
             tmp.write_bytes(b"png")
     finally:
         os.umask(old)

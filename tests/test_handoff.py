@@ -24,7 +24,7 @@ from snowpipe.cli.handoff import main as handoff_main
 from snowpipe.config import load_shot
 from snowpipe.exceptions import OutputError, SceneError
 from snowpipe.handoff import OFF_VARIANT, write_handoff
-from snowpipe.lock import PUBLISHING_MARK
+from snowpipe.plumbing.lock import PUBLISHING_MARK
 from snowpipe.simulate import run_simulation
 from snowpipe.validate import usd_validation
 

@@ -9,7 +9,7 @@ import pytest
 from snowpipe import _native
 from snowpipe.tessellate import sphere
 
-from conftest import SHARED, box_mesh
+from conftest import SHARED, box_mesh, sphere_level_set
 
 VOXEL = 0.02
 HALF_WIDTH = 4
@@ -112,7 +112,7 @@ def test06_dirty_open_teapot_has_an_inside() -> None:
 
 
 def test07_meshing_winds_faces_outward() -> None:
-    sphere_ls = _native.make_sphere(0.4, VOXEL, 3.0)
+    sphere_ls = sphere_level_set(0.4, VOXEL)
     points, normals, triangles, quads = sphere_ls.mesh()
     assert len(points) > 100 and len(quads) + len(triangles) > 100
     assert np.all(np.einsum("ij,ij->i", normals, points) > 0)  # vertex normals point away from the centre
@@ -125,6 +125,6 @@ def test07_meshing_winds_faces_outward() -> None:
 
 def test08_level_set_volume_and_band() -> None:
     radius = 0.3
-    s = _native.make_sphere(radius, 0.01, 3.0)
+    s = sphere_level_set(radius, 0.01)
     assert s.volume() == pytest.approx(4 / 3 * math.pi * radius**3, rel=0.005)
     assert _native.narrow_band_half_width(0.05, 0.01) == 8  # ceil(r/dx) + 3 (paper 4.3: gamma >= r_wp)

@@ -3,7 +3,7 @@
 The in-process tests play several holders from threads (a lease is per thread of a process,
 as it is per process across processes). The subprocess tests run real ``snowpipe sim`` and
 ``render`` on the demo shot at a coarse grid (test_simulate_resume's settings); a sim is
-frozen mid-publish with ``SNOWPIPE_TEST_STOP_AT`` (SIGSTOP, see snowpipe.signals), so the
+frozen mid-publish with ``SNOWPIPE_TEST_STOP_AT`` (SIGSTOP, see snowpipe.plumbing.signals), so the
 overlap is certain, not a race. Outputs are compared byte for byte with an uninterrupted run
 (test_simulate_resume.assert_same_outputs).
 """
@@ -24,9 +24,9 @@ from pathlib import Path
 
 import pytest
 
-from snowpipe import lock
+from snowpipe.plumbing import lock
 from snowpipe.exceptions import OutputError
-from snowpipe.lock import EXCLUSIVE, SHARED, LockHeld, LockLost, output_lock
+from snowpipe.plumbing.lock import EXCLUSIVE, SHARED, LockHeld, LockLost, output_lock
 from test_simulate_resume import DEMO, REPO, SETTINGS, assert_same_outputs, reference, sim  # noqa: F401
 
 RENDER = ["--res", "16", "--spp", "1", "--turntable", "1"]
@@ -140,7 +140,7 @@ def test04_a_dead_holder_on_this_host_is_taken_over_with_a_warning(tmp_path: Pat
     dead = exited_pid()
     forge_lease(tmp_path, "exclusive.json", pid=dead, pid_start=None)
     forge_lease(tmp_path, "shared.0123456789abcdef.json", pid=dead, pid_start=None, token="0123456789abcdef")
-    with caplog.at_level(logging.WARNING, logger="snowpipe.lock"):
+    with caplog.at_level(logging.WARNING, logger="snowpipe.plumbing.lock"):
         with output_lock(tmp_path, EXCLUSIVE, "sim") as lease:
             assert lease.holder.pid == os.getpid()
     taken = [r.getMessage() for r in caplog.records if "taking over" in r.getMessage()]
@@ -157,7 +157,7 @@ def test05_another_hosts_lease_is_taken_over_only_once_expired(tmp_path: Path,
             pass
     forge_lease(tmp_path, "exclusive.json", host=OTHER_HOST, pid=4242, started=now - 7200,
                 renewed=now - lock.LEASE_TTL_S - 1)
-    with caplog.at_level(logging.WARNING, logger="snowpipe.lock"):
+    with caplog.at_level(logging.WARNING, logger="snowpipe.plumbing.lock"):
         with output_lock(tmp_path, EXCLUSIVE, "sim"):
             pass
     assert any(OTHER_HOST in r.getMessage() and "expired" in r.getMessage() for r in caplog.records)

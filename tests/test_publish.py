@@ -1,4 +1,4 @@
-"""Tests for snowpipe.publish: per-frame layers, the StitchClips assembly and the shot layer.
+"""Tests for snowpipe.publish.usd: per-frame layers, the StitchClips assembly and the shot layer.
 
 Every test writes real USD files into tmp_path and reads them back through a fresh stage.
 The synthetic snow is a triangle fan that gains one triangle per frame (so the topology
@@ -8,8 +8,6 @@ tests/test_validate.py.
 from __future__ import annotations
 
 import json
-import shutil
-import subprocess
 from pathlib import Path
 from typing import Sequence
 
@@ -19,19 +17,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pxr import Sdf, Usd, UsdGeom, UsdVol
 
+from conftest import sphere_level_set
 from snowpipe.exceptions import OutputError
-from snowpipe.publish import (
-    SnowMesh,
-    StageInfo,
-    assemble,
-    frame_layer_path,
-    mesh_problems,
-    publish_frame,
-    shot_layer_path,
-    snow_layer_path,
-    vdb_path,
-    write_stats,
-)
+from snowpipe.publish.layout import frame_layer_path, shot_layer_path, snow_layer_path, vdb_path
+from snowpipe.publish.stats import write_stats
+from snowpipe.publish.usd import SnowMesh, StageInfo, assemble, mesh_problems, publish_frame
 
 FRAMES = (1, 2, 3, 4)
 CM = 0.01
@@ -72,33 +62,13 @@ def write_scene(path: Path, up_axis: str = "Z", meters_per_unit: float = CM, def
     return path
 
 
-def vdb_writer_reason() -> str | None:
-    """None when the tests can write a real VDB, else why VDB-specific checks are skipped."""
-    try:
-        from snowpipe import _native  # type: ignore[attr-defined]
-    except ImportError:
-        _native = None
-    if _native is not None and hasattr(_native, "write_level_set_sphere_vdb"):
-        return None
-    if shutil.which("vdb_tool"):
-        return None
-    return "no VDB writer: snowpipe._native.write_level_set_sphere_vdb is not built and vdb_tool is not on PATH"
-
-
 def write_test_vdb(path: Path, grid_names: Sequence[str] = ("snow", "surface")) -> None:
-    """A small level-set sphere per grid name, via the native core's test helper or vdb_tool."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        from snowpipe import _native  # type: ignore[attr-defined]
+    """A small level-set sphere (r 0.5, voxel 0.1) under each grid name, written by the native core."""
+    from snowpipe import _native
 
-        _native.write_level_set_sphere_vdb(str(path), 0.5, 0.1, list(grid_names))
-        return
-    except (ImportError, AttributeError):
-        pass
-    command = ["vdb_tool"]
-    for name in grid_names:
-        command += ["-sphere", "r=0.5", "dim=16", f"name={name}"]
-    subprocess.run(command + ["-write", str(path)], check=True, capture_output=True, timeout=60)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sphere = sphere_level_set(0.5, 0.1)
+    _native.write_vdb(str(path), [sphere] * len(grid_names), list(grid_names), {}, np.eye(4), 1.0)
 
 
 def build_output(

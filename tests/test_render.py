@@ -14,11 +14,13 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
-from render import backend, camera, display, images, tessellate, tonemap, usdscene
+from render import backend, camera, display, images, tonemap, usdscene
 from render.errors import BackendError
 from render.pipeline import FrameJob, ShotGeometry, camera_for, render_shot
 from render.settings import RenderSettings
-from render.testing import BOX_SIZE_M, SNOW_DEPTH_M, publish_fixture
+from snowpipe import tessellate
+from snowpipe.exceptions import MeshError
+from published_fixture import BOX_SIZE_M, SNOW_DEPTH_M, publish_fixture
 
 REPO = Path(__file__).resolve().parents[1]
 SMALL = RenderSettings(resolution=(48, 48), spp=8, turntable_frames=4, seed=7)
@@ -48,22 +50,21 @@ def rendered(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
     return out, render_shot(out, SMALL, META)
 
 
-def test01_triangulate_ngons_holes_and_handedness() -> None:
-    # a quad, a triangle and a pentagon; the triangle is a hole
-    tris = tessellate.triangulate(np.array([4, 3, 5]), np.arange(12), np.array([1]))
-    assert len(tris) == (4 - 2) + (5 - 2)
+def test01_triangulate_ngons_and_holes_as_the_simulation_does() -> None:
+    """The renderer draws through snowpipe.tessellate, the tessellator the simulation collides
+    with: a quad, a triangle (a hole) and a pentagon give 2 + 3 triangles; bad counts name the prim."""
+    tris = tessellate.triangulate_polygons(np.array([4, 3, 5]), np.arange(12), 12, np.array([1]), "/M")
+    assert len(tris) == (4 - 2) + (5 - 2) and tris.dtype == np.int32
     assert not np.isin(np.arange(4, 7), tris).any()
-    flipped = tessellate.triangulate(np.array([3]), np.array([0, 1, 2]), left_handed=True)
-    assert flipped.tolist() == [[0, 2, 1]]
-    with pytest.raises(ValueError):
-        tessellate.triangulate(np.array([4]), np.arange(3))
+    with pytest.raises(MeshError, match="/M"):
+        tessellate.triangulate_polygons(np.array([4]), np.arange(3), 3, where="/M")
 
 
 @pytest.mark.parametrize("shape,extent", [
-    (tessellate.cube(2.0), (1, 1, 1)), (tessellate.sphere(1.0), (1, 1, 1)),
-    (tessellate.cylinder(0.5, 3.0, "Y"), (0.5, 1.5, 0.5)), (tessellate.cone(1.0, 2.0, "X"), (1, 1, 1)),
-    (tessellate.capsule(0.5, 1.0, "Z"), (0.5, 0.5, 1.0))])  # capsule: height/2 + radius
-def test02_gprims_are_closed_and_fill_their_extent(shape: tessellate.Triangles, extent: tuple) -> None:
+    (tessellate.box(2.0), (1, 1, 1)), (tessellate.sphere(1.0), (1, 1, 1)),
+    (tessellate.frustum(0.5, 0.5, 3.0, "Y"), (0.5, 1.5, 0.5)), (tessellate.frustum(1.0, 0.0, 2.0, "X"), (1, 1, 1)),
+    (tessellate.capsule(0.5, 0.5, 1.0, "Z"), (0.5, 0.5, 1.0))])  # capsule: height/2 + radius
+def test02_gprims_are_closed_and_fill_their_extent(shape: tuple[np.ndarray, np.ndarray], extent: tuple) -> None:
     points, faces = shape
     edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
     _, counts = np.unique(edges, axis=0, return_counts=True)

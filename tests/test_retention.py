@@ -235,7 +235,7 @@ def test14_ground_under_the_bunny_stays_bare() -> None:
     the voxel the map resolves it to) and spreads over its footprint, r_wp. Beyond r_wp plus a
     voxel the ground under the belly is bare: under a twentieth of the open-ground depth
     anywhere (half a voxel here) and a hundredth on average."""
-    from snowpipe import simulate
+    from snowpipe import snowmodel
     from snowpipe.config import load_shot
     from snowpipe.ingest import load_scene
     from conftest import REPO
@@ -243,7 +243,7 @@ def test14_ground_under_the_bunny_stays_bare() -> None:
     cfg = load_shot(REPO / "shots" / "fig10_bunny" / "shot.toml")
     cfg = cfg.replace(**{"snow.snowfall_depth_m": 0.1, "shot.frames": [1, 2]})
     geometry = load_scene(cfg.scene_path)
-    sim = simulate.build_simulation(cfg, geometry)
+    sim = snowmodel.build_simulation(cfg, geometry)
     sim.simulate_frame()
     sim.simulate_frame()
     dx = sim.phi_static.voxel_size
@@ -263,7 +263,7 @@ def test14_ground_under_the_bunny_stays_bare() -> None:
     inside_drip_line = _eroded(bunny_above, int(math.ceil(r / dx)) + 1).reshape(-1)
     deep = inside_drip_line & (under > ground_top + clearance)
     assert deep.sum() >= 20  # 30 columns of belly at 128 voxels
-    from snowpipe.depthmap import column_depths
+    from snowpipe.publish.depthmap import column_depths
 
     snow = column_depths(sim, xy[deep], ground_top - 0.05, ground_top + 0.9 * clearance)
     assert np.all(np.isfinite(snow))  # the search starts in the air under the belly

@@ -14,6 +14,7 @@ import pytest
 
 from snowpipe.config import load_shot
 from snowpipe.ingest import load_scene
+from snowpipe.plumbing.resources import estimate, scale_refusals
 
 REPO = Path(__file__).resolve().parents[1]
 SHOTS_DIR = REPO / "shots"
@@ -58,8 +59,7 @@ def test02_shot_loads(shot: str):
     cfg = load_shot(SHOTS_DIR / shot)
     assert cfg.shot.name == shot, "shot.name should match the folder, so out/<name> is unambiguous"
     assert cfg.scene_path.is_file(), f"{shot}: scene {cfg.scene_path} missing"
-    first, last = cfg.shot.frames
-    assert 0 <= first <= last
+    assert cfg.scene_path.is_relative_to(SHOTS_DIR.resolve()), f"{shot}: the scene must be in shots/, so a clone has it"
 
 
 @pytest.mark.parametrize("shot", SHOTS)
@@ -73,6 +73,9 @@ def test03_scene_ingests_with_sane_bounds(shot: str):
     size = hi - lo
     assert (size[:2] > 0.0).all(), f"{shot}: no horizontal extent {size}"
     assert (size < 1000.0).all(), f"{shot}: bound {lo}..{hi} m is implausibly large (a unit error?)"
+    # The guard rails (r_wp >= 1/4 voxel, <= 1e8 propagations) pass without --force.
+    est = estimate(cfg, lo, hi, geometry.surface_area(), geometry.up_axis)
+    assert [p for p in scale_refusals(cfg, est) if "memory" not in p] == []
     if shot in EXPECTED_HEIGHT_M:
         height, tol = EXPECTED_HEIGHT_M[shot]
         assert hi[2] == pytest.approx(height, abs=tol)
@@ -104,3 +107,30 @@ def test06_ground_plane_where_the_paper_has_one():
         skip_without_shared(shot)
         geometry = load_scene(load_shot(SHOTS_DIR / shot).scene_path)
         assert any(p.endswith("/ground") for p in geometry.prim_paths) == has_ground, shot
+
+
+@pytest.mark.parametrize("shot", SHOTS)
+def test07_curved_gprims_are_tessellated_within_half_a_voxel(shot: str):
+    """Issue 13: the one tessellation (snowpipe.tessellate, which the renderer draws too) must be
+    fine enough that no facet shows: its chord error, r (1 - cos(pi/SEGMENTS) cos(pi/(2 RINGS)))
+    for a sphere (the largest of the curved gprims), stays under half the shot's voxel."""
+    from pxr import Usd, UsdGeom
+
+    from snowpipe.plumbing.resources import voxel_size
+    from snowpipe.tessellate import RINGS, SEGMENTS
+
+    skip_without_shared(shot)
+    cfg = load_shot(SHOTS_DIR / shot)
+    lo, hi = load_scene(cfg.scene_path).bounds()
+    half_voxel = 0.5 * voxel_size(cfg, lo, hi)
+    stage = Usd.Stage.Open(str(cfg.scene_path))
+    mpu = UsdGeom.GetStageMetersPerUnit(stage)
+    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    sag = 1.0 - np.cos(np.pi / SEGMENTS) * np.cos(np.pi / (2 * RINGS))
+    for prim in Usd.PrimRange(stage.GetPseudoRoot(), Usd.TraverseInstanceProxies()):
+        if not (prim.IsA(UsdGeom.Sphere) or prim.IsA(UsdGeom.Cylinder) or prim.IsA(UsdGeom.Cone)
+                or prim.IsA(UsdGeom.Capsule)):
+            continue
+        scale = abs(np.linalg.det(np.array(cache.GetLocalToWorldTransform(prim))[:3, :3])) ** (1 / 3)
+        radius_m = float(prim.GetAttribute("radius").Get()) * scale * mpu
+        assert radius_m * sag < half_voxel, f"{prim.GetPath()}: chord error {radius_m * sag:.4g} m"

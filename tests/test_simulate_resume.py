@@ -24,7 +24,7 @@ from typing import Any
 import pytest
 from pxr import Usd, UsdVol
 
-from snowpipe import checkpoint
+from snowpipe.plumbing import checkpoint
 from snowpipe.validate import validate_output, vdb_grid_names
 
 REPO = Path(__file__).resolve().parents[1]
@@ -50,7 +50,7 @@ def published_files(out: Path) -> dict[str, bytes]:
 
 
 def temporaries(out: Path) -> list[Path]:
-    """Files and folders under a temporary name (snowpipe.fsutil.atomic_path, assemble scratch)."""
+    """Files and folders under a temporary name (snowpipe.plumbing.fsutil.atomic_path, assemble scratch)."""
     return [p for p in out.rglob(".*") if ".tmp" in p.name or p.name.startswith(".assemble.")]
 
 
@@ -260,7 +260,7 @@ def test08_memory_guard_refuses_before_any_work(tmp_path: Path) -> None:
 
 
 def test09_parse_memory_size_units() -> None:
-    from snowpipe.simulate import parse_memory_size
+    from snowpipe.plumbing.resources import parse_memory_size
 
     assert parse_memory_size("8G") == 8 * 1024**3
     assert parse_memory_size("512M") == 512 * 1024**2
@@ -402,3 +402,34 @@ def test14_second_signal_stops_a_fluid_solve_within_a_second(tmp_path: Path) -> 
     assert waited < 1.0, stderr
     assert not (out / "checkpoint" / checkpoint.MANIFEST_NAME).exists()
     assert not list(out.glob("frames/*"))
+
+
+#: A tmpfs this small holds the demo's first frames at 24 voxels but not the whole shot (its
+#: published files and checkpoint come to about FULL_SHOT_BYTES), so the disk fills mid-publish.
+SMALL_DISK = "SIZE_PLACEHOLDER"
+
+
+def test15_a_full_disk_says_so_and_resume_after_freeing_space_is_identical(reference: Path, tmp_path: Path) -> None:
+    """A real small file system (tmpfs, mounted over OUT) fills up during publishing: the run
+    exits 2 with one line naming the file and "no space left on device" (not USD's "corrupt
+    asset"); after the file system is grown, the same command resumes and publishes the same
+    bytes as an uninterrupted run."""
+    out = tmp_path / "out"  # the reference's depth, so the relative scene paths match
+    out.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={SMALL_DISK},mode=0755", "tmpfs", str(out)],
+                             capture_output=True, text=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here (needs root): {mounted.stderr.strip()}")
+    try:
+        full = sim(out, "-q")
+        assert full.returncode == 2, full.stderr
+        errors = [line for line in full.stderr.splitlines() if line.startswith("snowpipe: error:")]
+        assert len(errors) == 1 and "no space left on device" in errors[0], full.stderr
+        assert f"{out}/" in errors[0] and "orrupt" not in full.stderr
+        subprocess.run(["mount", "-o", "remount,size=256m", str(out)], check=True)
+        resumed = sim(out, "-q")
+        assert resumed.returncode == 0, resumed.stderr
+        assert not temporaries(out)
+        assert_same_outputs(reference, out)
+    finally:
+        subprocess.run(["umount", "-l", str(out)], check=False)

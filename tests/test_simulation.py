@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from snowpipe import _native
-from snowpipe.depthmap import column_depths
+from snowpipe.publish.depthmap import column_depths
 from snowpipe.tessellate import sphere
 
 from conftest import box_mesh, make_simulation, rotate_x
@@ -150,3 +150,28 @@ def test08_single_quad_ground_plane_gets_the_requested_depth_too() -> None:
     measured = column_depths(sim, np.array([[x, y] for x in grid for y in grid]), -0.2, 0.6)
     assert np.all(np.isfinite(measured))
     assert np.mean(measured) == pytest.approx(depth, rel=0.15)
+
+
+def test09_stats_count_the_packages_that_deposited() -> None:
+    """fig10's accounting in small: a box on a ground plane, r_wp 2.5 voxels, several frames.
+    stats.json's frame record (``publish.stats.frame_record``) must report as deposited the
+    packages whose snow stayed: what stayed came from deposited packages (at most V_s each,
+    paper 4.5) or from slid snow, so volume_deposited <= deposited * V_s + volume_slid. Every
+    package ends deposited, lost or in flight: emitted + slid = deposited + lost + in flight.
+    (Issue 13 saw fig10's 1,910 packages reported as 1,910 lost and 0 deposited while 0.51 m^3
+    was deposited.)"""
+    from snowpipe.publish.stats import frame_record
+
+    ground = box_mesh((-0.6, -0.6, -0.05), (0.6, 0.6, 0.0))
+    body = box_mesh((-0.15, -0.15, 0.0), (0.15, 0.15, 0.3))
+    points = np.concatenate([ground[0], body[0]])
+    triangles = np.concatenate([ground[1], body[1] + len(ground[0])])
+    sim = make_simulation(points, triangles, voxel_size=1.0 / 64, radius=2.5 / 64, depth=0.05, frames=3)
+    for frame in (1, 2, 3):
+        sim.simulate_frame()
+        record = frame_record(frame, sim, sim.phi_snow(), {"total": 0.0})
+        p, v = record["packages"], record["volume_m3"]
+        assert p["emitted"] + p["slid"] == p["deposited"] + p["lost"] + p["in_flight"]
+        assert v["deposited"] > 0.5 * v["emitted"]  # the ground spans most of the patch
+        assert v["deposited"] <= p["deposited"] * sim.package_volume * (1 + 1e-9) + v["slid"]
+        assert p["lost"] < p["emitted"]

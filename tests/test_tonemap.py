@@ -20,7 +20,7 @@ import pytest
 from render import images, tonemap
 from render.pipeline import render_shot
 from render.settings import RenderSettings
-from render.testing import publish_fixture
+from published_fixture import publish_fixture
 
 CLOSE_UP = RenderSettings(resolution=(96, 72), spp=16, turntable_frames=4, camera="/CloseUp", seed=3)
 

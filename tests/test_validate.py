@@ -20,13 +20,12 @@ from pxr import Sdf, Usd, UsdGeom
 
 from snowpipe.cli import main as snowpipe_main
 from snowpipe.exceptions import OutputError
-from snowpipe.publish import assemble, frame_layer_path, vdb_path
+from snowpipe.publish.layout import frame_layer_path, vdb_path
+from snowpipe.publish.usd import assemble
 from snowpipe.validate import validate_output, vdb_grid_names
-from test_publish import FRAMES, build_output, vdb_writer_reason, write_test_vdb
+from test_publish import FRAMES, build_output, write_test_vdb
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-NO_VDB_WRITER = vdb_writer_reason()
-needs_vdb_writer = pytest.mark.skipif(NO_VDB_WRITER is not None, reason=str(NO_VDB_WRITER))
 
 
 def edit_frame_mesh(out: Path, frame: int, edit: Callable[[UsdGeom.Mesh, Usd.TimeCode], None]) -> None:
@@ -58,7 +57,6 @@ def run_cli_subprocess(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
-@needs_vdb_writer
 def test01_good_folder_is_clean_and_everything_was_checked(tmp_path: Path) -> None:
     out, _ = build_output(tmp_path)
     report = validate_output(out)
@@ -126,7 +124,6 @@ def test03_broken_mesh_sample_is_reported_at_its_frame(
     assert all(hit.startswith("frame 3:") for hit in hits), hits
 
 
-@needs_vdb_writer
 def test04_missing_vdb_is_reported(tmp_path: Path) -> None:
     out, _ = build_output(tmp_path)
     vdb_path(out, 2).unlink()
@@ -136,7 +133,6 @@ def test04_missing_vdb_is_reported(tmp_path: Path) -> None:
     assert report.vdbs_checked == len(FRAMES) - 1
 
 
-@needs_vdb_writer
 def test05_truncated_vdb_and_missing_grid_are_reported(tmp_path: Path) -> None:
     out, _ = build_output(tmp_path)
     truncated = vdb_path(out, 2)
@@ -172,7 +168,6 @@ def test08_not_an_output_folder_raises(tmp_path: Path) -> None:
         validate_output(tmp_path / "does_not_exist")
 
 
-@needs_vdb_writer
 def test09_cli_exit_codes_in_process(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, restore_logging: None
 ) -> None:
@@ -196,7 +191,6 @@ def test09_cli_exit_codes_in_process(
     assert "frame 2: missing layer" in capsys.readouterr().out
 
 
-@needs_vdb_writer
 def test10_cli_exit_codes_in_a_subprocess(tmp_path: Path) -> None:
     out, _ = build_output(tmp_path)
     good = run_cli_subprocess(str(out))
@@ -236,7 +230,7 @@ def test12_report_lists_a_bounded_number_of_problems(tmp_path: Path) -> None:
 
 def test13_a_half_republished_folder_is_reported(tmp_path: Path) -> None:
     """A sim killed between publishing frames and assembling them leaves the publishing mark."""
-    from snowpipe import lock
+    from snowpipe.plumbing import lock
 
     out, _ = build_output(tmp_path, with_vdbs=False)
     holder = lock.new_holder(lock.EXCLUSIVE, "sim")

@@ -171,19 +171,4 @@ void bind_levelset(nb::module_& m)
     }, "path"_a, "name"_a, "voxel_size_m"_a, "value_scale"_a);
     m.def("read_vdb_metadata", &read_vdb_metadata, "path"_a);
     m.def("vdb_grid_names", &vdb_grid_names, "path"_a);
-    m.def("make_sphere", [](double radius_m, double voxel_size_m, float half_width_voxels) {
-        return std::shared_ptr<openvdb::FloatGrid>(make_sphere(radius_m, voxel_size_m, half_width_voxels));
-    }, "radius_m"_a, "voxel_size_m"_a, "half_width_voxels"_a = 3.0f);
-    m.def("write_level_set_sphere_vdb", [](const std::string& path, double radius, double voxel_size,
-                                           std::vector<std::string> grid_names) {
-        openvdb::FloatGrid::Ptr sphere = make_sphere(radius, voxel_size, 3.0f);
-        std::vector<openvdb::FloatGrid::ConstPtr> grids;
-        for (const auto& name : grid_names) {
-            openvdb::FloatGrid::Ptr g = sphere->copy();
-            g->setName(name);
-            grids.push_back(g);
-        }
-        write_vdb(path, grids, {}, openvdb::Mat4d::identity(), 1.0);
-    }, "path"_a, "radius"_a, "voxel_size"_a, "grid_names"_a,
-       "Test helper: a level set sphere written under each of grid_names");
 }

@@ -16,6 +16,8 @@ void bind_exposure(nb::module_& m);
 NB_MODULE(_native, m) {
     openvdb::initialize();
     m.doc() = "snowpipe native core: dual level sets, snow packages, deposition, wind";
+    // The Python package's version at build time; snowpipe.core checks it on import.
+    m.attr("__version__") = SNOWPIPE_VERSION;
     bind_levelset(m);
     bind_deposit(m);
     bind_simulation(m);

@@ -4,6 +4,7 @@
 #include "simulation.h"
 #include "snow_grids.h"
 
+#include <nanobind/stl/array.h>
 #include <nanobind/stl/shared_ptr.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/tuple.h>
@@ -132,6 +133,22 @@ void bind_simulation(nb::module_& m)
         .def_rw("settle_iterations", &SimulationSettings::settle_iterations)
         .def_rw("repose_rounds", &SimulationSettings::repose_rounds)
         .def_rw("sheet_half_thickness_voxels", &SimulationSettings::sheet_half_thickness_voxels);
+
+    m.def("plan_emission", [](const SimulationSettings& s, std::array<double, 3> lo, std::array<double, 3> hi,
+                              std::array<double, 3> wind) {
+        const EmissionPlan p = plan_emission(
+            s, openvdb::BBoxd(openvdb::Vec3d(lo[0], lo[1], lo[2]), openvdb::Vec3d(hi[0], hi[1], hi[2])),
+            openvdb::Vec3d(wind[0], wind[1], wind[2]));
+        nb::dict d;
+        d["patch"] = nb::make_tuple(p.patch.lo[0], p.patch.lo[1], p.patch.hi[0], p.patch.hi[1], p.patch.z);
+        d["patch_area_m2"] = p.patch.area();
+        d["half_width_voxels"] = p.half_width_voxels;
+        d["package_volume_m3"] = p.package_volume_m3;
+        d["total_packages"] = p.total_packages;
+        return d;
+    }, "settings"_a, "bounds_min_m"_a, "bounds_max_m"_a, "wind_mps"_a,
+       "What SnowSimulation would emit over this bound (sim frame, metres) in this far-field wind (m/s): "
+       "patch (lo_x, lo_y, hi_x, hi_y, z), patch_area_m2, half_width_voxels, package_volume_m3, total_packages");
 
     nb::class_<SnowSimulation> simulation(m, "SnowSimulation", "Dual level sets + snow packages for one shot");
     snowpipe::py::bind_snow_grids<SnowSimulation>(simulation)

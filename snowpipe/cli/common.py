@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 from typing import Any
 
 
@@ -62,6 +61,28 @@ def seconds(text: str) -> float:
     return value
 
 
+def memory_size(text: str) -> int:
+    """``--max-memory`` values: '8G', '512M', ... -> bytes."""
+    from snowpipe.plumbing.resources import parse_memory_size
+
+    try:
+        return parse_memory_size(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_scale_guards(parser: argparse.ArgumentParser, memory: bool = True) -> None:
+    """``--max-memory SIZE`` (``args.max_memory``, bytes) and ``--force`` (``args.force``): the
+    guard rails against scale mistakes (snowpipe.plumbing.resources.check_scale)."""
+    if memory:
+        parser.add_argument("--max-memory", type=memory_size, default=None, metavar="SIZE",
+                            help="refuse the shot when its memory estimate exceeds SIZE (e.g. 8G, 512M); "
+                                 "the machine's available memory is always a limit")
+    parser.add_argument("--force", action="store_true",
+                        help="go ahead even when r_wp is under a quarter voxel, the estimated work is absurd "
+                             "for one machine (over 1e8 propagations) or the memory estimate is too high")
+
+
 def add_lock_wait(parser: argparse.ArgumentParser) -> None:
     """``--wait SECONDS`` (``args.wait``): how long to wait for another writer's lock."""
     parser.add_argument(
@@ -69,14 +90,6 @@ def add_lock_wait(parser: argparse.ArgumentParser) -> None:
         help="wait up to SECONDS while another snowpipe process writes the output folder "
              "(default 0: exit 2 at once, naming it)",
     )
-
-
-def default_threads() -> int:
-    """The CPUs this process may run on (a farm slot's affinity), not the host's core count."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
 
 
 def parse_frame_range(text: str) -> tuple[int, int]:

@@ -47,7 +47,7 @@ def dailies_page(out_dirs: Sequence[Path], dest: Path, wait_s: float = 0.0, comp
     from render.compare import write_compare
     from render.dailies import write_dailies
     from snowpipe.exceptions import SceneError
-    from snowpipe.lock import EXCLUSIVE, SHARED, output_locks
+    from snowpipe.plumbing.lock import EXCLUSIVE, SHARED, output_locks
 
     missing = [d for d in out_dirs if not Path(d).is_dir()]
     if missing:
@@ -71,7 +71,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def body() -> int:
         from snowpipe.cli.render import _translate_render_errors
-        from snowpipe.log import setup_logging
+        from snowpipe.plumbing.log import setup_logging
 
         setup_logging(args.verbose - args.quiet, args.log_json)
         index = _translate_render_errors(lambda: dailies_page(args.out_dirs, args.out, args.wait, args.compare))

@@ -14,7 +14,7 @@ from typing import Sequence
 
 from snowpipe.cli import run_guarded
 from snowpipe.cli.common import add_overrides, add_shot, add_threads, make_parser, positive_int
-from snowpipe.log import setup_logging
+from snowpipe.plumbing.log import setup_logging
 
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:

@@ -46,7 +46,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def body() -> int:
         from snowpipe.handoff import write_handoff
-        from snowpipe.log import setup_logging
+        from snowpipe.plumbing.log import setup_logging
 
         setup_logging(args.verbose - args.quiet, args.log_json)
         result = write_handoff(args.out_dir, args.asset, args.out, frame=args.frame,

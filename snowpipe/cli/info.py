@@ -8,7 +8,7 @@ import sys
 from typing import Any, Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import add_overrides, add_shot, make_parser
+from snowpipe.cli.common import add_overrides, add_scale_guards, add_shot, make_parser
 
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -16,18 +16,23 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     add_shot(parser)
     add_overrides(parser)
     parser.add_argument("--json", action="store_true", help="print JSON instead of text")
+    add_scale_guards(parser)
     return parser.parse_args(argv)
 
 
-def shot_info(cfg: Any) -> dict[str, Any]:
-    """Scene summary plus the resource estimate; the library call behind ``snowpipe info``."""
+def shot_info(cfg: Any, max_memory_bytes: int | None = None, force: bool = False) -> dict[str, Any]:
+    """Scene summary plus the resource estimate; the library call behind ``snowpipe info``.
+
+    @throw ResourceError (exit 2) when the shot is out of scale (``check_scale``), unless ``force``.
+    """
+    from snowpipe.core import angle_of_repose
     from snowpipe.ingest import scene_summary
-    from snowpipe.resources import estimate
-    from snowpipe.deposit_math import angle_of_repose
+    from snowpipe.plumbing.resources import check_scale, estimate
 
     summary = scene_summary(cfg.scene_path)
     lo, hi = summary["bounds_m"]["min"], summary["bounds_m"]["max"]
-    est = estimate(cfg, lo, hi, summary["surface_area_m2"])
+    est = estimate(cfg, lo, hi, summary["surface_area_m2"], summary["up_axis"])
+    check_scale(cfg, est, max_memory_bytes, force=force)
     return {
         "shot": cfg.shot.name,
         "scene": summary,
@@ -37,6 +42,7 @@ def shot_info(cfg: Any) -> dict[str, Any]:
             "voxel_size_m": est.voxel_size_m,
             "active_voxels": est.active_voxels,
             "packages": est.packages,
+            "propagations": est.propagations,
             "memory_mib": est.memory_mib,
         },
     }
@@ -55,7 +61,8 @@ def _text(info: dict[str, Any]) -> str:
         f"skipped     " + (", ".join(f"{k} {v}" for k, v in sorted(s["skipped"].items())) or "none"),
         f"repose      {info['angle_of_repose_deg']:.3f} deg",
         f"voxel       {e['voxel_size_m']:.4g} m",
-        f"estimate    {e['active_voxels']:,} active voxels, {e['packages']:,} packages, {e['memory_mib']:,} MiB peak",
+        f"estimate    {e['active_voxels']:,} active voxels, {e['packages']:,} packages, {e['propagations']:,} propagations, "
+        f"{e['memory_mib']:,} MiB peak",
     ]
     return "\n".join(lines)
 
@@ -65,10 +72,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def body() -> int:
         from snowpipe.config import load_shot
-        from snowpipe.log import setup_logging
+        from snowpipe.plumbing.log import setup_logging
 
         setup_logging(args.verbose - args.quiet, args.log_json)
-        info = shot_info(load_shot(args.shot, args.overrides))
+        info = shot_info(load_shot(args.shot, args.overrides), args.max_memory, args.force)
         print(json.dumps(info, indent=2, default=str) if args.json else _text(info))
         return 0
 

@@ -64,16 +64,6 @@ def settings_from_config(cfg: Any, width: int | None = None, spp: int | None = N
         fps=cfg.shot.fps)
 
 
-def metadata_from_config(cfg: Any) -> dict[str, Any]:
-    """The EXR header values a lighting TD looks for, from the shot config."""
-    from snowpipe import __version__
-
-    return {"snowpipe:shot": cfg.shot.name, "snowpipe:temperature_c": float(cfg.snow.temperature_c),
-            "snowpipe:package_radius_m": float(cfg.snow.package_radius_m),
-            "snowpipe:grid_resolution": str(cfg.grid.resolution),
-            "snowpipe:version": __version__}
-
-
 def _translate_render_errors(body: Any) -> Any:
     """Renderer errors are about inputs or the machine: exit 2 with one line, as verbs do."""
     from render.errors import BackendError, RenderInputError
@@ -87,23 +77,28 @@ def _translate_render_errors(body: Any) -> Any:
         raise ConfigError(str(exc)) from None
 
 
-def render_published(out_dir: Path, settings: Any, metadata: dict[str, Any], frames: tuple[int, int] | None = None,
+def render_published(out_dir: Path, settings: Any, frames: tuple[int, int] | None = None,
                      turntable: int | None = None, threads: int | None = None, progress: bool | None = None,
                      wait_s: float = 0.0) -> Any:
     """``render.pipeline.render_shot`` under OUT's shared lock, on a consistently published OUT.
+
+    The EXR headers' simulated settings come from what OUT published (``stats.json``), never from
+    the shot.toml read at render time, which may have changed since the sim.
 
     @throw LockHeld while a sim writes OUT (after ``wait_s``); OutputError when a sim left OUT
     half published; SceneError / ConfigError for the renderer's input and backend errors.
     """
     from render.pipeline import render_shot
     from snowpipe.exceptions import SceneError
-    from snowpipe.lock import SHARED, check_published, output_lock
+    from snowpipe.plumbing.lock import SHARED, check_published, output_lock
+    from snowpipe.publish.stats import published_metadata
 
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         raise SceneError(f"{out_dir}: no published output folder [hint: run 'snowpipe sim' first]")
     with output_lock(out_dir, SHARED, "render", wait_s):
         check_published(out_dir)
+        metadata = published_metadata(out_dir)
         return _translate_render_errors(lambda: render_shot(
             out_dir, settings, metadata, frames, turntable, threads, progress=progress))
 
@@ -113,14 +108,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def body() -> int:
         from snowpipe.config import load_shot
-        from snowpipe.log import progress_enabled, setup_logging
+        from snowpipe.plumbing.log import progress_enabled, setup_logging
 
         setup_logging(args.verbose - args.quiet, args.log_json)
         cfg = load_shot(args.shot, args.overrides)
         out_dir = args.out or cfg.default_out_dir()
         settings = settings_from_config(cfg, args.res, args.spp, args.variant)
-        result = render_published(out_dir, settings, metadata_from_config(cfg), args.frames, args.turntable,
-                                  args.threads, progress_enabled(), args.wait)
+        result = render_published(out_dir, settings, args.frames, args.turntable, args.threads,
+                                  progress_enabled(), args.wait)
         log.info("render: %d rendered, %d up to date, variant %s, %.1fs -> %s",
                  len(result.rendered), len(result.skipped), result.variant or "-", result.seconds,
                  result.render_dir)

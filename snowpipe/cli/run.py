@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import add_lock_wait, add_overrides, add_shot, add_threads, make_parser
+from snowpipe.cli.common import add_lock_wait, add_overrides, add_scale_guards, add_shot, add_threads, make_parser
 
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -25,6 +25,7 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--no-render", action="store_true", help="stop after the published USD")
     parser.add_argument("--restart", action="store_true",
                         help="discard OUT/checkpoint and simulate from the first frame")
+    add_scale_guards(parser, memory=False)
     add_threads(parser)
     add_lock_wait(parser)
     args = parser.parse_args(argv)
@@ -41,28 +42,29 @@ PREVIEW_OVERRIDE = "snow.method=exposure"
 
 def run_shot(shot: str | Path, out_dir: Path | None = None, overrides: Sequence[str] = (),
              threads: int | None = None, render: bool = True, restart: bool = False,
-             wait_s: float = 0.0) -> Path:
+             wait_s: float = 0.0, force: bool = False) -> Path:
     """sim -> publish -> render -> dailies; returns the dailies page (or the shot layer).
 
     The sim resumes from its checkpoint and stops cleanly on SIGTERM/SIGINT, as ``snowpipe sim``.
     OUT's exclusive lock is held throughout (waiting up to ``wait_s`` for it).
     """
     from snowpipe.cli.dailies import dailies_page
-    from snowpipe.cli.render import metadata_from_config, render_published, settings_from_config
+    from snowpipe.cli.render import render_published, settings_from_config
     from snowpipe.config import load_shot
-    from snowpipe.lock import EXCLUSIVE, output_lock
-    from snowpipe.log import progress_enabled
-    from snowpipe.signals import graceful_stop
-    from snowpipe.simulate import prepare_out_dir, run_simulation
+    from snowpipe.plumbing.lock import EXCLUSIVE, output_lock
+    from snowpipe.plumbing.log import progress_enabled
+    from snowpipe.plumbing.signals import graceful_stop
+    from snowpipe.plumbing.outdir import prepare_out_dir
+    from snowpipe.simulate import run_simulation
 
     cfg = load_shot(shot, overrides)
     out = prepare_out_dir(Path(out_dir) if out_dir is not None else cfg.default_out_dir())
     with output_lock(out, EXCLUSIVE, "run", wait_s):
         with graceful_stop() as stop:
-            result = run_simulation(cfg, out_dir=out, threads=threads, restart=restart, stop=stop)
+            result = run_simulation(cfg, out_dir=out, threads=threads, restart=restart, stop=stop, force=force)
         if not render:
             return result.shot_layer
-        render_published(out, settings_from_config(cfg), metadata_from_config(cfg), threads=threads,
+        render_published(out, settings_from_config(cfg), threads=threads,
                          progress=progress_enabled())
         return dailies_page([out], out / "dailies")
 
@@ -71,11 +73,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parsed_args(sys.argv[1:] if argv is None else argv)
 
     def body() -> int:
-        from snowpipe.log import setup_logging
+        from snowpipe.plumbing.log import setup_logging
 
         setup_logging(args.verbose - args.quiet, args.log_json)
         print(run_shot(args.shot, args.out, args.overrides, args.threads, render=not args.no_render,
-                       restart=args.restart, wait_s=args.wait))
+                       restart=args.restart, wait_s=args.wait, force=args.force))
         return 0
 
     return run_guarded(body)

@@ -4,8 +4,8 @@ A checkpoint is written under OUT/checkpoint after every published frame. Rerunn
 command resumes after the last complete frame (the default), and does nothing when the frames
 are published already; a checkpoint written with other settings is refused unless --restart.
 SIGTERM / SIGINT stop the run after the current frame with exit code 3 (a second signal
-abandons the frame at once); the checkpoint is always consistent (see snowpipe.signals).
-The run holds OUT's exclusive lock: a second writer exits 2 naming it (snowpipe.lock).
+abandons the frame at once); the checkpoint is always consistent (see snowpipe.plumbing.signals).
+The run holds OUT's exclusive lock: a second writer exits 2 naming it (snowpipe.plumbing.lock).
 """
 from __future__ import annotations
 
@@ -15,17 +15,8 @@ from pathlib import Path
 from typing import Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import (add_lock_wait, add_overrides, add_shot, add_threads, make_parser,
-                                 parse_frame_range)
-
-
-def _memory_size(text: str) -> int:
-    from snowpipe.simulate import parse_memory_size
-
-    try:
-        return parse_memory_size(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+from snowpipe.cli.common import (add_lock_wait, add_overrides, add_scale_guards, add_shot, add_threads,
+                                 make_parser, parse_frame_range)
 
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -41,9 +32,7 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         help="continue from OUT/checkpoint when it matches the shot and settings (default)")
     resume.add_argument("--restart", dest="restart", action="store_true",
                         help="discard OUT/checkpoint and simulate from the first frame")
-    parser.add_argument("--max-memory", type=_memory_size, default=None, metavar="SIZE",
-                        help="refuse the shot when its memory estimate exceeds SIZE (e.g. 8G, 512M); "
-                             "the machine's available memory is always a limit")
+    add_scale_guards(parser)
     add_threads(parser)
     add_lock_wait(parser)
     args = parser.parse_args(argv)
@@ -55,8 +44,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def body() -> int:
         from snowpipe.config import load_shot
-        from snowpipe.log import setup_logging
-        from snowpipe.signals import graceful_stop
+        from snowpipe.plumbing.log import setup_logging
+        from snowpipe.plumbing.signals import graceful_stop
         from snowpipe.simulate import run_simulation
 
         setup_logging(args.verbose - args.quiet, args.log_json)
@@ -64,7 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         with graceful_stop() as stop:
             result = run_simulation(cfg, out_dir=args.out, frames=args.frames, threads=args.threads,
                                     restart=args.restart, max_memory_bytes=args.max_memory, stop=stop,
-                                    lock_wait_s=args.wait)
+                                    lock_wait_s=args.wait, force=args.force)
         print(result.shot_layer)
         return 0
 

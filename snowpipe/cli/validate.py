@@ -15,7 +15,7 @@ from typing import Sequence
 
 from snowpipe.cli import run_guarded
 from snowpipe.cli.common import make_parser
-from snowpipe.log import setup_logging
+from snowpipe.plumbing.log import setup_logging
 
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:

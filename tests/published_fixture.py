@@ -1,4 +1,4 @@
-"""Small published-looking shot folders, built by hand, for tests and the benchmark.
+"""Small published-looking shot folders, built by hand, for the render tests and bench/render.py.
 
 Each looks like what ``snowpipe sim`` publishes: ``shot_snow.usda`` sublayering a snow layer
 and a scene layer, ``/Snow/Mesh`` animated (empty on the first frame) by time samples or by
@@ -13,6 +13,9 @@ from pathlib import Path
 
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
+from snowpipe.publish.layout import (DEPTH_DIR, SHOT_LAYER_NAME, SNOW_LAYER_NAME, depth_exr_path, depth_png_path,
+                                     stats_path)
 
 GROUND_HALF_M = 4.0  # the ground plane spans +-4 m
 BOX_SIZE_M = 2.0  # a cube sitting on the ground, centred on the origin
@@ -116,7 +119,7 @@ def _author_snow(mesh: UsdGeom.Mesh, frame: float, shape: tuple, up_axis: str, m
 
 def _write_snow(out_dir: Path, up_axis: str, mpu: float, frames: tuple[int, int], clips: bool,
                 final_m: float) -> None:
-    stage = _new_stage(out_dir / "snow.usda", up_axis, mpu)
+    stage = _new_stage(out_dir / SNOW_LAYER_NAME, up_axis, mpu)
     UsdGeom.Xform.Define(stage, "/Snow")
     mesh = UsdGeom.Mesh.Define(stage, "/Snow/Mesh")
     stage.DefinePrim("/Snow/Volume", "Volume")  # published beside the mesh; the renderer ignores it
@@ -166,7 +169,7 @@ def _write_stats(out_dir: Path, frames: tuple[int, int], up_axis: str, mpu: floa
     g = GROUND_HALF_M
     scene = {"up_axis": up_axis, "meters_per_unit": mpu,
              "bounds_m": {"min": [-g, -g, 0.0], "max": [g, g, BOX_SIZE_M]}}
-    (out_dir / "stats.json").write_text(json.dumps({"scene": scene, "frames": rows}, indent=2))
+    stats_path(out_dir).write_text(json.dumps({"scene": scene, "frames": rows}, indent=2))
 
 
 def _write_depth(out_dir: Path, frames: tuple[int, int], final_m: float) -> None:
@@ -174,17 +177,17 @@ def _write_depth(out_dir: Path, frames: tuple[int, int], final_m: float) -> None
 
     from render.colormap import write_depth_png
 
-    (out_dir / "depth").mkdir(exist_ok=True)
+    (out_dir / DEPTH_DIR).mkdir(exist_ok=True)
     g = GROUND_HALF_M
     for f in range(frames[0], frames[1] + 1):
         depth = _depth_map(_snow_depth(f, frames, final_m))
-        write_depth_png(depth, out_dir / "depth" / f"depth.{f:04d}.png", final_m)
+        write_depth_png(depth, depth_png_path(out_dir, f), final_m)
         spec = oiio.ImageSpec(DEPTH_MAP_CELLS, DEPTH_MAP_CELLS, 1, "float")
         spec.channelnames = ("depth",)
         spec.attribute("snowpipe:footprint_m", f"{-g:.9g} {-g:.9g} {g:.9g} {g:.9g}")
         buf = oiio.ImageBuf(spec)
         buf.set_pixels(buf.roi, depth.astype(np.float32)[..., None])
-        buf.write(str(out_dir / "depth" / f"depth.{f:04d}.exr"))
+        buf.write(str(depth_exr_path(out_dir, f)))
 
 
 def publish_fixture(out_dir: Path, up_axis: str = "Y", meters_per_unit: float = 1.0,
@@ -196,8 +199,8 @@ def publish_fixture(out_dir: Path, up_axis: str = "Y", meters_per_unit: float = 
     out_dir.mkdir(parents=True, exist_ok=True)
     _write_scene(out_dir / "scene.usda", up_axis, meters_per_unit, instanced)
     _write_snow(out_dir, up_axis, meters_per_unit, frames, clips, snow_depth_m)
-    shot = _new_stage(out_dir / "shot_snow.usda", up_axis, meters_per_unit)
-    shot.GetRootLayer().subLayerPaths = ["./snow.usda", "./scene.usda"]
+    shot = _new_stage(out_dir / SHOT_LAYER_NAME, up_axis, meters_per_unit)
+    shot.GetRootLayer().subLayerPaths = [f"./{SNOW_LAYER_NAME}", "./scene.usda"]
     shot.SetTimeCodesPerSecond(fps)
     shot.SetFramesPerSecond(fps)
     shot.SetStartTimeCode(frames[0])

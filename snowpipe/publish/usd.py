@@ -1,47 +1,33 @@
 """Publish simulated snow as USD: one layer per frame, a value-clip assembly, and a shot layer.
 
-Layout under an output folder ``OUT`` (see ``frame_layer_path`` and friends)::
-
-    vdb/snow.NNNN.vdb       grids ``snow`` and ``surface`` (written by the native core)
-    frames/snow.NNNN.usdc   /Snow (Xform) with /Snow/Mesh and /Snow/Volume for frame NNNN
-    snow.usda               UsdUtils.StitchClips over the frame layers (+ .topology/.manifest)
-    shot_snow.usda          sublayers snow.usda and the input scene
-    stats.json              run statistics
+The folder's names are ``snowpipe.publish.layout``'s.
 
 This module is a USD adapter at the edge: it takes meshes already converted to the stage's
 units and axes (``snowpipe.units``) and never touches the simulation. Every file goes through
-``snowpipe.fsutil.atomic_path``, so a reader never sees a half-written layer under its name.
+``snowpipe.plumbing.fsutil.atomic_path``, so a reader never sees a half-written layer under its name.
 """
 from __future__ import annotations
 
-import json
 import logging
 import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdUtils, UsdVol, Vt
 
 from snowpipe.exceptions import OutputError, SceneError
-from snowpipe.fsutil import atomic_path, atomic_write_text, json_default
+from snowpipe.plumbing.fsutil import atomic_path
+from snowpipe.publish.layout import (FIELD_NAMES, FRAMES_DIR, SHOT_LAYER_NAME, SNOW_LAYER_NAME, frame_layer_path,
+                                     shot_layer_path, snow_layer_path, vdb_path)
 
 log = logging.getLogger(__name__)
 
 SNOW_PRIM_PATH = Sdf.Path("/Snow")
 MESH_PRIM_PATH = SNOW_PRIM_PATH.AppendChild("Mesh")
 VOLUME_PRIM_PATH = SNOW_PRIM_PATH.AppendChild("Volume")
-# Volume field relationship name == OpenVDBAsset prim name == VDB grid name.
-FIELD_NAMES: tuple[str, ...] = ("snow", "surface")
-SNOW_LAYER_NAME = "snow.usda"
-SHOT_LAYER_NAME = "shot_snow.usda"
-STATS_NAME = "stats.json"
-FRAMES_DIR = "frames"
-VDB_DIR = "vdb"
-
-
 @dataclass(frozen=True)
 class StageInfo:
     """What a published layer needs to know about the shot and its input scene."""
@@ -63,26 +49,6 @@ class SnowMesh:
     face_vertex_counts: np.ndarray  # (F,) int32
     face_vertex_indices: np.ndarray  # (K,) int32
     normals: np.ndarray  # (N,3) float32, unit length, pointing out of the snow
-
-
-def frame_layer_path(out_dir: Path, frame: int) -> Path:
-    """``OUT/frames/snow.NNNN.usdc``: the USD layer holding one frame's snow."""
-    return Path(out_dir) / FRAMES_DIR / f"snow.{frame:04d}.usdc"
-
-
-def vdb_path(out_dir: Path, frame: int) -> Path:
-    """``OUT/vdb/snow.NNNN.vdb``: the native core's level sets for one frame."""
-    return Path(out_dir) / VDB_DIR / f"snow.{frame:04d}.vdb"
-
-
-def snow_layer_path(out_dir: Path) -> Path:
-    """``OUT/snow.usda``: the value-clip assembly over all frame layers."""
-    return Path(out_dir) / SNOW_LAYER_NAME
-
-
-def shot_layer_path(out_dir: Path) -> Path:
-    """``OUT/shot_snow.usda``: scene plus snow, the file artists open."""
-    return Path(out_dir) / SHOT_LAYER_NAME
 
 
 def relative_asset_path(target: Path, anchor_dir: Path) -> str:
@@ -237,20 +203,6 @@ def reload_layers_under(root: Path) -> None:
             layer.Reload(True)
         except Tf.ErrorException:
             log.debug("could not reload %s (deleted?)", real)
-
-
-def write_stats(out_dir: Path, stats: dict) -> Path:
-    """Write ``OUT/stats.json`` atomically: pretty-printed, sorted keys, numpy values as JSON."""
-    final = Path(out_dir) / STATS_NAME
-    try:
-        text = json.dumps(stats, indent=2, sort_keys=True, default=json_default) + "\n"
-    except TypeError as exc:
-        raise OutputError(f"{final}: stats are not JSON-serialisable: {exc}") from None
-    try:
-        atomic_write_text(final, text)
-    except OSError as exc:
-        raise OutputError(f"{final}: cannot write: {exc.strerror or exc}") from None
-    return final
 
 
 def _author_mesh(

@@ -71,3 +71,27 @@ def log_context(frame: object = None, phase: str | None = None) -> Iterator[None
 def progress_enabled() -> bool:
     """Progress bars only on an interactive stderr (never in a farm log)."""
     return sys.stderr.isatty()
+
+
+@contextmanager
+def usd_diagnostics_as_log(logger: logging.Logger) -> Iterator[None]:
+    """Route USD's own warnings (printed to stderr by default) into ``logger``.
+
+    They become log warnings when the block succeeds; when it raises, the SnowpipeError says what
+    failed and the USD diagnostics (usually the same fact, e.g. an unresolved reference) go to
+    the debug log only, so a bad input costs exactly one stderr line.
+    """
+    from pxr import UsdUtils
+
+    delegate = UsdUtils.CoalescingDiagnosticDelegate()
+    failed = False
+    try:
+        yield
+    except BaseException:
+        failed = True
+        raise
+    finally:
+        for diagnostic in delegate.TakeUncoalescedDiagnostics():
+            text = " ".join(str(diagnostic.commentary).split())
+            logger.log(logging.DEBUG if failed else logging.WARNING, "USD: %s", text)
+        del delegate

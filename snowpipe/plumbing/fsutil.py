@@ -1,4 +1,9 @@
-"""Atomic file publishing: a reader never sees a half-written file under its final name."""
+"""Atomic file publishing: a reader never sees a half-written file under its final name.
+
+Every published file goes through :func:`atomic_path`, so it is also the one place where a full
+disk is recognised: whatever the writer (USD, OpenVDB, OpenImageIO, numpy) reports when it runs
+out of space, the error names the file and says "no space left on device".
+"""
 from __future__ import annotations
 
 import errno
@@ -7,6 +12,13 @@ import secrets
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
+
+from snowpipe.exceptions import OutputError
+
+#: A write that failed with less than this free on its file system failed for want of space: the
+#: writers buffer far less than this (USD and OpenVDB write through stdio/iostream buffers of
+#: kilobytes), so a failing write leaves the device within a buffer of full.
+FULL_DEVICE_SLACK_BYTES = 1024**2
 
 #: The mode a new file gets before the umask (and a folder's default ACL) is applied: what
 #: ``open(..., "w")`` gives, so a published file is as readable as any file the user makes.
@@ -65,7 +77,10 @@ def atomic_path(final: Path | str, suffix: str | None = None) -> Iterator[Path]:
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
     ext = suffix if suffix is not None else "".join(final.suffixes[-1:])
-    tmp, mode = create_temporary(final, ext)
+    try:
+        tmp, mode = create_temporary(final, ext)
+    except OSError as exc:
+        raise _write_error(final, exc) from exc
     try:
         yield tmp
         restore_mode(tmp, mode)
@@ -76,9 +91,34 @@ def atomic_path(final: Path | str, suffix: str | None = None) -> Iterator[Path]:
             os.fsync(dir_fd)
         finally:
             os.close(dir_fd)
+    except Exception as exc:
+        # Checked while the partial temporary still holds its space: the device is full now.
+        if _out_of_space(tmp, exc):
+            raise OutputError(f"{final}: cannot write: no space left on device") from exc
+        raise
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def _out_of_space(path: Path, exc: BaseException) -> bool:
+    """Whether the write of ``path`` that raised ``exc`` failed because its device is full: the
+    error says so (ENOSPC, or a writer's text of it), or the file system has (almost) no room."""
+    if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return True
+    if "no space left on device" in str(exc).lower():
+        return True
+    try:
+        st = os.statvfs(path.parent)
+    except OSError:
+        return False
+    free_blocks = st.f_bfree if os.geteuid() == 0 else st.f_bavail  # root may use the reserve
+    return free_blocks * st.f_frsize < FULL_DEVICE_SLACK_BYTES
+
+
+def _write_error(final: Path, exc: OSError) -> OutputError:
+    reason = "no space left on device" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else (exc.strerror or str(exc))
+    return OutputError(f"{final}: cannot write: {reason}")
 
 
 def atomic_write_text(final: Path | str, text: str) -> None:

@@ -24,26 +24,15 @@ import numpy as np
 
 from render import colormap as _colormap
 from snowpipe.exceptions import OutputError
+from snowpipe.publish.layout import depth_exr_path, depth_png_path
 
 log = logging.getLogger(__name__)
-
-DEPTH_DIR = "depth"
 
 #: The PNG's colours and scale bar come from render.colormap, the helper shared with the
 #: render side (dailies, compare) and the drift maps.
 NO_DATA_RGB = _colormap.NO_DATA_RGB
 #: The share of the map's columns that must be open ground for ``open_ground_mean`` to exist.
 MIN_OPEN_GROUND_FRACTION = 0.01
-
-
-def depth_png_path(out_dir: Path | str, frame: int) -> Path:
-    """``OUT/depth/depth.NNNN.png``."""
-    return Path(out_dir) / DEPTH_DIR / f"depth.{int(frame):04d}.png"
-
-
-def depth_exr_path(out_dir: Path | str, frame: int) -> Path:
-    """``OUT/depth/depth.NNNN.exr``: the same map as float metres (compare mode subtracts two)."""
-    return Path(out_dir) / DEPTH_DIR / f"depth.{int(frame):04d}.exr"
 
 
 def map_axes(geometry: Any, resolution: int = 256) -> tuple[np.ndarray, np.ndarray]:
@@ -167,7 +156,7 @@ def write_depth_exr(depth: np.ndarray, path: Path | str, geometry: Any, frame: i
     metres) and ``snowpipe:frame``. @throw OutputError when OpenImageIO cannot write ``path``."""
     from OpenImageIO import FLOAT, ImageOutput, ImageSpec  # the adapter at the edge
 
-    from snowpipe.fsutil import atomic_path
+    from snowpipe.plumbing.fsutil import atomic_path
 
     d = np.ascontiguousarray(np.asarray(depth, dtype=np.float32)[..., None])
     lo, hi = (np.asarray(b, dtype=np.float64) for b in geometry.bounds())

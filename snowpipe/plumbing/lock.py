@@ -57,7 +57,7 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator
 
 from snowpipe.exceptions import OutputError
-from snowpipe.fsutil import NEW_FILE_MODE, atomic_write_text, create_temporary
+from snowpipe.plumbing.fsutil import NEW_FILE_MODE, atomic_write_text, create_temporary
 
 log = logging.getLogger(__name__)
 

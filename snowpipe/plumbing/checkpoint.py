@@ -7,7 +7,7 @@ Layout under an output folder ``OUT``::
     checkpoint/packages.NNNN.npz       packages in flight (``ints`` (N,4) uint64, ``reals`` (N,10))
 
 One checkpoint is one atomic unit: the data files are written first under frame-numbered names
-(each through ``snowpipe.fsutil.atomic_path``), then ``manifest.json`` is renamed into place,
+(each through ``snowpipe.plumbing.fsutil.atomic_path``), then ``manifest.json`` is renamed into place,
 and only then are the previous checkpoint's files deleted. A process killed at any moment
 leaves either the old manifest with its files or the new one with its files. A manifest that
 does not parse, or whose files are missing or do not match their sha256, is corrupt:
@@ -31,8 +31,11 @@ from typing import Any
 
 import numpy as np
 
+from snowpipe import __version__
+from snowpipe.config import ShotConfig, config_hash, hashed_settings
+from snowpipe.core import build_id, native
 from snowpipe.exceptions import CheckpointError
-from snowpipe.fsutil import atomic_path, atomic_write_bytes, atomic_write_text, json_default
+from snowpipe.plumbing.fsutil import atomic_path, atomic_write_bytes, atomic_write_text, json_default
 
 log = logging.getLogger(__name__)
 
@@ -194,11 +197,11 @@ def _write_npz(path: Path, **arrays: np.ndarray) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def save(out_dir: Path, ckpt: Checkpoint, sim: Any, native: Any, wind: Any = None) -> None:
+def save(out_dir: Path, ckpt: Checkpoint, sim: Any, wind: Any = None) -> None:
     """Write ``sim``'s state after ``ckpt.frames_done`` frames as the checkpoint, atomically.
 
     ``ckpt`` carries everything but the grid and the packages, which come from ``sim`` (a
-    native SnowSimulation); ``native`` is ``snowpipe._native``. A ``wind`` with a solver
+    native SnowSimulation). A ``wind`` with a solver
     (``FluidWind``) adds its state, so that a resumed fluid shot matches an uninterrupted one.
     Updates ``ckpt.files``.
     """
@@ -208,8 +211,8 @@ def save(out_dir: Path, ckpt: Checkpoint, sim: Any, native: Any, wind: Any = Non
     if ckpt.frames_done:
         phi = folder / _phi_name(ckpt.frames_done)
         with atomic_path(phi) as tmp:
-            native.write_vdb(str(tmp), [sim.phi_dynamic], ["surface"], {"snowpipe:checkpoint": "1"},
-                             _IDENTITY, 1.0)
+            native().write_vdb(str(tmp), [sim.phi_dynamic], ["surface"], {"snowpipe:checkpoint": "1"},
+                               _IDENTITY, 1.0)
         files[phi.name] = sha256_file(phi)
         ints, reals = sim.packages()
         name = _packages_name(ckpt.frames_done)
@@ -225,7 +228,7 @@ def save(out_dir: Path, ckpt: Checkpoint, sim: Any, native: Any, wind: Any = Non
 def write_manifest(out_dir: Path, ckpt: Checkpoint) -> None:
     """Rename a new manifest into place (the commit point), then drop files it does not name."""
     folder = checkpoint_dir(out_dir)
-    from snowpipe.signals import kill_point
+    from snowpipe.plumbing.signals import kill_point
 
     kill_point("checkpoint", ckpt.last_frame_done)
     text = json.dumps({"format": FORMAT, **asdict(ckpt)}, indent=1, sort_keys=True, default=json_default)
@@ -240,7 +243,7 @@ def has_wind_state(ckpt: Checkpoint) -> bool:
     return _wind_name(ckpt.frames_done) in ckpt.files
 
 
-def restore(sim: Any, ckpt: Checkpoint, out_dir: Path, native: Any, wind: Any = None) -> None:
+def restore(sim: Any, ckpt: Checkpoint, out_dir: Path, wind: Any = None) -> None:
     """Put ``sim`` (freshly built for the same settings) and, when the checkpoint has its state,
     ``wind`` (the FluidWind ``sim`` was built with) into the checkpoint's state."""
     if not ckpt.frames_done:
@@ -249,7 +252,7 @@ def restore(sim: Any, ckpt: Checkpoint, out_dir: Path, native: Any, wind: Any = 
     phi_path = folder / _phi_name(ckpt.frames_done)
     wind_arrays = None
     try:
-        phi = native.read_vdb_grid(str(phi_path), "surface", ckpt.voxel_size_m, 1.0)
+        phi = native().read_vdb_grid(str(phi_path), "surface", ckpt.voxel_size_m, 1.0)
         with np.load(folder / _packages_name(ckpt.frames_done)) as data:
             ints = np.ascontiguousarray(data["ints"], dtype=np.uint64).reshape(-1, 4)
             reals = np.ascontiguousarray(data["reals"], dtype=np.float64).reshape(-1, 10)
@@ -296,3 +299,25 @@ def _short(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[-1] if text else type(exc).__name__
 
+
+def shot_hash(cfg: ShotConfig) -> str:
+    """The checkpoint key: settings (config_hash), the shot's last frame, the scene fingerprint
+    (scene file and the layers it uses), the snowpipe version and the native build.
+
+    The last frame is included because the per-frame snowfall is the shot's total over its frame
+    count (``SimulationSettings.frame_count``): extending a shot changes every frame.
+    """
+    last = cfg.shot.frames[1]
+    extra = (f"last_frame={last}\0snowpipe={__version__}\0native={build_id()}\0".encode()
+             + scene_fingerprint(cfg.scene_path))
+    return config_hash(cfg, extra=extra)
+
+
+def check_settings(cfg: ShotConfig, ckpt: Checkpoint, out_dir: Path) -> None:
+    """CheckpointError naming the first setting that differs from the checkpoint's."""
+    changed = changed_setting(ckpt.settings, json.loads(json.dumps(hashed_settings(cfg))))
+    if changed is not None:
+        raise CheckpointError(
+            f"{manifest_path(out_dir)}: the checkpoint was written with other settings: "
+            f"{changed}; rerun with --restart to discard it and simulate from frame {cfg.shot.frames[0]}, "
+            f"or use another --out")

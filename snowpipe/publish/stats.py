@@ -1,0 +1,98 @@
+"""``OUT/stats.json``: the run's settings, the scene's units and bound, and one record per frame.
+
+The records are what the dailies, ``compare`` and the benches read; their keys are the same for
+both snow methods where the quantity exists for both (``volume_m3``, ``depth_m``).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from snowpipe import __version__
+from snowpipe.exceptions import OutputError, SceneError
+from snowpipe.plumbing.fsutil import atomic_write_text, json_default
+from snowpipe.publish.layout import stats_path
+
+
+def write_stats(out_dir: Path, stats: dict) -> Path:
+    """Write ``OUT/stats.json`` atomically: pretty-printed, sorted keys, numpy values as JSON."""
+    final = stats_path(out_dir)
+    try:
+        text = json.dumps(stats, indent=2, sort_keys=True, default=json_default) + "\n"
+    except TypeError as exc:
+        raise OutputError(f"{final}: stats are not JSON-serialisable: {exc}") from None
+    try:
+        atomic_write_text(final, text)
+    except OSError as exc:
+        raise OutputError(f"{final}: cannot write: {exc.strerror or exc}") from None
+    return final
+
+
+def read_stats(out_dir: Path) -> dict[str, Any]:
+    """``OUT/stats.json``, or {} when it is missing or unreadable."""
+    try:
+        return json.loads(stats_path(out_dir).read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def published_metadata(out_dir: Path) -> dict[str, Any]:
+    """The EXR header values a lighting TD looks for, from the settings ``OUT`` was simulated with
+    (``stats.json``'s ``settings``), plus the version of snowpipe that renders.
+
+    @throw SceneError when ``OUT`` has no stats.json with settings (it was never simulated).
+    """
+    settings = read_stats(out_dir).get("settings")
+    try:
+        return {"snowpipe:shot": settings["shot"]["name"],
+                "snowpipe:temperature_c": float(settings["snow"]["temperature_c"]),
+                "snowpipe:package_radius_m": float(settings["snow"]["package_radius_m"]),
+                "snowpipe:grid_resolution": str(settings["grid"].get("resolution")),
+                "snowpipe:version": __version__}
+    except (TypeError, KeyError) as exc:
+        raise SceneError(f"{stats_path(out_dir)}: no simulated settings ({exc}) [hint: run 'snowpipe sim' "
+                         f"first]") from None
+
+
+def scene_record(geometry: Any) -> dict[str, Any]:
+    """``stats.json``'s ``scene``: units and bound, so two outputs can be checked comparable.
+    ``geometry``: the ingested ``SceneGeometry``."""
+    low, high = geometry.bounds()
+    return {"up_axis": geometry.up_axis, "meters_per_unit": geometry.meters_per_unit,
+            "bounds_m": {"min": low.tolist(), "max": high.tolist()}}
+
+
+def frame_record(frame: int, sim: Any, snow: Any, timings: dict[str, float]) -> dict[str, Any]:
+    """stats.json's record of a frame: the method's counts (``packages``, or ``exposure`` for the
+    exposure method), the volumes (the same keys for both methods), voxels and wall times.
+    ``sim``: the native SnowSimulation or an ExposurePreview; ``snow``: its phi_snow grid."""
+    a = sim.accounting()
+    counts_of = getattr(sim, "counts", None)  # only the exposure method has ray counts
+    if counts_of is not None:
+        counts: dict[str, Any] = {"exposure": counts_of()}
+    else:
+        counts = {"packages": {
+            "emitted": a["packages_emitted"],
+            "in_flight": a["packages_in_flight"],
+            "deposited": a["packages_deposited"],
+            "lost": a["packages_lost"],
+            "slid": a["packages_slid"],
+            "propagations": a["propagations"],
+        }}
+    return {
+        "frame": frame,
+        **counts,
+        "volume_m3": {
+            "emitted": a["volume_emitted"],
+            "deposited": a["volume_deposited"],
+            "in_flight": a["volume_in_flight"],
+            "lost": a["volume_lost"],
+            "lost_unresolved": a["volume_unresolved"],
+            "slid": a["volume_slid"],
+            "measured": sim.snow_volume(),
+        },
+        "active_voxels": {"snow": snow.active_voxel_count},
+        "flushes": a["flushes"],
+        "wall_time_s": dict(timings),
+    }

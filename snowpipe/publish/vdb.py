@@ -1,0 +1,64 @@
+"""Publish a frame's level sets and snow surface: ``vdb/snow.NNNN.vdb`` and the mesh /Snow/Mesh takes.
+
+Both leave the sim frame here: points and the VDB transform go to the input stage's units and
+axes (``snowpipe.units``), so every published file reads in the scene's own space.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from snowpipe import __version__, units
+from snowpipe.core import native
+from snowpipe.plumbing.fsutil import atomic_path
+from snowpipe.publish.layout import vdb_path
+from snowpipe.publish.usd import SnowMesh
+
+#: /Snow/Mesh gives snow thinner than this many voxels this thickness, reaching into the solid under it
+#: (its top stays put): the first frames of a buildup then mesh as the dusting they hold, not as flecks.
+#: The VDB's ``snow`` grid keeps the true layer, so that its volume is the snow's.
+MESH_COVER_VOXELS = 1.0
+
+
+def snow_mesh(snow_level_set: Any, geometry: Any) -> SnowMesh:
+    """The snow surface (phi_snow = 0) as a mesh in the stage's units and axes.
+    ``snow_level_set``: a native FloatGrid (sim frame); ``geometry``: the ingested SceneGeometry."""
+    points, normals, triangles, quads = snow_level_set.mesh()
+    counts = np.concatenate([np.full(len(quads), 4, np.int32), np.full(len(triangles), 3, np.int32)])
+    indices = np.concatenate([quads.reshape(-1), triangles.reshape(-1)]).astype(np.int32)
+    stage_points = units.sim_to_stage(points, geometry.up_axis, geometry.meters_per_unit)
+    stage_normals = units.sim_to_stage_vectors(normals, geometry.up_axis)
+    return SnowMesh(
+        points=stage_points.astype(np.float32),
+        face_vertex_counts=counts,
+        face_vertex_indices=indices,
+        normals=stage_normals.astype(np.float32),
+    )
+
+
+def write_frame_vdb(out_dir: Path, frame: int, cfg: Any, geometry: Any, snow: Any, surface: Any,
+                    voxel_size_m: float, fluid: Any = None) -> Path:
+    """vdb/snow.NNNN.vdb with grids ``snow`` (phi_snow) and ``surface`` (phi_dynamic), in stage
+    space. With a ``fluid`` wind (``_native.FluidWind``) also the Vec3f grid ``wind``: the
+    cell-centred air velocity in stage units per second and stage axes, solid cells inactive.
+    ``cfg``: the ShotConfig; ``voxel_size_m``: the sim's voxel edge, metres."""
+    final = vdb_path(out_dir, frame)
+    sim_to_stage = units.sim_to_stage_matrix(geometry.up_axis, geometry.meters_per_unit)
+    metadata = {
+        "snowpipe:shot": cfg.shot.name,
+        "snowpipe:frame": str(int(frame)),
+        "snowpipe:version": __version__,
+        "snowpipe:up_axis": geometry.up_axis,
+        "snowpipe:meters_per_unit": repr(geometry.meters_per_unit),
+        "snowpipe:temperature_c": repr(cfg.snow.temperature_c),
+        "snowpipe:package_radius_m": repr(cfg.snow.package_radius_m),
+        "snowpipe:voxel_size_m": repr(voxel_size_m),
+    }
+    if fluid is not None:
+        metadata["snowpipe:fluid_cell_size_m"] = repr(float(fluid.cell_size))
+    with atomic_path(final) as tmp:
+        native().write_vdb(str(tmp), [snow, surface], ["snow", "surface"], metadata,
+                           np.ascontiguousarray(sim_to_stage), 1.0 / geometry.meters_per_unit, fluid)
+    return final
