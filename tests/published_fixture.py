@@ -21,6 +21,7 @@ GROUND_HALF_M = 4.0  # the ground plane spans +-4 m
 BOX_SIZE_M = 2.0  # a cube sitting on the ground, centred on the origin
 SNOW_HALF_M = 0.9  # the snow slab covers the box top out to +-0.9 m
 SNOW_DEPTH_M = 0.2  # final depth; it grows linearly from nothing on the first frame
+FIXTURE_TEMPERATURE_C = -7.5  # the simulated snow.temperature_c its stats.json records
 
 
 def _to_stage(points_m: np.ndarray, up_axis: str, meters_per_unit: float) -> np.ndarray:
@@ -169,7 +170,10 @@ def _write_stats(out_dir: Path, frames: tuple[int, int], up_axis: str, mpu: floa
     g = GROUND_HALF_M
     scene = {"up_axis": up_axis, "meters_per_unit": mpu,
              "bounds_m": {"min": [-g, -g, 0.0], "max": [g, g, BOX_SIZE_M]}}
-    stats_path(out_dir).write_text(json.dumps({"scene": scene, "frames": rows}, indent=2))
+    # What a sim records of its settings (``cfg.to_dict()``), the part the renderer's headers read.
+    settings = {"shot": {"name": out_dir.name}, "grid": {"resolution": 64},
+                "snow": {"temperature_c": FIXTURE_TEMPERATURE_C, "package_radius_m": 0.05}}
+    stats_path(out_dir).write_text(json.dumps({"scene": scene, "settings": settings, "frames": rows}, indent=2))
 
 
 def _write_depth(out_dir: Path, frames: tuple[int, int], final_m: float) -> None:

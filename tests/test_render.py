@@ -20,7 +20,7 @@ from render.pipeline import FrameJob, ShotGeometry, camera_for, render_shot
 from render.settings import RenderSettings
 from snowpipe import tessellate
 from snowpipe.exceptions import MeshError
-from published_fixture import BOX_SIZE_M, SNOW_DEPTH_M, publish_fixture
+from published_fixture import BOX_SIZE_M, FIXTURE_TEMPERATURE_C, SNOW_DEPTH_M, publish_fixture
 
 REPO = Path(__file__).resolve().parents[1]
 SMALL = RenderSettings(resolution=(48, 48), spp=8, turntable_frames=4, seed=7)
@@ -285,8 +285,11 @@ def test17_cli_in_process_and_subprocess(tmp_path: Path) -> None:
     out = publish_fixture(tmp_path / "published")
     assert render_cli.main([str(shot), "--out", str(out), "--frames", "1-1", "--threads", "2", "-q"]) == 0
     assert (out / "render" / "buildup.0001.exr").is_file() and (out / "render" / "turntable.0001.exr").is_file()
+    # The headers carry the settings the folder was simulated with (its stats.json), not those of
+    # the shot.toml read now (name cli_shot, temperature_c the default -5).
     meta = oiio.ImageInput.open(str(out / "render" / "buildup.0001.exr"))
-    assert meta.spec().getattribute("snowpipe:shot") == "cli_shot"
+    assert meta.spec().getattribute("snowpipe:shot") == "published"
+    assert meta.spec().getattribute("snowpipe:temperature_c") == pytest.approx(FIXTURE_TEMPERATURE_C)
     meta.close()
     assert render_cli.main([str(shot), "--out", str(tmp_path / "nothing_here"), "-q"]) == 2
     proc = subprocess.run([sys.executable, "-m", "snowpipe.cli", "render", str(shot), "--out", str(out),

@@ -405,8 +405,8 @@ def test14_second_signal_stops_a_fluid_solve_within_a_second(tmp_path: Path) -> 
 
 
 #: A tmpfs this small holds the demo's first frames at 24 voxels but not the whole shot (its
-#: published files and checkpoint come to about FULL_SHOT_BYTES), so the disk fills mid-publish.
-SMALL_DISK = "SIZE_PLACEHOLDER"
+#: published files and checkpoint come to 2.0 MB, frame 1 to 0.75 MB), so it fills during frame 2.
+SMALL_DISK = "1200k"
 
 
 def test15_a_full_disk_says_so_and_resume_after_freeing_space_is_identical(reference: Path, tmp_path: Path) -> None:
