@@ -633,3 +633,35 @@ def test24_mcusd_is_13_by_3_by_13_metres() -> None:
     np.testing.assert_allclose(high - low, [13.0, 13.0, 3.0], atol=0.05)  # Y-up 13 x 3 x 13 m
     assert abs(low[2]) < 1e-6
 
+
+
+def test25_layers_that_disagree_on_units_or_up_axis_are_named(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """Issue 13's asset kit: the root says metersPerUnit 1, referenced layers say 0.0254 and
+    upAxis Y. USD does not rescale references, so each such layer is named in a warning with what
+    to change; a layer that agrees is not."""
+    from snowpipe.ingest import layer_unit_mismatches
+
+    inches = new_stage(tmp_path / "inches.usda", "Z", 0.0254)
+    cube(inches, "/Part", 10.0)
+    inches.SetDefaultPrim(inches.GetPrimAtPath("/Part"))
+    save(inches)
+    y_up = new_stage(tmp_path / "y_up.usda", "Y", 1.0)
+    cube(y_up, "/Part")
+    y_up.SetDefaultPrim(y_up.GetPrimAtPath("/Part"))
+    save(y_up)
+    same = new_stage(tmp_path / "same.usda", "Z", 1.0)
+    cube(same, "/Part")
+    same.SetDefaultPrim(same.GetPrimAtPath("/Part"))
+    save(same)
+    root = new_stage(tmp_path / "kit.usda", "Z", 1.0)
+    for name in ("inches", "y_up", "same"):
+        root.DefinePrim(f"/Kit/{name}").GetReferences().AddReference(f"./{name}.usda")
+    path = save(root)
+    with caplog.at_level("WARNING", logger="snowpipe.ingest"):
+        stage = open_stage(path)
+    problems = layer_unit_mismatches(stage, path)
+    assert len(problems) == 2
+    assert any("inches.usda: metersPerUnit = 0.0254" in p and "says 1.0" in p for p in problems)
+    assert any("y_up.usda: upAxis = Y" in p and "says Z" in p for p in problems)
+    assert not any("same.usda" in p for p in problems)
+    assert sum("USD does not convert referenced layers" in r.getMessage() for r in caplog.records) == 2
