@@ -23,7 +23,9 @@ FONT = "DroidSans"  # bundled with OpenImageIO, so no system font is needed
 MATTE_CHANNEL = "snow.A"
 
 
-def _write(path: Path, pixels: np.ndarray, spec: oiio.ImageSpec) -> None:
+def write_pixels(path: Path, pixels: np.ndarray, spec: oiio.ImageSpec) -> None:
+    """``pixels`` as described by ``spec``, written atomically (the format from the extension).
+    @throw RenderError naming ``path`` when OpenImageIO cannot write it."""
     with atomic_path(path) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None or not out.open(str(tmp), spec):
@@ -57,7 +59,7 @@ def write_exr(path: Path, linear: np.ndarray, metadata: Mapping[str, MetadataVal
     spec.channelnames = tuple(names)
     spec.attribute("compression", "zip")
     _set_attributes(spec, metadata)
-    _write(path, np.ascontiguousarray(np.concatenate(channels, axis=-1)), spec)
+    write_pixels(path, np.ascontiguousarray(np.concatenate(channels, axis=-1)), spec)
 
 
 def read_exr(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
@@ -83,7 +85,7 @@ def write_uint8(path: Path, pixels: np.ndarray, metadata: Mapping[str, MetadataV
     if color_space:
         spec.attribute("oiio:ColorSpace", color_space)
     _set_attributes(spec, metadata or {})
-    _write(path, pixels, spec)
+    write_pixels(path, pixels, spec)
 
 
 def read_uint8(path: Path) -> np.ndarray:

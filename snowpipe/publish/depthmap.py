@@ -154,9 +154,10 @@ def write_depth_exr(depth: np.ndarray, path: Path | str, geometry: Any, frame: i
     """``depth`` as a one-channel float EXR (channel ``depth``, metres, NaN = no solid), with
     the map's footprint in its header: ``snowpipe:footprint_m`` = "x0 y0 x1 y1" (sim frame,
     metres) and ``snowpipe:frame``. @throw OutputError when OpenImageIO cannot write ``path``."""
-    from OpenImageIO import FLOAT, ImageOutput, ImageSpec  # the adapter at the edge
+    from OpenImageIO import FLOAT, ImageSpec  # the adapter at the edge
 
-    from snowpipe.plumbing.fsutil import atomic_path
+    from render.errors import RenderError
+    from render.images import write_pixels
 
     d = np.ascontiguousarray(np.asarray(depth, dtype=np.float32)[..., None])
     lo, hi = (np.asarray(b, dtype=np.float64) for b in geometry.bounds())
@@ -168,14 +169,10 @@ def write_depth_exr(depth: np.ndarray, path: Path | str, geometry: Any, frame: i
     spec.attribute("snowpipe:units", "m")
     spec.attribute("DateTime", "")  # no capDate: the same sim writes the same bytes (resume tests)
     final = Path(path)
-    with atomic_path(final) as tmp:
-        out = ImageOutput.create(str(tmp))
-        if out is None or not out.open(str(tmp), spec):
-            raise OutputError(f"{final}: OpenImageIO cannot write the depth map")
-        ok = out.write_image(d)
-        out.close()
-        if not ok:
-            raise OutputError(f"{final}: OpenImageIO failed writing the depth map ({out.geterror()})")
+    try:
+        write_pixels(final, d, spec)
+    except RenderError as exc:
+        raise OutputError(f"{final}: cannot write the depth map ({exc})") from None
     return final
 
 
