@@ -114,11 +114,13 @@ void ExposureSnow::restore(int frames_done)
     rebuild_phi_dynamic();
 }
 
-openvdb::FloatGrid::Ptr ExposureSnow::phi_snow(double cover_thickness_voxels) const
+openvdb::FloatGrid::Ptr ExposureSnow::phi_snow(double cover_thickness_voxels, int half_width_voxels,
+                                               const openvdb::FloatGrid* phi_dynamic) const
 {
     // Slivers thinner than a twentieth of a voxel are renormalization noise, not snow.
-    return snow_level_set(*m_phi_dynamic, *m_scan.phi_static, 0.05 * m_settings.voxel_size_m,
-                          m_settings.half_width_voxels, cover_thickness_voxels * m_settings.voxel_size_m);
+    return snow_level_set(phi_dynamic ? *phi_dynamic : *m_phi_dynamic, *m_scan.phi_static, 0.05 * m_settings.voxel_size_m,
+                          requested_band(half_width_voxels, m_settings.half_width_voxels),
+                          cover_thickness_voxels * m_settings.voxel_size_m);
 }
 
 double ExposureSnow::snow_volume() const

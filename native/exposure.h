@@ -98,7 +98,9 @@ public:
 
     const openvdb::FloatGrid& phi_static() const { return *m_scan.phi_static; }
     const openvdb::FloatGrid& phi_dynamic() const { return *m_phi_dynamic; }
-    openvdb::FloatGrid::Ptr phi_snow(double cover_thickness_voxels = 0.0) const;
+    /// As SnowSimulation::phi_snow.
+    openvdb::FloatGrid::Ptr phi_snow(double cover_thickness_voxels = 0.0, int half_width_voxels = 0,
+                                     const openvdb::FloatGrid* phi_dynamic = nullptr) const;
     /// Measured snow volume, m^3: inside_volume(phi_dynamic) - inside_volume(phi_static).
     double snow_volume() const;
 

@@ -1,13 +1,16 @@
 #include "levelset.h"
 
+#include <openvdb/tools/ChangeBackground.h>
 #include <openvdb/tools/LevelSetMeasure.h>
 #include <openvdb/tools/Morphology.h>
+#include <openvdb/tools/Prune.h>
 #include <openvdb/tools/VolumeToMesh.h>
 #include <openvdb/tree/LeafManager.h>
 
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 
+#include <algorithm>
 #include <cmath>
 
 namespace snowpipe {
@@ -32,15 +35,25 @@ openvdb::FloatGrid::Ptr snow_level_set(const openvdb::FloatGrid& phi_dynamic,
     const float thickness = static_cast<float>(min_thickness_m);
     const float outside = static_cast<float>(0.5 * dx) + 1e-6f;
     const float cover = static_cast<float>(cover_thickness_m);
-    // Where there is snow: phi_D clearly below phi_S, inside the snow or near its top.
+    // Where there is snow: phi_D clearly below phi_S, inside the snow or near its top. phi_D's
+    // active voxels, less the others, leaf by leaf in parallel (publishing takes this per frame).
     openvdb::MaskGrid::Ptr where = openvdb::MaskGrid::create(false);
     where->setTransform(phi_dynamic.transform().copy());
+    where->tree().topologyUnion(phi_dynamic.tree());
+    where->tree().voxelizeActiveTiles();
     {
-        auto mask = where->getAccessor();
-        auto solid = phi_static.getConstAccessor();
-        for (auto it = phi_dynamic.cbeginValueOn(); it; ++it)
-            if (solid.getValue(it.getCoord()) - *it > thickness) mask.setValueOn(it.getCoord());
+        openvdb::tree::LeafManager<openvdb::MaskTree> mask_leaves(where->tree());
+        tbb::parallel_for(mask_leaves.leafRange(), [&](const auto& range) {
+            auto dynamic = phi_dynamic.getConstAccessor();
+            auto solid = phi_static.getConstAccessor();
+            for (auto leaf = range.begin(); leaf; ++leaf)
+                for (auto it = leaf->beginValueOn(); it; ++it) {
+                    const openvdb::Coord ijk = it.getCoord();
+                    if (!(solid.getValue(ijk) - dynamic.getValue(ijk) > thickness)) leaf->setValueOff(it.pos());
+                }
+        });
     }
+    openvdb::tools::pruneInactive(where->tree());
     openvdb::tools::dilateActiveValues(where->tree(), half_width_voxels, openvdb::tools::NN_FACE_EDGE_VERTEX,
                                        openvdb::tools::IGNORE_TILES);
     openvdb::FloatGrid::Ptr snow = openvdb::FloatGrid::create(band);
@@ -65,7 +78,22 @@ openvdb::FloatGrid::Ptr snow_level_set(const openvdb::FloatGrid& phi_dynamic,
             }
         }
     });
+    restrict_band(*snow, half_width_voxels);
     return snow;
+}
+
+void restrict_band(openvdb::FloatGrid& grid, int half_width_voxels)
+{
+    const float width = std::min(static_cast<float>(half_width_voxels * grid.voxelSize()[0]),
+                                 std::abs(grid.background()));
+    openvdb::tree::LeafManager<openvdb::FloatTree> leaves(grid.tree());
+    leaves.foreach([width](openvdb::FloatTree::LeafNodeType& leaf, size_t) {
+        for (auto it = leaf.beginValueOn(); it; ++it)
+            if (std::abs(*it) >= width) it.setValueOff();
+    });
+    // Inactive values keep their sign (inside or outside) and take the new width.
+    openvdb::tools::changeLevelSetBackground(leaves, width);
+    openvdb::tools::pruneLevelSet(grid.tree());
 }
 
 double level_set_volume(const openvdb::FloatGrid& grid)
@@ -127,7 +155,7 @@ double inside_volume_difference(const openvdb::FloatGrid& a, const openvdb::Floa
     return (sum_over_leaves(a.tree(), over_a) + sum_over_leaves(b.tree(), over_b_only)) * dx * dx * dx;
 }
 
-SurfaceMesh mesh_level_set(const openvdb::FloatGrid& grid)
+SurfaceMesh mesh_level_set(const openvdb::FloatGrid& grid, double adaptivity)
 {
     SurfaceMesh mesh;
     if (grid.tree().activeVoxelCount() == 0) return mesh;
@@ -135,7 +163,7 @@ SurfaceMesh mesh_level_set(const openvdb::FloatGrid& grid)
     std::vector<openvdb::Vec3I> triangles;
     std::vector<openvdb::Vec4I> quads;
     openvdb::tools::volumeToMesh(grid, points, triangles, quads, /*isovalue=*/0.0,
-                                 /*adaptivity=*/0.0, /*relaxDisorientedTriangles=*/true);
+                                 adaptivity, /*relaxDisorientedTriangles=*/true);
     // volumeToMesh winds faces inward; published meshes face out.
     for (auto& t : triangles) std::swap(t[0], t[2]);
     for (auto& q : quads) std::swap(q[1], q[3]);

@@ -74,11 +74,25 @@ private:
 /// the solid under it until it is that thick (never deeper): a level set cannot hold a layer much
 /// thinner than a voxel, and a mesh of the first frames of a buildup would otherwise show
 /// scattered flecks instead of the dusting they hold. Its top, the surface that shows, stays put;
-/// its volume grows by what it reaches into the solid, so measure volumes with 0.
+/// its volume grows by what it reaches into the solid, so measure volumes with 0. The result is a
+/// narrow band (restrict_band): voxels deeper in the snow than @a half_width_voxels are inactive
+/// inside values, so a thick drift costs its surface, not its volume.
 openvdb::FloatGrid::Ptr snow_level_set(const openvdb::FloatGrid& phi_dynamic,
                                        const openvdb::FloatGrid& phi_static,
                                        double min_thickness_m, int half_width_voxels,
                                        double cover_thickness_m = 0.0);
+
+/// Narrow @a grid's band to @a half_width_voxels (voxel units; at most its own, the background):
+/// active voxels with |phi| at or beyond it become inactive, every inactive value becomes plus or
+/// minus the new width by its sign, and leaves left with no active voxel collapse to inside or
+/// outside tiles (tools::pruneLevelSet). Values inside the new band, and so the zero crossing and
+/// a mesh of it, are unchanged. Publishing uses it: the sim's band is about r_wp / dx + 3 voxels
+/// (29 at 512 voxels for fig10), a renderer or mesher needs two or three.
+void restrict_band(openvdb::FloatGrid& grid, int half_width_voxels);
+
+/// The band a grid gets when a caller asks for @a requested voxels (0 = its own) of one whose
+/// values are known only @a own voxels out.
+inline int requested_band(int requested, int own) { return requested > 0 && requested < own ? requested : own; }
 
 /// Renormalize phi_dynamic only where @a changed (plus one voxel) says the last flush touched it
 /// (the paper's suggested future work, section 6), then restore phi_D <= phi_S. The tracker runs
@@ -118,14 +132,16 @@ double inside_volume(const openvdb::FloatGrid& grid);
 double inside_volume_difference(const openvdb::FloatGrid& a, const openvdb::FloatGrid& b);
 
 /// Triangle mesh of the zero level set (volumeToMesh), faces wound outward (counter-clockwise
-/// seen from outside), with unit outward normals from the level set gradient.
+/// seen from outside), with unit outward normals from the level set gradient. @a adaptivity in
+/// [0, 1] is volumeToMesh's: 0 gives one vertex per surface voxel, more merges voxels where the
+/// surface is flat (fewer, larger polygons; the vertices stay on the surface).
 struct SurfaceMesh {
     std::vector<openvdb::Vec3f> points;    ///< metres, sim frame
     std::vector<openvdb::Vec3f> normals;   ///< unit, outward
     std::vector<openvdb::Vec3I> triangles;
     std::vector<openvdb::Vec4I> quads;
 };
-SurfaceMesh mesh_level_set(const openvdb::FloatGrid& grid);
+SurfaceMesh mesh_level_set(const openvdb::FloatGrid& grid, double adaptivity = 0.0);
 
 /// Index-space bounding box of the active voxels (empty box for an empty grid).
 openvdb::CoordBBox active_bounds(const openvdb::FloatGrid& grid);

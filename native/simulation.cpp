@@ -131,10 +131,12 @@ double SnowSimulation::volume_in_flight() const
     return v;
 }
 
-openvdb::FloatGrid::Ptr SnowSimulation::phi_snow(double cover_thickness_voxels) const
+openvdb::FloatGrid::Ptr SnowSimulation::phi_snow(double cover_thickness_voxels, int half_width_voxels,
+                                                 const openvdb::FloatGrid* phi_dynamic) const
 {
     // Slivers thinner than a twentieth of a voxel are renormalization noise, not snow.
-    return snow_level_set(*m_phi_dynamic, *m_phi_static, 0.05 * m_settings.voxel_size_m, m_half_width,
+    return snow_level_set(phi_dynamic ? *phi_dynamic : *m_phi_dynamic, *m_phi_static, 0.05 * m_settings.voxel_size_m,
+                          requested_band(half_width_voxels, m_half_width),
                           cover_thickness_voxels * m_settings.voxel_size_m);
 }
 

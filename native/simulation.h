@@ -123,8 +123,12 @@ public:
 
     const openvdb::FloatGrid& phi_static() const { return *m_phi_static; }
     const openvdb::FloatGrid& phi_dynamic() const { return *m_phi_dynamic; }
-    /// The snow layer (snow_level_set); @a cover_thickness_voxels > 0 for a mesh of thin snow.
-    openvdb::FloatGrid::Ptr phi_snow(double cover_thickness_voxels = 0.0) const;
+    /// The snow layer (snow_level_set); @a cover_thickness_voxels > 0 for a mesh of thin snow;
+    /// @a half_width_voxels > 0 narrows its band below the sim's (a published grid's band). With
+    /// @a phi_dynamic (a copy taken when a frame ended) the layer of that grid instead of the live
+    /// one: it reads nothing that simulate_frame changes, so another thread may call it meanwhile.
+    openvdb::FloatGrid::Ptr phi_snow(double cover_thickness_voxels = 0.0, int half_width_voxels = 0,
+                                     const openvdb::FloatGrid* phi_dynamic = nullptr) const;
     /// Measured snow volume, m^3: what the grid holds, inside_volume(phi_dynamic) -
     /// inside_volume(phi_static); it checks the accounting against renormalization and clamps.
     double snow_volume() const;

@@ -57,7 +57,7 @@ void write_grids(const std::string& path, const openvdb::GridPtrVec& grids,
 void write_vdb(const std::string& path, const std::vector<openvdb::FloatGrid::ConstPtr>& grids,
                const std::map<std::string, std::string>& metadata,
                const openvdb::Mat4d& sim_to_stage, double value_scale,
-               const openvdb::GridPtrVec& stage_grids)
+               const openvdb::GridPtrVec& stage_grids, bool half_float)
 {
     openvdb::GridPtrVec out;
     // OpenVDB maps row vectors (p' = p M), so the column-vector matrix goes in transposed.
@@ -77,6 +77,7 @@ void write_vdb(const std::string& path, const std::vector<openvdb::FloatGrid::Co
             xform->postMult(row_major);
             copy->setTransform(xform);
         }
+        copy->setSaveFloatAsHalf(half_float);
         out.push_back(copy);
     }
     out.insert(out.end(), stage_grids.begin(), stage_grids.end());

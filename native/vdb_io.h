@@ -17,11 +17,13 @@ class FluidSolver;
 /// metres Z-up -> stage units and axes) and level set values are multiplied by @a value_scale
 /// (1 / metersPerUnit) so distances stay consistent with the stage's units. File metadata holds
 /// @a metadata as strings. @a stage_grids (already in stage space, e.g. stage_wind_grid) are
-/// written after them. @throw openvdb::IoError when the file cannot be written.
+/// written after them. With @a half_float the float grids are stored as 16-bit halves (about
+/// three significant digits: a thousandth of a voxel across a three-voxel band); checkpoints
+/// keep full floats. @throw openvdb::IoError when the file cannot be written.
 void write_vdb(const std::string& path, const std::vector<openvdb::FloatGrid::ConstPtr>& grids,
                const std::map<std::string, std::string>& metadata,
                const openvdb::Mat4d& sim_to_stage, double value_scale,
-               const openvdb::GridPtrVec& stage_grids = {});
+               const openvdb::GridPtrVec& stage_grids = {}, bool half_float = false);
 
 /// The cell-centred wind of @a fluid as a Vec3f grid named "wind" in stage space: voxel
 /// (i, j, k) is cell (i, j, k) (centre origin + h (i + 1/2, j + 1/2, k + 1/2) in the sim frame),

@@ -153,6 +153,17 @@ class _Choice(_Spec):
 
 
 @dataclass(frozen=True)
+class _Bool(_Spec):
+    def allowed(self) -> str:
+        return "true or false"
+
+    def coerce(self, value: Any) -> Any:
+        if not isinstance(value, bool):
+            raise _Invalid(self.allowed())
+        return value
+
+
+@dataclass(frozen=True)
 class _Array(_Spec):
     """A fixed-length array of numbers; optionally ordered, optionally given as one scalar."""
 
@@ -277,9 +288,23 @@ class RenderSection:
     variant: str = _key(_Choice(options=("auto", "cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")), "auto")
 
 
+@dataclass(frozen=True)
+class PublishSection:
+    # The published grids' narrow band (the sim's is ceil(r_wp/dx) + 3 voxels, 29 for fig10 at
+    # 512): meshing reads one voxel each side of the surface and the normals one more, so 2 is the
+    # least; the sim's band caps it.
+    band_voxels: int = _key(_int(2, 64, unit="voxels each side of the surface"), 3)
+    # 16-bit halves keep about three significant digits: a thousandth of a voxel over a 3-voxel band.
+    half_float: bool = _key(_Bool(), True)
+    # OpenVDB volumeToMesh's adaptivity: 0 keeps one vertex per surface voxel. Its merged faces cut
+    # curves: up to 0.02 they stay within half a voxel of the level set (spheres of 8 to 64 voxels,
+    # tests/test_levelset.py), at 0.05 a 32-voxel sphere's are 0.6 voxel off, at 0.2 an 8-voxel one's 0.9.
+    mesh_adaptivity: float = _key(_float(0.0, 0.02), 0.01)
+
+
 SECTIONS: dict[str, type] = {
     "shot": ShotSection, "snow": SnowSection, "grid": GridSection,
-    "wind": WindSection, "render": RenderSection,
+    "wind": WindSection, "render": RenderSection, "publish": PublishSection,
 }
 
 
@@ -298,6 +323,7 @@ class ShotConfig:
     grid: GridSection
     wind: WindSection
     render: RenderSection
+    publish: PublishSection
     path: Path  # the shot.toml, absolute
 
     @property
@@ -589,15 +615,17 @@ def load_shot(path: Path | str, overrides: Sequence[str] = ()) -> ShotConfig:
 
 
 def hashed_settings(cfg: ShotConfig) -> dict[str, Any]:
-    """The settings that change the simulation, as plain values: the shot's frame range and fps
-    and the snow, grid and wind sections. Render settings and the shot's name are left out, so
-    re-rendering keeps a checkpoint."""
+    """The settings that change the simulation or its published files, as plain values: the
+    shot's frame range and fps and the snow, grid, wind and publish sections. Render settings and
+    the shot's name are left out, so re-rendering keeps a checkpoint; a changed [publish] is
+    refused like a changed simulation, so no output mixes frames published two ways."""
     plain = cfg.to_dict()
     return {
         "shot": {"frames": list(cfg.shot.frames), "fps": cfg.shot.fps},
         "snow": plain["snow"],
         "grid": {"resolution": cfg.grid.resolution, "voxel_size_m": cfg.grid.voxel_size_m},
         "wind": plain["wind"],
+        "publish": plain["publish"],
     }
 
 

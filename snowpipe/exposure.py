@@ -78,9 +78,10 @@ class ExposurePreview:
         timings["level_set"] += time.perf_counter() - t0
         return timings
 
-    def phi_snow(self, cover_thickness_voxels: float = 0.0) -> Any:
-        if cover_thickness_voxels:
-            return self._snow.phi_snow(cover_thickness_voxels)
+    def phi_snow(self, cover_thickness_voxels: float = 0.0, half_width_voxels: int = 0,
+                 phi_dynamic: Any = None) -> Any:
+        if cover_thickness_voxels or half_width_voxels or phi_dynamic is not None:
+            return self._snow.phi_snow(cover_thickness_voxels, half_width_voxels, phi_dynamic)
         if self._phi_snow is None:
             self._phi_snow = self._snow.phi_snow()
         return self._phi_snow

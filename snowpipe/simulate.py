@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any, Callable
 
@@ -23,12 +24,13 @@ from snowpipe.plumbing.lock import EXCLUSIVE, Lease, clear_publishing, mark_publ
 from snowpipe.plumbing.log import log_context, progress_enabled, usd_diagnostics_as_log
 from snowpipe.plumbing.outdir import prepare_out_dir, remove_temporaries
 from snowpipe.plumbing.resources import check_scale, estimate, voxel_size
-from snowpipe.plumbing.signals import kill_point
+from snowpipe.plumbing.signals import kill_point, kill_point_armed
 from snowpipe.publish.depthmap import depth_map, depth_stats, ground_heights, open_ground_mask, write_frame_depth
 from snowpipe.publish.layout import frame_published, published_frames, shot_layer_path
 from snowpipe.publish.stats import frame_record, read_stats, scene_record, write_stats
 from snowpipe.publish.usd import StageInfo, assemble, publish_frame
-from snowpipe.publish.vdb import MESH_COVER_VOXELS, snow_mesh, write_frame_vdb
+from snowpipe.publish.queue import FrameSnapshot, PublishQueue, take_snapshot
+from snowpipe.publish.vdb import MESH_COVER_VOXELS, snow_mesh, stage_wind_grid, write_frame_vdb
 from snowpipe.snowmodel import build_simulation, make_wind_field, set_threads
 from snowpipe.wind import is_fluid, wind_stats
 
@@ -67,6 +69,7 @@ def run_simulation(
     stop: Any = None,
     lock_wait_s: float = 0.0,
     force: bool = False,
+    overlap: bool = True,
 ) -> SimulationResult:
     """Simulate ``cfg`` and publish frames ``frames`` (default: the shot's range) under ``out_dir``.
 
@@ -78,7 +81,9 @@ def run_simulation(
     (``snowpipe.plumbing.resources.check_scale``) refuse a shot whose r_wp is under two voxels,
     whose estimated work is absurd for one machine, or whose memory estimate exceeds
     ``max_memory_bytes`` or the machine's available memory; ``force`` goes ahead anyway. ``stop`` (``snowpipe.plumbing.signals.StopFlag``) is checked after each
-    frame's checkpoint: when set, the run ends with ``Interrupted``.
+    frame's checkpoint: when set, the run ends with ``Interrupted``. Each frame publishes while
+    the next one simulates (``snowpipe.publish.queue``); ``overlap=False`` publishes it first
+    (the same bytes, slower: the serial reference).
 
     The run holds ``out_dir``'s exclusive lock (``snowpipe.plumbing.lock``), waiting up to
     ``lock_wait_s`` for another writer, and marks the folder as being republished from its
@@ -95,12 +100,13 @@ def run_simulation(
     out_dir = prepare_out_dir(Path(out_dir) if out_dir is not None else cfg.default_out_dir())
     with output_lock(out_dir, EXCLUSIVE, "sim", lock_wait_s) as lease:
         return _run_locked(cfg, out_dir, (publish_from, publish_to), threads, on_frame, restart,
-                           max_memory_bytes, stop, lease, force)
+                           max_memory_bytes, stop, lease, force, overlap)
 
 
 def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads: int | None,
                 on_frame: Callable[[int, dict[str, Any]], None] | None, restart: bool,
-                max_memory_bytes: int | None, stop: Any, lease: Lease, force: bool) -> SimulationResult:
+                max_memory_bytes: int | None, stop: Any, lease: Lease, force: bool,
+                overlap: bool = True) -> SimulationResult:
     """``run_simulation``'s work, inside the output folder's exclusive lock."""
     first, last = cfg.shot.frames
     publish_from, publish_to = frames
@@ -194,60 +200,83 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
         "frames": records,
     }
     bar = _progress(publish_to - start + 1)
-    for frame in range(start, publish_to + 1):
-        with log_context(frame=frame, phase="simulate"):
-            t0 = time.perf_counter()
-            kill_point("trace", frame)
-            timings = sim.simulate_frame()
-            snow = sim.phi_snow()
-            timings["total"] = time.perf_counter() - t0
-        if ground is None:
-            ground = ground_heights(sim, geometry)
-            open_mask = open_ground_mask(ground, geometry)
+
+    def publish_and_checkpoint(frame: int, snap: FrameSnapshot, record: dict[str, Any], progress: dict[str, Any],
+                               queue: PublishQueue) -> None:
+        """Frame ``frame``'s files, then its checkpoint: a PublishQueue job (snowpipe.publish.queue)."""
+        t0 = time.perf_counter()
         depth = None
+        snow = snap.snow()
+        record["active_voxels"] = {"snow": snow.active_voxel_count}
         if frame >= publish_from:
             with log_context(frame=frame, phase="publish"):
-                t0 = time.perf_counter()
                 lease.check()
                 mark_publishing(out_dir, lease)
-                write_frame_vdb(out_dir, frame, cfg, geometry, snow, sim.phi_dynamic, dx,
-                                wind if is_fluid(wind) else None)
-                depth = write_frame_depth(out_dir, frame, sim, geometry, ground=ground)
+                write_frame_vdb(out_dir, frame, cfg, geometry, snow, snap.phi_dynamic, dx,
+                                wind if is_fluid(wind) else None, snap.wind_grid)
+                queue.step()
+                depth = write_frame_depth(out_dir, frame, snap, geometry, ground=ground)
                 kill_point("publish", frame)
-                publish_frame(out_dir, frame, info, snow_mesh(sim.phi_snow(MESH_COVER_VOXELS), geometry),
-                              wind=is_fluid(wind))
+                queue.step()
+                mesh = snow_mesh(snap.snow(MESH_COVER_VOXELS), geometry, cfg.publish.mesh_adaptivity)
+                publish_frame(out_dir, frame, info, mesh, wind=is_fluid(wind))
                 result.frames_published.append(frame)
                 published.add(frame)
-                timings["publish"] = time.perf_counter() - t0
-        record = frame_record(frame, sim, snow, timings)
+                record["wall_time_s"]["publish"] = time.perf_counter() - t0
         if depth is None:  # a frame simulated again only to reach the first one to publish
-            depth = depth_map(sim, geometry, ground=ground)
+            depth = depth_map(snap, geometry, ground=ground)
         record["depth_m"] = depth_stats(depth, open_mask)
-        fluid = wind_stats(wind)
-        if fluid is not None:
-            record["wind"] = fluid
+        queue.step()  # an abandoned frame writes no checkpoint: the last one stays as it was
         records.append(record)
         with log_context(frame=frame, phase="checkpoint"):
-            state.frames_done = sim.frames_done
-            state.next_package_id = int(sim.next_package_id)
-            state.accounting = dict(sim.accounting())
+            state.frames_done = progress["frames_done"]
+            state.next_package_id = progress["next_package_id"]
+            state.accounting = progress["accounting"]
             state.records = records
             state.published = sorted(published)
             lease.check()
-            checkpoint.save(out_dir, state, sim, wind)
+            checkpoint.save(out_dir, state, snap, snap.wind_state)
         with log_context(frame=frame, phase="simulate"):
             log.info("frame %d: %s; snow %.4g m3 (%.2fs)", frame, _frame_summary(record),
-                     record["volume_m3"]["measured"], timings["total"])
+                     record["volume_m3"]["measured"], record["wall_time_s"]["total"])
         if on_frame is not None:
             on_frame(frame, record)
         if bar is not None:
             bar.update(1)
             bar.set_postfix(snow_m3=f"{record['volume_m3']['measured']:.3g}")
-        if stop and frame < publish_to:
-            if bar is not None:
-                bar.close()
-            raise Interrupted(f"{stop.signal_name}: stopped after frame {frame}; the checkpoint in "
-                              f"{checkpoint.checkpoint_dir(out_dir)} is complete, rerun the same command to resume")
+
+    with PublishQueue(overlap) as queue:
+        for frame in range(start, publish_to + 1):
+            with log_context(frame=frame, phase="simulate"):
+                t0 = time.perf_counter()
+                if kill_point_armed("trace", frame):
+                    queue.wait()
+                kill_point("trace", frame)
+                timings = sim.simulate_frame()
+                if ground is None:
+                    ground = ground_heights(sim, geometry)
+                    open_mask = open_ground_mask(ground, geometry)
+                waited = time.perf_counter()
+                queue.wait()  # one frame in flight: the previous frame's files and checkpoint are done
+                waited = time.perf_counter() - waited
+                snap = take_snapshot(sim, wind, cfg.publish.band_voxels,
+                                     (lambda w: stage_wind_grid(w, geometry))
+                                     if frame >= publish_from and is_fluid(wind) else None)
+                timings["total"] = time.perf_counter() - t0 - waited
+                record = frame_record(frame, sim, timings)
+                fluid = wind_stats(wind)
+                if fluid is not None:
+                    record["wind"] = fluid
+                progress = {"frames_done": sim.frames_done, "next_package_id": int(sim.next_package_id),
+                            "accounting": dict(sim.accounting())}
+            queue.submit(partial(publish_and_checkpoint, frame, snap, record, progress, queue))
+            del snap  # the job holds the only reference: its grids go when it is done
+            if stop and frame < publish_to:
+                queue.wait()
+                if bar is not None:
+                    bar.close()
+                raise Interrupted(f"{stop.signal_name}: stopped after frame {frame}; the checkpoint in "
+                                  f"{checkpoint.checkpoint_dir(out_dir)} is complete, rerun the same command to resume")
     if bar is not None:
         bar.close()
     with log_context(phase="assemble"):

@@ -109,6 +109,10 @@ INVALID = [
     ("render", "camera", '"World/Cam"'), ("render", "camera", '"/World/Cam/"'), ("render", "camera", "1"),
     ("render", "camera_elevation_deg", "90"), ("render", "camera_elevation_deg", "-89.5"),
     ("render", "variant", '"cuda"'),
+    ("publish", "band_voxels", "1"), ("publish", "band_voxels", "65"), ("publish", "band_voxels", "3.0"),
+    ("publish", "half_float", "1"), ("publish", "half_float", '"yes"'),
+    ("publish", "mesh_adaptivity", "-0.1"), ("publish", "mesh_adaptivity", "0.021"),
+    ("publish", "mesh_adaptivity", "true"),
 ]
 
 
@@ -141,6 +145,8 @@ VALID = [
     ("render", "sun_azimuth_deg", "360", 360.0), ("render", "sky_radiance", "0", 0.0),
     ("render", "camera", '"/World/Cam_1"', "/World/Cam_1"), ("render", "camera_elevation_deg", "89", 89.0),
     ("render", "variant", '"scalar_rgb"', "scalar_rgb"),
+    ("publish", "band_voxels", "2", 2), ("publish", "band_voxels", "64", 64),
+    ("publish", "half_float", "true", True), ("publish", "mesh_adaptivity", "0.02", 0.02),
 ]
 
 
@@ -295,7 +301,8 @@ def test16_config_hash_covers_only_simulation_settings(tmp_path: Path) -> None:
     assert re.fullmatch(r"[0-9a-f]{64}", base) and config_hash(cfg, b"scene") == base
     for changed in [{"snow.seed": 2}, {"wind.mode": "constant"}, {"grid.resolution": 64},
                     {"grid.voxel_size_m": 0.1}, {"shot.frames": (2, 24)}, {"shot.fps": 30.0},
-                    {"wind.viscosity_m2ps": 0.0}]:
+                    {"wind.viscosity_m2ps": 0.0}, {"publish.band_voxels": 4}, {"publish.half_float": False},
+                    {"publish.mesh_adaptivity": 0.0}]:
         assert config_hash(cfg.replace(**changed), b"scene") != base, changed
     assert config_hash(cfg, b"other scene") != base
     for unchanged in [{"render.spp": 8}, {"render.camera": "/Cam"}, {"shot.frames": (1, 99)},

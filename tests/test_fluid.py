@@ -334,7 +334,8 @@ def test21_frame_vdb_carries_the_wind_in_stage_units_and_axes(tmp_path: Path):
                        ground_slip=True)
     sim_to_stage = np.ascontiguousarray(units.sim_to_stage_matrix("Y", 0.01))
     path = tmp_path / "frame.vdb"
-    _native.write_vdb(str(path), [], [], {"snowpipe:frame": "1"}, sim_to_stage, 100.0, w.native)
+    _native.write_vdb(str(path), [], [], {"snowpipe:frame": "1"}, sim_to_stage, 100.0,
+                      _native.stage_wind_grid(w.native, sim_to_stage))
     facts = _vdb_print_grid(path, "wind")
     expected = units.sim_to_stage_vectors(np.array([2.0, 1.0, 0.0]), "Y")[0] / 0.01
     assert np.allclose(expected, (200.0, 0.0, -100.0))  # the stage axes the doc promises

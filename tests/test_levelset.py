@@ -128,3 +128,58 @@ def test08_level_set_volume_and_band() -> None:
     s = sphere_level_set(radius, 0.01)
     assert s.volume() == pytest.approx(4 / 3 * math.pi * radius**3, rel=0.005)
     assert _native.narrow_band_half_width(0.05, 0.01) == 8  # ceil(r/dx) + 3 (paper 4.3: gamma >= r_wp)
+
+
+def _mesh_offsets(grid, adaptivity: float) -> np.ndarray:
+    """|phi| (trilinear) at every vertex and face centroid of ``grid``'s mesh, in voxels."""
+    points, _, triangles, quads = grid.mesh(adaptivity)
+    faces = [points[quads].mean(axis=1)] + ([points[triangles].mean(axis=1)] if len(triangles) else [])
+    probes = np.concatenate([points, *faces]).astype(np.float64)
+    return np.abs(grid.sample(probes)) / grid.voxel_size
+
+
+@pytest.mark.parametrize("radius_voxels", [8, 32, 64])
+@pytest.mark.parametrize("adaptivity", [0.0, 0.01, 0.02])
+def test09_published_mesh_lies_within_half_a_voxel_of_the_level_set(adaptivity: float, radius_voxels: int) -> None:
+    """Issue 13: the published mesh, at any allowed publish.mesh_adaptivity (OpenVDB
+    volumeToMesh; config caps it at 0.02), stays within half a voxel of the zero crossing it
+    meshes, at its vertices and its face centres. Spheres span the curvatures a merged face cuts:
+    small ones curve within a leaf, large ones let faces grow to a leaf's 8 voxels."""
+    grid = sphere_level_set(radius_voxels * VOXEL, VOXEL)
+    assert _mesh_offsets(grid, adaptivity).max() <= 0.5
+    if adaptivity:
+        assert len(grid.mesh(adaptivity)[0]) < len(grid.mesh(0.0)[0])  # it does merge
+
+
+def test10_a_narrowed_band_keeps_the_surface_inside_and_outside() -> None:
+    """restrict_band (the published grids): only |phi| < band stays active, inactive values keep
+    their side, and the mesh, its normals and the enclosed volume are those of the full band."""
+    full = sphere_level_set(0.4, VOXEL, 6)
+    narrow = full.narrowed(3)
+    assert narrow.background == pytest.approx(3 * VOXEL)
+    assert narrow.active_voxel_count < 0.6 * full.active_voxel_count
+    centre_and_far = np.array([[0.0, 0.0, 0.0], [0.25, 0.0, 0.0], [0.0, 0.0, 0.6]])
+    assert np.sign(narrow.sample(centre_and_far)).tolist() == [-1.0, -1.0, 1.0]
+    for a, b in zip(full.mesh(), narrow.mesh()):
+        np.testing.assert_array_equal(a, b)
+    assert narrow.inside_volume() == pytest.approx(full.inside_volume(), rel=1e-12)
+    assert full.narrowed(50).active_voxel_count == full.active_voxel_count  # never wider than its own
+
+
+def test11_half_floats_shrink_the_file_within_their_precision(tmp_path) -> None:
+    """publish.half_float: 2 bytes a voxel instead of 4 (Blosc compresses both, so the file
+    shrinks by less than half), and IEEE halves carry an 11-bit significand, so a value keeps its
+    first 2^-11 (relative); over a 3-voxel band that is under 0.0015 voxel. Full floats (what
+    checkpoints write) come back exactly."""
+    grid = sphere_level_set(0.4, VOXEL)
+    paths = {half: tmp_path / f"half{int(half)}.vdb" for half in (False, True)}
+    for half, path in paths.items():
+        _native.write_vdb(str(path), [grid], ["surface"], {}, np.eye(4), 1.0, None, half)
+    assert paths[True].stat().st_size < paths[False].stat().st_size
+    rng = np.random.default_rng(7)
+    probes = rng.uniform(-0.45, 0.45, (4000, 3))
+    full, half = (_native.read_vdb_grid(str(paths[h]), "surface", VOXEL, 1.0).sample(probes) for h in (False, True))
+    np.testing.assert_allclose(full, grid.sample(probes), rtol=0, atol=1e-5 * VOXEL)  # float rounding
+    # Each of the 8 voxels interpolated is off by at most 2^-11 of itself (|phi| <= 3 voxels).
+    np.testing.assert_allclose(half, full, rtol=0, atol=2.0**-11 * 3 * VOXEL)
+    assert np.any(half != full)

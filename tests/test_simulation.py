@@ -169,7 +169,7 @@ def test09_stats_count_the_packages_that_deposited() -> None:
     sim = make_simulation(points, triangles, voxel_size=1.0 / 64, radius=2.5 / 64, depth=0.05, frames=3)
     for frame in (1, 2, 3):
         sim.simulate_frame()
-        record = frame_record(frame, sim, sim.phi_snow(), {"total": 0.0})
+        record = frame_record(frame, sim, {"total": 0.0})
         p, v = record["packages"], record["volume_m3"]
         assert p["emitted"] + p["slid"] == p["deposited"] + p["lost"] + p["in_flight"]
         assert v["deposited"] > 0.5 * v["emitted"]  # the ground spans most of the patch

@@ -40,7 +40,9 @@ nb::ndarray<nb::numpy, double> sample_grid(const openvdb::FloatGrid& grid, const
 // Highest z in [z_low, z_high] where phi crosses from outside (> 0) to inside, per (x, y);
 // NaN where the column never enters the solid. Marches down by 0.9 phi (phi is at most the
 // distance to the nearest surface, so no surface is stepped over) but at least half a voxel,
-// then bisects: the empty air above a scene costs a few steps, not one per half voxel.
+// then bisects until the crossing is bracketed within one voxel cell, where the trilinear phi
+// is linear in z, and solves that line: the empty air above a scene costs a few steps, not one
+// per half voxel, and the crossing a few samples, not thirty.
 nb::ndarray<nb::numpy, double> top_heights(const openvdb::FloatGrid& grid,
                                            nb::ndarray<const double, nb::shape<-1, 2>, nb::c_contig> xy,
                                            double z_low, double z_high)
@@ -61,12 +63,16 @@ nb::ndarray<nb::numpy, double> top_heights(const openvdb::FloatGrid& grid,
                      z -= std::max(step, 0.9 * phi_prev)) {
                     const double phi = at(z);
                     if (phi_prev > 0.0 && phi <= 0.0) {
-                        double lo = z, hi = z_prev;
-                        for (int k = 0; k < 30; ++k) {
-                            const double mid = 0.5 * (lo + hi);
-                            (at(mid) > 0.0 ? hi : lo) = mid;
+                        double lo = z, hi = z_prev, phi_lo = phi, phi_hi = phi_prev;
+                        const auto index_z = [&](double zz) {
+                            return grid.transform().worldToIndex(openvdb::Vec3d(columns[i][0], columns[i][1], zz))[2];
+                        };
+                        // Linear on [lo, hi] once no voxel centre (integer index z) lies strictly inside.
+                        for (int k = 0; k < 60 && std::floor(index_z(lo)) + 1.0 < index_z(hi); ++k) {
+                            const double mid = 0.5 * (lo + hi), phi_mid = at(mid);
+                            if (phi_mid > 0.0) { hi = mid; phi_hi = phi_mid; } else { lo = mid; phi_lo = phi_mid; }
                         }
-                        out[i] = 0.5 * (lo + hi);
+                        out[i] = hi - phi_hi * (hi - lo) / (phi_hi - phi_lo);
                         break;
                     }
                     z_prev = z;
@@ -78,12 +84,14 @@ nb::ndarray<nb::numpy, double> top_heights(const openvdb::FloatGrid& grid,
     return snowpipe::py::to_numpy(out.data(), out.size(), 0);
 }
 
-nb::tuple mesh_arrays(const openvdb::FloatGrid& grid)
+nb::tuple mesh_arrays(const openvdb::FloatGrid& grid, double adaptivity)
 {
+    if (!(adaptivity >= 0.0 && adaptivity <= 1.0))
+        throw nb::value_error("mesh adaptivity must be in [0, 1]");
     SurfaceMesh mesh;
     {
         nb::gil_scoped_release release;
-        mesh = mesh_level_set(grid);
+        mesh = mesh_level_set(grid, adaptivity);
     }
     return nb::make_tuple(
         snowpipe::py::to_numpy(reinterpret_cast<const float*>(mesh.points.data()), mesh.points.size(), 3),
@@ -111,14 +119,25 @@ void bind_levelset(nb::module_& m)
         .def_prop_ro("background", [](const openvdb::FloatGrid& g) { return g.background(); })
         .def_prop_ro("active_voxel_count", [](const openvdb::FloatGrid& g) { return g.activeVoxelCount(); })
         .def("memory_bytes", [](const openvdb::FloatGrid& g) { return g.memUsage(); })
-        .def("copy", [](const openvdb::FloatGrid& g) { return std::shared_ptr<openvdb::FloatGrid>(g.deepCopy()); },
-             "A deep copy")
+        .def("copy", [](const openvdb::FloatGrid& g) {
+            nb::gil_scoped_release release;
+            return std::shared_ptr<openvdb::FloatGrid>(g.deepCopy());
+        }, "A deep copy")
+        .def("narrowed", [](const openvdb::FloatGrid& g, int half_width_voxels) {
+            if (half_width_voxels < 1) throw nb::value_error("half_width_voxels must be at least 1");
+            nb::gil_scoped_release release;
+            openvdb::FloatGrid::Ptr copy = g.deepCopy();
+            restrict_band(*copy, half_width_voxels);
+            return std::shared_ptr<openvdb::FloatGrid>(copy);
+        }, "half_width_voxels"_a, "A copy whose band is at most half_width_voxels wide (restrict_band)")
         .def("sample", &sample_grid, "points"_a, "Trilinear phi at (N,3) points, metres")
         .def("volume", [](const openvdb::FloatGrid& g) { nb::gil_scoped_release r; return level_set_volume(g); },
              "Enclosed volume, m^3 (tools::LevelSetMeasure)")
         .def("inside_volume", [](const openvdb::FloatGrid& g) { nb::gil_scoped_release r; return inside_volume(g); },
              "Volume, m^3, the voxels hold by their inside fractions (the deposits' estimator)")
-        .def("mesh", &mesh_arrays, "(points, normals, triangles, quads) of the zero level set, wound outward")
+        .def("mesh", &mesh_arrays, "adaptivity"_a = 0.0,
+             "(points, normals, triangles, quads) of the zero level set, wound outward; adaptivity in [0, 1] "
+             "merges voxels where the surface is flat (volumeToMesh)")
         .def("top_heights", &top_heights, "xy"_a, "z_low"_a, "z_high"_a)
         .def("world_bounds", [](const openvdb::FloatGrid& g) {
             const openvdb::CoordBBox b = g.evalActiveVoxelBoundingBox();
@@ -142,10 +161,22 @@ void bind_levelset(nb::module_& m)
     }, "points"_a, "triangles"_a, "voxel_size_m"_a, "half_width_voxels"_a, "sheet_half_thickness_m"_a,
        "Mesh -> (phi_static, volume_components, sheet_components)");
 
+    // A frame's wind, taken when the frame ends: the publish of frame i runs while frame i + 1
+    // re-solves the fluid, so it writes this copy, not the live solver.
+    nb::class_<openvdb::Vec3fGrid>(m, "VectorGrid", "A Vec3f grid (stage_wind_grid), only to write")
+        .def_prop_ro("active_voxel_count", [](const openvdb::Vec3fGrid& g) { return g.activeVoxelCount(); });
+    m.def("stage_wind_grid", [](const FluidWind& wind,
+                                nb::ndarray<const double, nb::shape<4, 4>, nb::c_contig> sim_to_stage) {
+        const openvdb::Mat4d matrix = to_mat4(sim_to_stage);
+        nb::gil_scoped_release release;
+        return std::shared_ptr<openvdb::Vec3fGrid>(stage_wind_grid(wind.solver(), matrix));
+    }, "wind"_a, "sim_to_stage"_a,
+       "The fluid's cell-centred velocity as the Vec3f grid 'wind', in stage units per second and axes");
+
     m.def("write_vdb", [](const std::string& path, std::vector<std::shared_ptr<openvdb::FloatGrid>> grids,
                           std::vector<std::string> names, std::map<std::string, std::string> metadata,
                           nb::ndarray<const double, nb::shape<4, 4>, nb::c_contig> sim_to_stage,
-                          double value_scale, const FluidWind* wind) {
+                          double value_scale, std::shared_ptr<openvdb::Vec3fGrid> wind, bool half_float) {
         if (grids.size() != names.size()) throw nb::value_error("one name per grid");
         std::vector<openvdb::FloatGrid::ConstPtr> renamed;
         for (size_t i = 0; i < grids.size(); ++i) {
@@ -157,12 +188,12 @@ void bind_levelset(nb::module_& m)
         const openvdb::Mat4d matrix = to_mat4(sim_to_stage);
         nb::gil_scoped_release release;
         openvdb::GridPtrVec stage_grids;
-        if (wind) stage_grids.push_back(stage_wind_grid(wind->solver(), matrix));
-        write_vdb(path, renamed, metadata, matrix, value_scale, stage_grids);
+        if (wind) stage_grids.push_back(wind);
+        write_vdb(path, renamed, metadata, matrix, value_scale, stage_grids, half_float);
     }, "path"_a, "grids"_a, "names"_a, "metadata"_a, "sim_to_stage"_a, "value_scale"_a,
-       "wind"_a.none() = nb::none(),
-       "Write level-set grids (renamed to names) in stage space, and with a FluidWind its "
-       "cell-centred velocity as the Vec3f grid 'wind'.");
+       "wind"_a.none() = nb::none(), "half_float"_a = false,
+       "Write level-set grids (renamed to names) in stage space, and a stage_wind_grid as the Vec3f "
+       "grid 'wind'; half_float stores the level sets as 16-bit halves.");
 
     m.def("read_vdb_grid", [](const std::string& path, const std::string& name, double voxel_size_m,
                               double value_scale) {

@@ -29,14 +29,20 @@ Class& bind_snow_grids(Class& cls)
             return std::const_pointer_cast<openvdb::FloatGrid>(s.scan().phi_static);
         })
         .def_prop_ro("phi_dynamic", [](const Snow& s) {
+            nb::gil_scoped_release release;
             return std::shared_ptr<openvdb::FloatGrid>(s.phi_dynamic().deepCopy());
         }, "A copy of phi_dynamic (the simulation keeps changing its own)")
-        .def("phi_snow", [](const Snow& s, double cover_thickness_voxels) {
+        .def("phi_snow", [](const Snow& s, double cover_thickness_voxels, int half_width_voxels,
+                            const openvdb::FloatGrid* phi_dynamic) {
             nb::gil_scoped_release release;
-            return std::shared_ptr<openvdb::FloatGrid>(s.phi_snow(cover_thickness_voxels));
-        }, nb::arg("cover_thickness_voxels") = 0.0,
+            return std::shared_ptr<openvdb::FloatGrid>(
+                s.phi_snow(cover_thickness_voxels, half_width_voxels, phi_dynamic));
+        }, nb::arg("cover_thickness_voxels") = 0.0, nb::arg("half_width_voxels") = 0,
+           nb::arg("phi_dynamic").none() = nb::none(),
            "The snow layer; with cover_thickness_voxels > 0 thinner snow reaches that far into the solid "
-           "(for a mesh of the first frames; volumes want 0)")
+           "(for a mesh of the first frames; volumes want 0); half_width_voxels > 0 narrows its band "
+           "below the sim's; phi_dynamic (a copy of an earlier frame's) gives that frame's layer, and "
+           "may be asked for while the next frame simulates")
         .def("snow_volume", [](const Snow& s) { nb::gil_scoped_release r; return s.snow_volume(); },
              "Measured snow volume, m^3: what the grid holds, by the voxels' inside fractions");
     return cls;

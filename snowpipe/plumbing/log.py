@@ -4,17 +4,28 @@ from __future__ import annotations
 import json
 import logging
 import sys
+import threading
 import time
 from contextlib import contextmanager
 from typing import Iterator
 
-_context: dict[str, object] = {"frame": "-", "phase": "-"}
+# Per thread: the publish thread tags its lines with the frame it writes while the main thread
+# simulates the next one (snowpipe.publish.queue).
+_local = threading.local()
+
+
+def _context() -> dict[str, object]:
+    context = getattr(_local, "context", None)
+    if context is None:
+        context = _local.context = {"frame": "-", "phase": "-"}
+    return context
 
 
 class _ContextFilter(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
-        record.frame = _context["frame"]
-        record.phase = _context["phase"]
+        context = _context()
+        record.frame = context["frame"]
+        record.phase = context["phase"]
         return True
 
 
@@ -56,16 +67,17 @@ def setup_logging(verbosity: int = 0, log_json: bool = False) -> None:
 
 @contextmanager
 def log_context(frame: object = None, phase: str | None = None) -> Iterator[None]:
-    """Tag log lines emitted inside the block with a frame and/or phase."""
-    saved = dict(_context)
+    """Tag log lines this thread emits inside the block with a frame and/or phase."""
+    context = _context()
+    saved = dict(context)
     if frame is not None:
-        _context["frame"] = frame
+        context["frame"] = frame
     if phase is not None:
-        _context["phase"] = phase
+        context["phase"] = phase
     try:
         yield
     finally:
-        _context.update(saved)
+        context.update(saved)
 
 
 def progress_enabled() -> bool:

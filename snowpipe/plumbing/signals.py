@@ -8,13 +8,16 @@ the GIL, and CPython runs Python signal handlers on the main thread only between
 a signal that arrives during a frame takes effect when that frame (and its publish) is done.
 A second signal abandons the current frame at once: ``Interrupted`` is raised from the handler
 at the next bytecode; every output goes through ``atomic_path`` and the checkpoint manifest is
-renamed last, so an abandoned frame leaves no partial file under a final name.
+renamed last, so an abandoned frame leaves no partial file under a final name. A previous
+frame still publishing on the publish thread (``snowpipe.publish.queue``) stops at its next
+step, after the file it is writing, and writes no checkpoint.
 
 ``SNOWPIPE_TEST_KILL_AT=<point>:<frame>`` (tests only) makes the process SIGKILL itself when
 it reaches ``<point>`` for ``<frame>``: ``publish`` (between a frame's VDB and its USD layer),
 ``checkpoint`` (checkpoint data written, manifest not yet renamed), ``assemble`` (before the
 value-clip assembly; frame = the last frame published) or ``trace`` (about 50 ms into the native
-simulate_frame of that frame, from a timer thread, so the kill lands inside tracing).
+simulate_frame of that frame, from a timer thread, so the kill lands inside tracing, once the
+previous frame's publish and checkpoint, which otherwise overlap it, are done).
 ``SNOWPIPE_TEST_STOP_AT=<point>:<frame>`` sends SIGSTOP instead (not at ``trace``): the process
 freezes there, holding its lock, until the test sends SIGCONT.
 """
@@ -79,6 +82,12 @@ def _kill_target(env: str = KILL_ENV) -> tuple[str, int] | None:
     if not point or not frame.lstrip("-").isdigit():
         return None
     return point, int(frame)
+
+
+def kill_point_armed(point: str, frame: int) -> bool:
+    """Whether ``SNOWPIPE_TEST_KILL_AT`` names ``point:frame`` (the frame loop lets the previous
+    frame's publish finish before a ``trace`` kill, so that kill finds its checkpoint complete)."""
+    return _kill_target() == (point, int(frame))
 
 
 def kill_point(point: str, frame: int) -> None:

@@ -63,10 +63,11 @@ def scene_record(geometry: Any) -> dict[str, Any]:
             "bounds_m": {"min": low.tolist(), "max": high.tolist()}}
 
 
-def frame_record(frame: int, sim: Any, snow: Any, timings: dict[str, float]) -> dict[str, Any]:
+def frame_record(frame: int, sim: Any, timings: dict[str, float]) -> dict[str, Any]:
     """stats.json's record of a frame: the method's counts (``packages``, or ``exposure`` for the
-    exposure method), the volumes (the same keys for both methods), voxels and wall times.
-    ``sim``: the native SnowSimulation or an ExposurePreview; ``snow``: its phi_snow grid."""
+    exposure method), the volumes (the same keys for both methods) and wall times; the publish
+    adds the snow grid's ``active_voxels`` and the ``depth_m``.
+    ``sim``: the native SnowSimulation or an ExposurePreview."""
     a = sim.accounting()
     counts_of = getattr(sim, "counts", None)  # only the exposure method has ray counts
     if counts_of is not None:
@@ -92,7 +93,6 @@ def frame_record(frame: int, sim: Any, snow: Any, timings: dict[str, float]) -> 
             "slid": a["volume_slid"],
             "measured": sim.snow_volume(),
         },
-        "active_voxels": {"snow": snow.active_voxel_count},
         "flushes": a["flushes"],
         "wall_time_s": dict(timings),
     }

@@ -22,10 +22,11 @@ from snowpipe.publish.usd import SnowMesh
 MESH_COVER_VOXELS = 1.0
 
 
-def snow_mesh(snow_level_set: Any, geometry: Any) -> SnowMesh:
+def snow_mesh(snow_level_set: Any, geometry: Any, adaptivity: float = 0.0) -> SnowMesh:
     """The snow surface (phi_snow = 0) as a mesh in the stage's units and axes.
-    ``snow_level_set``: a native FloatGrid (sim frame); ``geometry``: the ingested SceneGeometry."""
-    points, normals, triangles, quads = snow_level_set.mesh()
+    ``snow_level_set``: a native FloatGrid (sim frame); ``geometry``: the ingested SceneGeometry;
+    ``adaptivity``: ``publish.mesh_adaptivity`` (volumeToMesh's, 0 = one vertex per surface voxel)."""
+    points, normals, triangles, quads = snow_level_set.mesh(adaptivity)
     counts = np.concatenate([np.full(len(quads), 4, np.int32), np.full(len(triangles), 3, np.int32)])
     indices = np.concatenate([quads.reshape(-1), triangles.reshape(-1)]).astype(np.int32)
     stage_points = units.sim_to_stage(points, geometry.up_axis, geometry.meters_per_unit)
@@ -38,11 +39,20 @@ def snow_mesh(snow_level_set: Any, geometry: Any) -> SnowMesh:
     )
 
 
+def stage_wind_grid(fluid: Any, geometry: Any) -> Any:
+    """A ``fluid`` wind's (``_native.FluidWind``) cell-centred velocity now, as the VDB's Vec3f
+    grid ``wind`` (stage units per second, stage axes, solid cells inactive): a copy, so the
+    solver can move on to the next frame while this one is written."""
+    sim_to_stage = units.sim_to_stage_matrix(geometry.up_axis, geometry.meters_per_unit)
+    return native().stage_wind_grid(fluid, np.ascontiguousarray(sim_to_stage))
+
+
 def write_frame_vdb(out_dir: Path, frame: int, cfg: Any, geometry: Any, snow: Any, surface: Any,
-                    voxel_size_m: float, fluid: Any = None) -> Path:
+                    voxel_size_m: float, fluid: Any = None, wind_grid: Any = None) -> Path:
     """vdb/snow.NNNN.vdb with grids ``snow`` (phi_snow) and ``surface`` (phi_dynamic), in stage
-    space. With a ``fluid`` wind (``_native.FluidWind``) also the Vec3f grid ``wind``: the
-    cell-centred air velocity in stage units per second and stage axes, solid cells inactive.
+    space, narrowed to ``publish.band_voxels`` and stored as halves with ``publish.half_float``.
+    With a ``fluid`` wind (``_native.FluidWind``) also the Vec3f grid ``wind``: ``wind_grid``
+    (``stage_wind_grid`` taken when the frame ended), or else the wind's velocity now.
     ``cfg``: the ShotConfig; ``voxel_size_m``: the sim's voxel edge, metres."""
     final = vdb_path(out_dir, frame)
     sim_to_stage = units.sim_to_stage_matrix(geometry.up_axis, geometry.meters_per_unit)
@@ -58,7 +68,11 @@ def write_frame_vdb(out_dir: Path, frame: int, cfg: Any, geometry: Any, snow: An
     }
     if fluid is not None:
         metadata["snowpipe:fluid_cell_size_m"] = repr(float(fluid.cell_size))
+        if wind_grid is None:
+            wind_grid = stage_wind_grid(fluid, geometry)
+    band = cfg.publish.band_voxels
     with atomic_path(final) as tmp:
-        native().write_vdb(str(tmp), [snow, surface], ["snow", "surface"], metadata,
-                           np.ascontiguousarray(sim_to_stage), 1.0 / geometry.meters_per_unit, fluid)
+        native().write_vdb(str(tmp), [snow.narrowed(band), surface.narrowed(band)], ["snow", "surface"], metadata,
+                           np.ascontiguousarray(sim_to_stage), 1.0 / geometry.meters_per_unit, wind_grid,
+                           cfg.publish.half_float)
     return final
