@@ -40,3 +40,14 @@ class Interrupted(SnowpipeError):
     """A signal stopped the run after a checkpoint was written."""
 
     exit_code = 3
+
+
+class FrameAbandoned(BaseException):
+    """The second SIGINT/SIGTERM abandoned the current frame; the last checkpoint is intact.
+
+    A ``BaseException``, as ``KeyboardInterrupt`` is, because the signal handler raises it
+    wherever the main thread happens to be, and code on the way that catches ``Exception``
+    (logging's ``emit``, which reports and swallows errors) must not absorb it.
+    """
+
+    exit_code = 3

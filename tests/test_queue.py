@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from snowpipe.exceptions import Interrupted, OutputError
+from snowpipe.exceptions import FrameAbandoned, OutputError
 from snowpipe.publish.queue import PublishQueue
 
 from test_simulate_resume import DEMO, SETTINGS, assert_same_outputs, sim
@@ -74,11 +74,11 @@ def test03_leaving_by_an_exception_abandons_the_job_at_its_next_step() -> None:
             time.sleep(0.005)
         finished.append(True)  # where a checkpoint would be written
 
-    with pytest.raises(Interrupted):
+    with pytest.raises(FrameAbandoned):
         with PublishQueue() as queue:
             queue.submit(lambda: job(queue))
             started.wait(timeout=5.0)
-            raise Interrupted("SIGINT again: abandoned the current frame")
+            raise FrameAbandoned("SIGINT again: abandoned the current frame")
     count = len(steps)
     time.sleep(0.05)
     assert 0 < count < 200 and len(steps) == count, "the job stopped, and stayed stopped"

@@ -342,8 +342,10 @@ def test12_fluid_shot_resumes_exactly(tmp_path: Path) -> None:
 
 def _signal_twice_when(out: Path, shot: Path, settings: list[str], ready: Any,
                        signum: signal.Signals) -> tuple[int, float, str]:
-    """Run ``sim``; when a --log-json line satisfies ``ready``, send ``signum``, then again 0.2 s
-    later. Returns the exit code, the seconds from the second signal to the exit, and stderr."""
+    """Run ``sim``; when a --log-json line satisfies ``ready``, send ``signum``, then again once
+    the process has logged that it handled the first one (two signals that arrive before Python
+    runs its handler count as one, which a loaded machine makes likely). Returns the exit code,
+    the seconds from the second signal to the exit, and stderr."""
     import threading
     import time
 
@@ -357,10 +359,13 @@ def _signal_twice_when(out: Path, shot: Path, settings: list[str], ready: Any,
         lines.append(line)
         if line.startswith("{") and ready(json.loads(line)):
             break
+    proc.send_signal(signum)
+    for line in proc.stderr:
+        lines.append(line)
+        if "stopping after the current frame" in line:
+            break
     reader = threading.Thread(target=lambda: lines.extend(proc.stderr.readlines()))
     reader.start()
-    proc.send_signal(signum)
-    time.sleep(0.2)
     second = time.monotonic()
     proc.send_signal(signum)
     code = proc.wait(timeout=60)

@@ -10,7 +10,7 @@ import logging
 import sys
 from typing import Callable, Sequence
 
-from snowpipe.exceptions import SnowpipeError
+from snowpipe.exceptions import FrameAbandoned, SnowpipeError
 
 VERBS: dict[str, str] = {
     "sim": "Simulate snow buildup for a shot and publish USD + VDB per frame",
@@ -30,7 +30,7 @@ def run_guarded(body: Callable[[], int]) -> int:
     """Run a verb body and turn errors into one stderr line plus the documented exit code."""
     try:
         return body()
-    except SnowpipeError as exc:
+    except (SnowpipeError, FrameAbandoned) as exc:
         print(f"snowpipe: error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:

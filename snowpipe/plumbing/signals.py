@@ -4,10 +4,10 @@ A farm scheduler stops a task with SIGTERM; an artist presses Ctrl-C (SIGINT). I
 :func:`graceful_stop`, the first such signal only sets a flag: ``snowpipe sim`` checks it after
 each frame's publish and checkpoint, and stops with ``Interrupted`` (exit code 3), so the last
 checkpoint always describes the last published frame. The native ``simulate_frame`` releases
-the GIL, and CPython runs Python signal handlers on the main thread only between bytecodes, so
-a signal that arrives during a frame takes effect when that frame (and its publish) is done.
-A second signal abandons the current frame at once: ``Interrupted`` is raised from the handler
-at the next bytecode; every output goes through ``atomic_path`` and the checkpoint manifest is
+the GIL and polls Python's signal handlers between flushes (every 256 propagations), so the
+handler runs within a fraction of a second even in the middle of a native frame.
+A second signal abandons the current frame at once: the handler raises ``FrameAbandoned`` (a
+``BaseException``); every output goes through ``atomic_path`` and the checkpoint manifest is
 renamed last, so an abandoned frame leaves no partial file under a final name. A previous
 frame still publishing on the publish thread (``snowpipe.publish.queue``) stops at its next
 step, after the file it is writing, and writes no checkpoint.
@@ -30,7 +30,7 @@ import threading
 from contextlib import contextmanager
 from typing import Iterator
 
-from snowpipe.exceptions import Interrupted
+from snowpipe.exceptions import FrameAbandoned
 
 log = logging.getLogger(__name__)
 
@@ -63,10 +63,13 @@ def graceful_stop() -> Iterator[StopFlag]:
     def handler(signum: int, _frame: object) -> None:
         name = signal.Signals(signum).name
         if flag:
-            raise Interrupted(f"{name} again: abandoned the current frame; the last checkpoint is intact, "
+            raise FrameAbandoned(f"{name} again: abandoned the current frame; the last checkpoint is intact, "
                               f"rerun the same command to resume")
         flag.signal_name = name
-        log.warning("%s received: stopping after the current frame (send it again to abandon the frame)", name)
+        # Logged from a thread: the handler may run in the middle of the main thread's own log
+        # write, and a nested write to the same stream fails ("reentrant call").
+        threading.Thread(target=log.warning, name="signal-log", args=(
+            "%s received: stopping after the current frame (send it again to abandon the frame)", name)).start()
 
     saved = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
