@@ -35,6 +35,7 @@ add_library(snowpipe_core STATIC
   native/deposit.cpp
   native/renormalize.cpp
   native/repose.cpp
+  native/drift.cpp
   native/simulation.cpp
   native/fluid.cpp
   native/fluid_advection.cpp
@@ -57,6 +58,7 @@ nanobind_add_module(_native STABLE_ABI NB_STATIC
   native/python/levelset_py.cpp
   native/python/deposit_py.cpp
   native/python/simulation_py.cpp
+  native/python/drift_py.cpp
   native/python/fluid_py.cpp
   native/python/exposure_py.cpp
 )

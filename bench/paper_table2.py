@@ -1,4 +1,5 @@
-"""Reproduce Hinks & Museth 2009 Table 2 with snowpipe: time the fig09, fig10 and fig11 shots.
+"""Reproduce Hinks & Museth 2009 Table 2 with snowpipe: time the fig09-fig12 shots, and fig12_drift
+(drifting snow, beyond the paper: fluid, drift and level-set time reported apart).
 
 Each shot runs in its own subprocess (so its peak RSS is its own, read from ``os.wait4``'s
 rusage) through ``snowpipe.simulate.run_simulation`` into a scratch output folder, and the
@@ -51,6 +52,7 @@ PAPER = {
     "fig10_bunny": ("Fig. 10", "~3 h"),
     "fig11_statue": ("Fig. 11", "~4 h"),
     "fig12_buildings": ("Fig. 12 (wind)", "~4 h"),
+    "fig12_drift": ("beyond (drifting snow)", "-"),
 }
 DEFAULT_SHOTS = list(PAPER)
 RENORM_SHOT = "fig10_bunny"
@@ -58,6 +60,8 @@ TARGET_SHOT, TARGET_S = "fig10_bunny", 10.0  # issue 10: fig10 at its snowfall s
 WIND_TARGET_SHOT, WIND_TARGET_S = "fig12_buildings", 60.0  # the wind issue: under 60 s on 2 cores
 OVERLAP_SHOT, OVERLAP_TARGET = "fig10_bunny", 1.3  # issue 13: snowpipe sim at most 1.3x the simulation alone
 FRAME_TARGET_MB = 50.0  # issue 13: a 512-voxel fig10 frame (VDB + USD layer) at most 50 MB
+DRIFT_TARGET_SHOT, DRIFT_TARGET_S = "fig12_drift", 120.0  # issue 11 (drifting snow): under 120 s on 2 cores
+TARGETS = ((WIND_TARGET_SHOT, WIND_TARGET_S), (DRIFT_TARGET_SHOT, DRIFT_TARGET_S))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -104,6 +108,8 @@ def _child_run(shot: str, out: str, frames: str | None, threads: int | None, ove
         # The last frame's files: its VDB and its USD layer (the mesh).
         "frame_vdb_mb": vdb_path(Path(out), frame).stat().st_size / 1e6,
         "frame_layer_mb": frame_layer_path(Path(out), frame).stat().st_size / 1e6,
+        # Drifting snow: the saltation pass and its renormalization (its slides are level set).
+        "drift_s": sum(f["wall_time_s"].get("drift", 0.0) for f in stats["frames"]),
     }
 
 
@@ -322,14 +328,16 @@ def main(argv: list[str] | None = None) -> int:
     if rows:
         print(_table(rows, header))
     for record in records:
-        if record["fluid_s"] > 0.05:
-            level_set_s = record["sim_s"] - record["fluid_s"]
-            print(f"\n{record['shot']}: fluid {record['fluid_s']:.1f} s, level set {level_set_s:.1f} s")
-        if record["shot"] == WIND_TARGET_SHOT:
-            met = record["sim_s"] < WIND_TARGET_S
-            print(f"target: {WIND_TARGET_SHOT} sim under {WIND_TARGET_S:g} s on 2 cores; measured "
-                  f"{record['sim_s']:.1f} s: {'met' if met else 'NOT met'}"
-                  + ("" if args.frames is None else f" (frames {args.frames} only, not the full shot)"))
+        if record["fluid_s"] > 0.05 or record["drift_s"] > 0.0:
+            level_set_s = record["sim_s"] - record["fluid_s"] - record["drift_s"]
+            print(f"\n{record['shot']}: fluid {record['fluid_s']:.1f} s, drift {record['drift_s']:.1f} s, "
+                  f"level set {level_set_s:.1f} s")
+        for shot, target_s in TARGETS:
+            if record["shot"] == shot:
+                met = record["sim_s"] < target_s
+                print(f"target: {shot} sim under {target_s:g} s on 2 cores; measured "
+                      f"{record['sim_s']:.1f} s: {'met' if met else 'NOT met'}"
+                      + ("" if args.frames is None else f" (frames {args.frames} only, not the full shot)"))
         if record["shot"] == TARGET_SHOT:
             met = record["sim_s"] < TARGET_S
             print(f"\ntarget: {TARGET_SHOT} sim under {TARGET_S:g} s on 2 cores; measured {record['sim_s']:.1f} s "

@@ -111,7 +111,8 @@ double FluidSolver::Impl::fixed_value(int c, const int ijk[3], uint8_t flag) con
 {
     if (flag != 2) return 0.0;
     const int face = 2 * c + (ijk[c] == 0 ? 0 : 1);
-    return bc[size_t(face)].velocity_mps[c];
+    // Faces of component c sit at z = k h (c = z) or (k + 1/2) h above the floor.
+    return bc[size_t(face)].velocity_mps[c] * bc[size_t(face)].profile((ijk[2] + (c == 2 ? 0.0 : 0.5)) * h);
 }
 
 void FluidSolver::Impl::enforce_fixed(std::array<FaceField, 3>& F) const
@@ -153,7 +154,7 @@ void FluidSolver::Impl::update_max_speed()
         });
         // The ghost layer holds 2 ub - u; sampling inside the domain never exceeds max(|ub|, |u|).
         double mb = 0.0;
-        for (const auto& b : bc) mb = std::max(mb, std::abs(b.velocity_mps[c]));
+        for (const auto& b : bc) mb = std::max(mb, std::abs(b.velocity_mps[c]) * b.profile(n[2] * h));
         m = std::max(m, mb);
         s2 += m * m;
     }
@@ -356,7 +357,7 @@ bool FluidSolver::Impl::solve_steady(double tolerance, uint64_t max_steps)
     stats.steady_converged = false;
     double U = 0.0;
     for (const auto& b : bc)
-        if (b.kind == BoundaryKind::velocity) U = std::max(U, b.velocity_mps.length());
+        if (b.kind == BoundaryKind::velocity) U = std::max(U, b.velocity_mps.length() * b.profile(n[2] * h));
     if (U <= 0.0) U = max_speed;
     const double Lext = h * double(*std::max_element(n.begin(), n.end()));
     if (U <= 0.0) {

@@ -21,6 +21,7 @@
 #include "wind.h"
 
 #include <array>
+#include <cmath>
 #include <cstdint>
 #include <functional>
 #include <memory>
@@ -45,6 +46,18 @@ enum class Face { x_min = 0, x_max, y_min, y_max, z_min, z_max };
 struct BoundaryCondition {
     BoundaryKind kind = BoundaryKind::velocity;
     openvdb::Vec3d velocity_mps{0.0}; ///< used by BoundaryKind::velocity, sim frame m/s
+    /// > 0: velocity_mps is the wind at profile_reference_height_m above the domain's floor and
+    /// varies with height z by the atmospheric boundary layer's log law, ln(z / z0) / ln(z_ref / z0)
+    /// (zero below z0), with this roughness z0 in metres; 0: uniform.
+    double profile_roughness_m = 0.0;
+    double profile_reference_height_m = 10.0;
+    /// The profile's factor at height @a z_m above the floor; exactly 1 for a uniform condition.
+    double profile(double z_m) const
+    {
+        if (!(profile_roughness_m > 0.0)) return 1.0;
+        if (!(z_m > profile_roughness_m)) return 0.0;
+        return std::log(z_m / profile_roughness_m) / std::log(profile_reference_height_m / profile_roughness_m);
+    }
 };
 
 /// Numerical settings of a FluidSolver.
@@ -184,6 +197,10 @@ struct FluidWindParams {
     uint64_t average_steps = 200;       ///< initial solve not converged: steps of the mean flow
     uint64_t resolve_average_steps = 50;///< a re-solve not converged: steps of the mean flow
     bool ground_slip = false;           ///< ground (z_min) wall: false = no-slip, true = free-slip
+    /// wind.profile = "log": wind_mps is the wind at profile_reference_height_m above the ground and
+    /// the inflow, side and top faces carry a log-law profile of this roughness z0 (metres); 0 = uniform.
+    double profile_roughness_m = 0.0;
+    double profile_reference_height_m = 10.0;
     /// update_solids re-solves once this many cells changed class since the last solve; smaller
     /// changes only project the field (new solid faces are walls, still divergence-free). 1 =
     /// re-solve on any change. Snow grows a cell at a time, so a threshold saves most re-solves.

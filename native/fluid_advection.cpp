@@ -30,12 +30,15 @@ void FluidSolver::Impl::fill_ghosts(FaceField& f, int c) const
             const int g = side ? f.m[d] : -1;
             const int in = side ? f.m[d] - 1 : 0;
             const bool dirichlet = B.kind == BoundaryKind::velocity;
-            const double ub = B.velocity_mps[c];
             for (int ia = -1; ia <= f.m[a]; ++ia)
                 for (int ib = -1; ib <= f.m[b]; ++ib) {
                     int gi[3], ii[3];
                     gi[d] = g; gi[a] = ia; gi[b] = ib;
                     ii[d] = in; ii[a] = ia; ii[b] = ib;
+                    // The wall value at the ghost's height (a log profile varies along side faces);
+                    // on the floor and the lid, at that face's own height.
+                    const double z = d == 2 ? (side ? n[2] * h : 0.0) : (gi[2] + (c == 2 ? 0.0 : 0.5)) * h;
+                    const double ub = B.velocity_mps[c] * B.profile(z);
                     const double vin = f.at(ii[0], ii[1], ii[2]);
                     double vg;
                     if (c == d) vg = vin;                       // normal: the boundary face value

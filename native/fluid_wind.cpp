@@ -37,7 +37,7 @@ FluidSolver make_wind_solver(const FluidWindParams& p)
     const Vec3d& w = p.wind_mps;
     const double tiny = 1e-9 * std::max(1.0, w.length());
     for (int d = 0; d < 3; ++d) {
-        BoundaryCondition wind{BoundaryKind::velocity, w};
+        BoundaryCondition wind{BoundaryKind::velocity, w, p.profile_roughness_m, p.profile_reference_height_m};
         BoundaryCondition open{BoundaryKind::outflow, Vec3d(0.0)};
         const bool leaves_max = w[d] > tiny, leaves_min = w[d] < -tiny;
         s.set_boundary(Face(2 * d), leaves_min ? open : wind);

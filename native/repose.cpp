@@ -1,6 +1,7 @@
 #include "repose.h"
 
 #include "levelset.h"
+#include "detail/columns.h"
 
 #include <cmath>
 #include <limits>
@@ -9,7 +10,8 @@ namespace snowpipe {
 
 namespace {
 
-constexpr float kNoTop = std::numeric_limits<float>::quiet_NaN();
+using detail::column_top;
+using detail::kNoTop;
 constexpr int kMaxSweeps = 24;
 
 /// The 16-neighbourhood of a column: a chamfer metric within 1.4% of the Euclidean distance,
@@ -19,22 +21,6 @@ const Offset kNeighbours[] = {
     {-1, 0, 1.0}, {0, -1, 1.0}, {-1, -1, M_SQRT2}, {1, -1, M_SQRT2},
     {-2, -1, std::sqrt(5.0)}, {-1, -2, std::sqrt(5.0)}, {1, -2, std::sqrt(5.0)}, {2, -1, std::sqrt(5.0)},
 };  // the half that a forward raster sweep has visited; a backward sweep uses their negatives
-
-/// Highest z (metres) below which the column (i, j) enters the level set, marching down from k_hi
-/// to k_lo and interpolating between voxel centres; NaN if it never does.
-float column_top(const openvdb::FloatGrid::ConstAccessor& acc, int i, int j, int k_lo, int k_hi, double dx)
-{
-    float above = acc.getValue(openvdb::Coord(i, j, k_hi));
-    for (int k = k_hi - 1; k >= k_lo; --k) {
-        const float value = acc.getValue(openvdb::Coord(i, j, k));
-        if (above > 0.0f && value <= 0.0f) {
-            const double t = above / double(above - value);  // from voxel k + 1 down towards k
-            return static_cast<float>((k + 1 - t) * dx);
-        }
-        above = value;
-    }
-    return kNoTop;
-}
 
 } // namespace
 
@@ -106,20 +92,8 @@ SlidSnow limit_to_angle_of_repose(openvdb::FloatGrid& phi_dynamic, const openvdb
             const float old_top = top[index(a, b)], new_top = envelope[index(a, b)];
             if (std::isnan(old_top) || !(old_top - new_top > tolerance_m)) continue;
             const int i = box.min()[0] + a, j = box.min()[1] + b;
-            const int k0 = static_cast<int>(std::floor((new_top - band) / dx));
-            const int k1 = static_cast<int>(std::ceil((old_top + band) / dx));
-            double removed = 0.0;
-            for (int k = k0; k <= k1; ++k) {
-                const openvdb::Coord ijk(i, j, k);
-                const float old_value = acc.getValue(ijk);
-                const float lowered = static_cast<float>(k * dx - new_top);
-                const float value = openvdb::math::Clamp(std::min(std::max(old_value, lowered), solid.getValue(ijk)),
-                                                         -band, band);
-                if (!(value > old_value)) continue;
-                removed += inside_fraction(old_value, dx) - inside_fraction(value, dx);
-                acc.setValue(ijk, value);
-                mask.setValueOn(ijk);
-            }
+            const double removed = -detail::move_column_top(acc, solid, mask, i, j, old_top, new_top, base[index(a, b)],
+                                                             band, dx);
             if (removed <= 0.0) continue;
             // Down the stable surface to where it levels off: the snow keeps sliding while each
             // step still drops by more than half what the limit allows.

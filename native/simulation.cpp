@@ -204,6 +204,9 @@ FrameTimings SnowSimulation::simulate_frame()
     }
 
     drain_queue(timings);
+    // The wind moves the landed snow before the angle of repose is enforced, so that a scoop's
+    // walls are limited to theta_AOR like any other slope.
+    drift_landed_snow(timings);
     // Deposits side by side may leave the snow steeper than theta_AOR allows; what lies above
     // the stable surface slides on, and may itself land somewhere too steep: a few rounds.
     for (int round = 0; round < s.repose_rounds && release_unstable_snow(timings) > 0; ++round)
@@ -224,6 +227,24 @@ FrameTimings SnowSimulation::simulate_frame()
     }
     ++m_frame;
     return timings;
+}
+
+void SnowSimulation::drift_landed_snow(FrameTimings& timings)
+{
+    m_last_drift = DriftFrame();
+    if (!m_settings.drift.enabled) return;
+    check_interrupter();
+    const auto t0 = Clock::now();
+    openvdb::MaskGrid changed(false);
+    changed.setTransform(m_phi_dynamic->transform().copy());
+    m_last_drift = drift_snow(*m_phi_dynamic, *m_phi_static, *m_wind, m_settings.drift, changed);
+    if (!changed.tree().empty()) {
+        renormalize_local(*m_phi_dynamic, *m_phi_static, changed);
+        m_solids_changed = true;
+    }
+    m_accounting.volume_deposited += m_last_drift.applied_m3;
+    m_accounting.volume_drifted += m_last_drift.applied_m3;
+    timings.drift_s += seconds_since(t0);
 }
 
 void SnowSimulation::set_interrupter(std::function<bool()> interrupter)

@@ -4,6 +4,7 @@
 #pragma once
 
 #include "deposit.h"
+#include "drift.h"
 #include "levelset.h"
 #include "scan_convert.h"
 #include "transport.h"
@@ -41,6 +42,8 @@ struct SimulationSettings {
     /// Half thickness given to open sheets, in voxels: thick enough that central differences
     /// of phi never straddle both faces of the sheet.
     double sheet_half_thickness_voxels = 1.5;
+    /// Drifting snow after each frame's packages have landed (drift.h); off by default.
+    DriftSettings drift{};
 };
 
 /// Running totals; volumes in m^3, kept in double so emitted = deposited + in flight + lost holds.
@@ -58,10 +61,13 @@ struct Accounting {
     double volume_slid = 0.0;         ///< snow taken off slopes steeper than theta_AOR and moved on
     double volume_unresolved = 0.0;   ///< part of volume_lost: remainders too small to place, or
                                       ///< left at a full site with no downhill to move on to
+    /// What drifting snow added to the grid (negative: took away), by inside_volume; it is part of
+    /// volume_deposited, so emitted + drifted = deposited + lost + in flight.
+    double volume_drifted = 0.0;
 };
 
 struct FrameTimings {
-    double trace_s = 0.0, deposit_s = 0.0, renormalize_s = 0.0, wind_s = 0.0;
+    double trace_s = 0.0, deposit_s = 0.0, renormalize_s = 0.0, wind_s = 0.0, drift_s = 0.0;
 };
 
 /// What a shot emits (paper 4.2), known before anything is scanned: the emission patch at the
@@ -116,6 +122,8 @@ public:
     /// Seconds the constructor spent in the wind's first update_solids (a fluid's initial solve).
     double initial_wind_s() const { return m_initial_wind_s; }
     const Accounting& accounting() const { return m_accounting; }
+    /// The last frame's drifting snow (inactive when drift is off or the wind stayed below u*t).
+    const DriftFrame& last_drift() const { return m_last_drift; }
     double volume_in_flight() const;
     uint64_t packages_in_flight() const { return m_queue.size(); }
     size_t packages_for_frame(int frame_index) const;
@@ -154,6 +162,8 @@ private:
     void drain_queue(FrameTimings& timings);
     /// limit_to_angle_of_repose, and the snow it takes off queued as slide packages; their count.
     size_t release_unstable_snow(FrameTimings& timings);
+    /// drift_snow over the landed snow, renormalized and booked.
+    void drift_landed_snow(FrameTimings& timings);
     void end_lineage(const SnowPackage& package, double lost_m3, TraceOutcome how);
     TraceSettings trace_settings() const;
     void place_patch(double z_emit);
@@ -172,6 +182,7 @@ private:
     openvdb::BBoxd m_static_bounds;
     std::deque<SnowPackage> m_queue;
     Accounting m_accounting;
+    DriftFrame m_last_drift;
     uint64_t m_next_id = 0;
     int m_frame = 0;
     bool m_solids_changed = false;

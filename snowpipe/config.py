@@ -269,6 +269,29 @@ class WindSection:
     viscosity_m2ps: float = _key(_float(0.0, unit="m^2/s"), 1.5e-5)  # air at about 15 C
     advection: str = _key(_Choice(options=("semi_lagrangian", "bfecc", "maccormack")), "semi_lagrangian")
     vorticity_confinement: float = _key(_float(0.0), 0.0)
+    # "log": the fluid's inflow is the atmospheric boundary layer's log law (roughness
+    # drift.roughness_m), velocity_mps being the wind at reference_height_m; saltation needs it,
+    # since a uniform inflow gives the wrong u* near the ground. "uniform" keeps every older shot.
+    profile: str = _key(_Choice(options=("uniform", "log")), "uniform")
+    reference_height_m: float = _key(_float(0.0, 1000.0, lo_open=True, unit="metres"), 10.0)
+
+
+@dataclass(frozen=True)
+class DriftSection:
+    """Drifting snow, beyond the paper (native/drift.h): saltation erodes landed snow where the
+    friction velocity exceeds its threshold and drops it where the flux converges."""
+    mode: str = _key(_Choice(options=("none", "saltation")), "none")
+    # Aerodynamic roughness z0 of a snow surface, 1e-4 to 1e-3 m (Pomeroy & Gray 1990 use 2e-4 m).
+    roughness_m: float = _key(_float(0.0, 0.1, lo_open=True, unit="metres"), 2e-4)
+    # Unset: Li & Pomeroy 1997's dry-snow threshold from snow.temperature_c (0.33 m/s at -5 C);
+    # fresh snow moves from 0.15-0.20 m/s (Oikawa et al.). Field values reach 0.07-0.7 m/s.
+    threshold_friction_velocity_mps: float | None = _key(_float(0.0, 2.0, lo_open=True, unit="m/s"), None)
+    # A_ero of the erosion flux A_ero rho_s u* (1 - u*t^2 / u*^2), as in Tominaga-type models.
+    erosion_coefficient: float = _key(_float(0.0, 0.1, lo_open=True), 7e-4)
+    # Of the snow that lies and drifts: fresh snow 50-200 kg/m^3, wind-packed 300-400.
+    snow_density_kgm3: float = _key(_float(20.0, 917.0, unit="kg/m^3"), 150.0)
+    # The wind blows through the whole snowfall for this long, split evenly over the frames.
+    storm_duration_s: float = _key(_float(0.0, 1e7, lo_open=True, unit="seconds"), 3600.0)
 
 
 @dataclass(frozen=True)
@@ -304,7 +327,7 @@ class PublishSection:
 
 SECTIONS: dict[str, type] = {
     "shot": ShotSection, "snow": SnowSection, "grid": GridSection,
-    "wind": WindSection, "render": RenderSection, "publish": PublishSection,
+    "wind": WindSection, "drift": DriftSection, "render": RenderSection, "publish": PublishSection,
 }
 
 
@@ -322,6 +345,7 @@ class ShotConfig:
     snow: SnowSection
     grid: GridSection
     wind: WindSection
+    drift: DriftSection
     render: RenderSection
     publish: PublishSection
     path: Path  # the shot.toml, absolute
@@ -511,6 +535,7 @@ def _build(raw: dict[str, Any], sources: dict[str, str], path: Path) -> ShotConf
         raise ConfigError(f"{file_src}: missing required section [shot] (with name and scene)")
     sections = {s: _section_values(s, raw.get(s, {}), sources, file_src) for s in SECTIONS}
     _check_method_wind(sections["snow"], sections["wind"], sources, file_src)
+    _check_drift(sections["snow"], sections["wind"], sections["drift"], sources, file_src)
     return ShotConfig(path=path, **sections)
 
 
@@ -522,6 +547,20 @@ def _check_method_wind(snow: SnowSection, wind: WindSection, sources: dict[str, 
         raise ConfigError(f"{src}: snow.method = 'exposure' with wind.mode = 'fluid': the exposure preview "
                           f"tilts the snowfall by a constant wind only; use wind.mode = 'constant' (with "
                           f"wind.velocity_mps) for the preview, or snow.method = 'packages'")
+
+
+def _check_drift(snow: SnowSection, wind: WindSection, drift: DriftSection, sources: dict[str, str],
+                 default_source: str) -> None:
+    """Pairs that cannot work: a log inflow belongs to the fluid (a constant wind has no ground to
+    shape it), and saltation works on landed packages, which the exposure preview has none of."""
+    if wind.profile == "log" and wind.mode != "fluid":
+        src = sources.get("wind.profile", sources.get("wind.mode", default_source))
+        raise ConfigError(f"{src}: wind.profile = 'log' with wind.mode = {wind.mode!r}: the log profile is the "
+                          f"fluid's inflow; use wind.mode = 'fluid' or wind.profile = 'uniform'")
+    if drift.mode == "saltation" and snow.method != "packages":
+        src = sources.get("drift.mode", sources.get("snow.method", default_source))
+        raise ConfigError(f"{src}: drift.mode = 'saltation' with snow.method = {snow.method!r}: drifting snow "
+                          f"moves the packages' landed snow; use snow.method = 'packages' or drift.mode = 'none'")
 
 
 # --------------------------------------------------------------------------------------------
@@ -625,6 +664,7 @@ def hashed_settings(cfg: ShotConfig) -> dict[str, Any]:
         "snow": plain["snow"],
         "grid": {"resolution": cfg.grid.resolution, "voxel_size_m": cfg.grid.voxel_size_m},
         "wind": plain["wind"],
+        "drift": plain["drift"],
         "publish": plain["publish"],
     }
 

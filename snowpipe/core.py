@@ -95,6 +95,9 @@ def simulation_settings(cfg: ShotConfig, voxel_size_m: float) -> Any:
     first, last = cfg.shot.frames
     s.frame_count = last - first + 1
     s.fall_speed_mps = cfg.snow.fall_speed_mps
+    from snowpipe.drift import drift_settings  # drifting snow's own module (beyond the paper)
+
+    s.drift = drift_settings(cfg, native())
     return s
 
 

@@ -109,7 +109,7 @@ class ExposurePreview:
                                 "packages_slid", "packages_in_flight", "propagations", "flushes"), 0)
         return {**counts, "volume_emitted": t["volume_caught"], "volume_deposited": t["volume_deposited"],
                 "volume_lost": lost, "volume_unresolved": t["volume_unresolved"], "volume_slid": t["volume_moved"],
-                "volume_in_flight": 0.0}
+                "volume_drifted": 0.0, "volume_in_flight": 0.0}
 
     def counts(self) -> dict[str, Any]:
         """stats.json's ``exposure`` block of a frame: samples, rays, and the snow that moved."""

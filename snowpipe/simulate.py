@@ -15,7 +15,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from snowpipe import __version__, core
+from snowpipe import __version__, core, drift
 from snowpipe.config import ShotConfig, hashed_settings
 from snowpipe.exceptions import CheckpointError, Interrupted, SnowpipeError
 from snowpipe.ingest import SceneGeometry, load_scene
@@ -216,6 +216,8 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
                                 wind if is_fluid(wind) else None, snap.wind_grid)
                 queue.step()
                 depth = write_frame_depth(out_dir, frame, snap, geometry, ground=ground)
+                if "drift" in progress:
+                    drift.write_drift_png(out_dir, frame, progress["drift"])
                 kill_point("publish", frame)
                 queue.step()
                 mesh = snow_mesh(snap.snow(MESH_COVER_VOXELS), geometry, cfg.publish.mesh_adaptivity)
@@ -269,6 +271,10 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
                     record["wind"] = fluid
                 progress = {"frames_done": sim.frames_done, "next_package_id": int(sim.next_package_id),
                             "accounting": dict(sim.accounting())}
+                if cfg.drift.mode != "none":  # the frame's drift, taken before the next frame runs
+                    progress["drift"] = sim.last_drift()
+                    record["drift"] = drift.drift_record(progress["drift"], sim.accounting(),
+                                                         drift.threshold_friction_velocity(cfg, core.native()))
             queue.submit(partial(publish_and_checkpoint, frame, snap, record, progress, queue))
             del snap  # the job holds the only reference: its grids go when it is done
             if stop and frame < publish_to:

@@ -228,6 +228,7 @@ class FluidWind(_FluidGrid):
                  resolve_max_steps: int = 150, average_steps: int = 200,
                  resolve_average_steps: int = 50, ground_slip: bool = False,
                  resolve_min_changed_cells: int = 1, classify_hysteresis_voxels: float = 0.0,
+                 profile_roughness_m: float = 0.0, profile_reference_height_m: float = 10.0,
                  phi: Any = None,
                  phi_origin: Sequence[float] = (0.0, 0.0, 0.0), phi_voxel_size: float = 1.0) -> None:
         lo = _vec3(domain_min, "domain_min")
@@ -247,6 +248,8 @@ class FluidWind(_FluidGrid):
             ground_slip=bool(ground_slip), resolve_min_changed_cells=max(1, int(resolve_min_changed_cells)),
             classify_hysteresis_voxels=_positive(classify_hysteresis_voxels, "classify_hysteresis_voxels",
                                                  allow_zero=True),
+            profile_roughness_m=_positive(profile_roughness_m, "drift.roughness_m", allow_zero=True),
+            profile_reference_height_m=_positive(profile_reference_height_m, "wind.reference_height_m"),
             phi=dense, phi_origin=_vec3(phi_origin, "phi_origin"),
             phi_voxel_size=_positive(phi_voxel_size, "phi_voxel_size"))
 
@@ -333,7 +336,10 @@ def make_fluid_wind(cfg: Any, geometry: Any, wind_sim: Sequence[float]) -> Any:
     """``wind.mode = "fluid"`` for a shot: the native ``FluidWind`` (a ``WindField``) over the scene.
 
     ``cfg``: the ShotConfig (its ``wind`` section); ``geometry``: the SceneGeometry (sim frame);
-    ``wind_sim``: the global wind in the sim frame, m/s. The scene's solids come with the first
+    ``wind_sim``: the global wind in the sim frame, m/s; with ``wind.profile = "log"`` it is the wind
+    at ``wind.reference_height_m`` above the scene's floor, and the inflow, sides and top carry the
+    atmospheric boundary layer's log law with roughness ``drift.roughness_m``, which saltation
+    needs for the right u* near the ground (drift.h). The scene's solids come with the first
     ``update_solids(phi_dynamic)`` the simulation makes, which also runs the initial steady solve.
     Step caps and the re-solve threshold are the ``SHOT_*`` constants above.
     """
@@ -350,7 +356,9 @@ def make_fluid_wind(cfg: Any, geometry: Any, wind_sim: Sequence[float]) -> Any:
         average_steps=SHOT_AVERAGE_STEPS, resolve_max_steps=SHOT_RESOLVE_MAX_STEPS,
         resolve_average_steps=SHOT_RESOLVE_AVERAGE_STEPS,
         resolve_min_changed_cells=max(64, int(SHOT_RESOLVE_FRACTION * cells)),
-        classify_hysteresis_voxels=SHOT_CLASSIFY_HYSTERESIS_VOXELS).native
+        classify_hysteresis_voxels=SHOT_CLASSIFY_HYSTERESIS_VOXELS,
+        profile_roughness_m=cfg.drift.roughness_m if w.profile == "log" else 0.0,
+        profile_reference_height_m=w.reference_height_m).native
 
 
 def global_wind_sim(cfg: Any, up_axis: str) -> np.ndarray:

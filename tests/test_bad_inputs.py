@@ -53,6 +53,9 @@ COMMITTED: dict[str, tuple[str, ...]] = {
     "temperature_too_cold": ("temperature_too_cold/shot.toml", "snow.temperature_c", "-40.0", "[-35, 0]"),
     "temperature_above_zero": ("temperature_above_zero/shot.toml", "snow.temperature_c", "2.5", "[-35, 0]"),
     "truncated_usda": ("truncated_usda/scene.usda", "not a readable USD layer", "scene.usda:13:"),
+    "drift_out_of_range": ("drift_out_of_range/shot.toml", "drift.roughness_m", "0.5", "(0, 0.1]"),
+    "drift_unknown_mode": ("drift_unknown_mode/shot.toml", "drift.mode", "'hops'", "'saltation'"),
+    "log_profile_without_fluid": ("log_profile_without_fluid/shot.toml", "wind.profile", "'constant'", "'fluid'"),
 }
 
 

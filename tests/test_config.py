@@ -162,7 +162,7 @@ def test04_boundary_values_accepted_and_coerced(
     ("[grid]\nvoxel_size = 0.1\n", "did you mean grid.voxel_size_m?"),
     ("[wind]\nvelocity = [1, 0, 0]\n", "did you mean wind.velocity_mps?"),
     ("[snw]\nalpha = 0.5\n", "did you mean [snow]?"),
-    ("[zzzz]\nq = 1\n", "sections: shot, snow, grid, wind, render"),
+    ("[zzzz]\nq = 1\n", "sections: shot, snow, grid, wind, drift, render, publish"),
 ])
 def test05_unknown_key_or_section_suggests_the_closest(tmp_path: Path, text: str, suggestion: str) -> None:
     with pytest.raises(ConfigError, match=re.escape(suggestion)):

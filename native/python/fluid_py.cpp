@@ -320,7 +320,7 @@ void bind_fluid(nb::module_& m)
                 uint64_t resolve_max_steps, uint64_t average_steps, uint64_t resolve_average_steps,
                 bool ground_slip, std::optional<Dense> phi,
                 std::array<double, 3> phi_origin, double phi_voxel_size, uint64_t resolve_min_changed_cells,
-                double classify_hysteresis_voxels) {
+                double classify_hysteresis_voxels, double profile_roughness_m, double profile_reference_height_m) {
                  snowpipe::FluidWindParams p;
                  p.domain_min_m = vec(domain_min);
                  p.domain_max_m = vec(domain_max);
@@ -336,6 +336,8 @@ void bind_fluid(nb::module_& m)
                  p.ground_slip = ground_slip;
                  p.resolve_min_changed_cells = resolve_min_changed_cells;
                  p.classify_hysteresis_voxels = classify_hysteresis_voxels;
+                 p.profile_roughness_m = profile_roughness_m;
+                 p.profile_reference_height_m = profile_reference_height_m;
                  openvdb::FloatGrid::Ptr grid;
                  if (phi) grid = dense_to_grid(*phi, phi_origin, phi_voxel_size);
                  nb::gil_scoped_release release;
@@ -348,7 +350,8 @@ void bind_fluid(nb::module_& m)
              "resolve_max_steps"_a = 150, "average_steps"_a = 200, "resolve_average_steps"_a = 50,
              "ground_slip"_a = false, "phi"_a = nb::none(),
              "phi_origin"_a = std::array<double, 3>{0.0, 0.0, 0.0}, "phi_voxel_size"_a = 1.0,
-             "resolve_min_changed_cells"_a = 1, "classify_hysteresis_voxels"_a = 0.0)
+             "resolve_min_changed_cells"_a = 1, "classify_hysteresis_voxels"_a = 0.0,
+             "profile_roughness_m"_a = 0.0, "profile_reference_height_m"_a = 10.0)
         .def("update_solids",
              [](FluidWind& w, const Dense& phi, std::array<double, 3> origin, double voxel_size) {
                  auto grid = dense_to_grid(phi, origin, voxel_size);

@@ -12,6 +12,7 @@ void bind_deposit(nb::module_& m);
 void bind_simulation(nb::module_& m);
 void bind_fluid(nb::module_& m);
 void bind_exposure(nb::module_& m);
+void bind_drift(nb::module_& m);
 
 NB_MODULE(_native, m) {
     openvdb::initialize();
@@ -20,6 +21,7 @@ NB_MODULE(_native, m) {
     m.attr("__version__") = SNOWPIPE_VERSION;
     bind_levelset(m);
     bind_deposit(m);
+    bind_drift(m);
     bind_simulation(m);
     bind_fluid(m);
     bind_exposure(m);

@@ -1,5 +1,6 @@
 /// Bindings for simulation.h, transport.h (packages) and wind.h.
 #include "arrays.h"
+#include "drift_py.h"
 
 #include "simulation.h"
 #include "snow_grids.h"
@@ -35,6 +36,7 @@ nb::dict accounting_dict(const SnowSimulation& sim)
     d["volume_lost"] = a.volume_lost;
     d["volume_unresolved"] = a.volume_unresolved;
     d["volume_slid"] = a.volume_slid;
+    d["volume_drifted"] = a.volume_drifted;
     d["volume_in_flight"] = sim.volume_in_flight();
     return d;
 }
@@ -132,7 +134,8 @@ void bind_simulation(nb::module_& m)
         .def_rw("min_remainder_fraction", &SimulationSettings::min_remainder_fraction)
         .def_rw("settle_iterations", &SimulationSettings::settle_iterations)
         .def_rw("repose_rounds", &SimulationSettings::repose_rounds)
-        .def_rw("sheet_half_thickness_voxels", &SimulationSettings::sheet_half_thickness_voxels);
+        .def_rw("sheet_half_thickness_voxels", &SimulationSettings::sheet_half_thickness_voxels)
+        .def_rw("drift", &SimulationSettings::drift);
 
     m.def("plan_emission", [](const SimulationSettings& s, std::array<double, 3> lo, std::array<double, 3> hi,
                               std::array<double, 3> wind) {
@@ -187,9 +190,12 @@ void bind_simulation(nb::module_& m)
             d["deposit"] = t.deposit_s;
             d["renormalize"] = t.renormalize_s;
             d["wind"] = t.wind_s;
+            d["drift"] = t.drift_s;
             return d;
         }, "Emit this frame's packages and trace them all; returns wall seconds per phase")
         .def("accounting", &accounting_dict)
+        .def("last_drift", [](const SnowSimulation& s) { return snowpipe::py::drift_frame_dict(s.last_drift()); },
+             "The last frame's drifting snow: volumes (m^3), u* range (m/s), top-view depth change (m)")
         .def_prop_ro("initial_wind_s", &SnowSimulation::initial_wind_s,
                      "seconds construction spent in the wind's first update_solids (a fluid's initial solve)")
         .def_prop_ro("package_volume", &SnowSimulation::package_volume, "m^3 of snow one wind package carries")
@@ -217,6 +223,7 @@ void bind_simulation(nb::module_& m)
             a.volume_lost = nb::cast<double>(accounting["volume_lost"]);
             a.volume_unresolved = nb::cast<double>(accounting["volume_unresolved"]);
             a.volume_slid = nb::cast<double>(accounting["volume_slid"]);
+            a.volume_drifted = nb::cast<double>(accounting["volume_drifted"]);
             sim.restore(phi_dynamic->deepCopy(), packages_from_arrays(ints, reals), a, frames_done, next_id);
         }, "phi_dynamic"_a, "package_ints"_a, "package_reals"_a, "accounting"_a, "frames_done"_a, "next_id"_a);
 }

@@ -49,6 +49,7 @@ _IDENTITY = np.eye(4)
 ACCOUNTING_KEYS = (
     "packages_emitted", "packages_deposited", "packages_lost", "packages_stuck", "packages_slid", "propagations",
     "flushes", "volume_emitted", "volume_deposited", "volume_lost", "volume_unresolved", "volume_slid",
+    "volume_drifted",
 )
 
 

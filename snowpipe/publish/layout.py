@@ -7,6 +7,7 @@
     snow.usda               UsdUtils.StitchClips over the frame layers (+ .topology/.manifest)
     shot_snow.usda          sublayers snow.usda and the input scene
     depth/depth.NNNN.png    top-view snow depth map (and .exr, float metres)
+    drift/drift.NNNN.png    top-view change in snow depth by drifting snow (drift.mode = "saltation")
     stats.json              run statistics
 
 This module imports nothing of the simulation or of USD: ``render/``, ``validate`` and
@@ -24,6 +25,7 @@ STATS_NAME = "stats.json"
 FRAMES_DIR = "frames"
 VDB_DIR = "vdb"
 DEPTH_DIR = "depth"
+DRIFT_DIR = "drift"
 
 
 def frame_layer_path(out_dir: Path | str, frame: int) -> Path:
@@ -59,6 +61,11 @@ def depth_png_path(out_dir: Path | str, frame: int) -> Path:
 def depth_exr_path(out_dir: Path | str, frame: int) -> Path:
     """``OUT/depth/depth.NNNN.exr``: the same map as float metres (compare mode subtracts two)."""
     return Path(out_dir) / DEPTH_DIR / f"depth.{int(frame):04d}.exr"
+
+
+def drift_png_path(out_dir: Path | str, frame: int) -> Path:
+    """``OUT/drift/drift.NNNN.png``: the change in snow depth that frame's drift made."""
+    return Path(out_dir) / DRIFT_DIR / f"drift.{int(frame):04d}.png"
 
 
 def frame_published(out_dir: Path | str, frame: int) -> bool:
