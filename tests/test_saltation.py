@@ -274,3 +274,21 @@ def test10_below_the_threshold_nothing_changes(tmp_path):
         files[mode] = {p.name: p.read_bytes() for p in sorted((out / "vdb").glob("*.vdb"))}
         assert not (out / "drift").exists() or not any((out / "drift").iterdir())
     assert files["saltation"] and files["saltation"] == files["none"]
+
+
+def test11_drift_map_is_the_frames_depth_change(flat, tmp_path):
+    """OUT/drift/drift.NNNN.png: the frame's depth change on the shared diverging map
+    (render.colormap), top view, with its scale in the PNG."""
+    from OpenImageIO import ImageInput
+
+    from snowpipe import drift
+
+    _, _, _, sim = flat["saltation"]
+    path = drift.write_drift_png(tmp_path, 3, sim)
+    assert path == drift.drift_png_path(tmp_path, 3) and path.is_file()
+    image = ImageInput.open(str(path))
+    try:
+        assert image.spec().nchannels == 3
+        assert float(image.spec().get_string_attribute("snowpipe:limit_m")) > 0.0
+    finally:
+        image.close()
