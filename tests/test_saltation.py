@@ -285,7 +285,7 @@ def test11_drift_map_is_the_frames_depth_change(flat, tmp_path):
     from snowpipe.publish import layout
 
     _, _, _, sim = flat["saltation"]
-    path = drift.write_drift_png(tmp_path, 3, sim)
+    path = drift.write_drift_png(tmp_path, 3, sim.last_drift())
     assert path == layout.drift_png_path(tmp_path, 3) and path.is_file()
     image = ImageInput.open(str(path))
     try:
