@@ -247,6 +247,8 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
             bar.update(1)
             bar.set_postfix(snow_m3=f"{record['volume_m3']['measured']:.3g}")
 
+    drift_threshold = (drift.threshold_friction_velocity(cfg, core.native())
+                       if cfg.drift.mode != "none" else None)
     with PublishQueue(overlap) as queue:
         for frame in range(start, publish_to + 1):
             with log_context(frame=frame, phase="simulate"):
@@ -271,10 +273,9 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
                     record["wind"] = fluid
                 progress = {"frames_done": sim.frames_done, "next_package_id": int(sim.next_package_id),
                             "accounting": dict(sim.accounting())}
-                if cfg.drift.mode != "none":  # the frame's drift, taken before the next frame runs
+                if drift_threshold is not None:  # the frame's drift, taken before the next frame runs
                     progress["drift"] = sim.last_drift()
-                    record["drift"] = drift.drift_record(progress["drift"], sim.accounting(),
-                                                         drift.threshold_friction_velocity(cfg, core.native()))
+                    record["drift"] = drift.drift_record(progress["drift"], progress["accounting"], drift_threshold)
             queue.submit(partial(publish_and_checkpoint, frame, snap, record, progress, queue))
             del snap  # the job holds the only reference: its grids go when it is done
             if stop and frame < publish_to:
