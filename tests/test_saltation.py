@@ -155,7 +155,9 @@ def test04_drift_books_balance_exactly(cube):
 
 def test05_scoop_walls_keep_the_angle_of_repose(cube):
     """Eroded slopes obey theta_AOR like deposits (paper 4.1): the snow surface around the cube
-    is nowhere steeper than 90 deg - theta_AOR, to one map cell of discretization."""
+    is nowhere steeper than 90 deg - theta_AOR, up to the depth map's sampling: each column top
+    is placed within half a voxel, and the central difference spans two map cells, so the
+    gradient may read up to dx / (2 cell) high."""
     _, _, sim = cube
     # The snow's own top, away from the cube's walls (whose 90 deg faces are solid, not snow).
     d, x, y = _depth(sim, load_scene(load_shot(SHOTS / "fig12_drift").scene_path), 100)
@@ -166,7 +168,9 @@ def test05_scoop_walls_keep_the_angle_of_repose(cube):
     gy, gx = np.gradient(d, cell)
     slope = np.degrees(np.arctan(np.hypot(gx, gy)))[inside & np.isfinite(gx) & np.isfinite(gy)]
     limit = 90.0 - sim.angle_of_repose_deg
-    assert slope.max() <= limit + math.degrees(math.atan(1.0)) * 0.5, (slope.max(), limit)
+    dx = sim.phi_dynamic.voxel_size
+    bound = math.degrees(math.atan(math.tan(math.radians(limit)) + dx / (2.0 * cell)))
+    assert slope.max() <= bound, (slope.max(), limit, bound)
 
 
 # ---- flat open ground ----------------------------------------------------------------------
