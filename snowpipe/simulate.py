@@ -78,8 +78,8 @@ def run_simulation(
     ``OUT/checkpoint`` (``snowpipe.plumbing.checkpoint``); a later call with the same settings and scene
     resumes after the last complete frame, and does nothing when the range is published
     already. ``restart`` discards the checkpoint first. The scale guard rails
-    (``snowpipe.plumbing.resources.check_scale``) refuse a shot whose r_wp is under two voxels,
-    whose estimated work is absurd for one machine, or whose memory estimate exceeds
+    (``snowpipe.plumbing.resources.check_scale``) refuse a shot whose r_wp is under a quarter voxel (and warn under
+    two), whose estimated work is absurd for one machine, or whose memory estimate exceeds
     ``max_memory_bytes`` or the machine's available memory; ``force`` goes ahead anyway. ``stop`` (``snowpipe.plumbing.signals.StopFlag``) is checked after each
     frame's checkpoint: when set, the run ends with ``Interrupted``. Each frame publishes while
     the next one simulates (``snowpipe.publish.queue``); ``overlap=False`` publishes it first

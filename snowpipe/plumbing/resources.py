@@ -50,11 +50,15 @@ RUNTIME_BYTES = 300 * 1024**2
 
 # Guard rails against scale mistakes (a scene read in the wrong units, a typo in r_wp):
 # r_wp must span a quarter voxel: a deposit's footprint F_s of radius r_wp (paper 4.5) narrower
-# than half a voxel across falls between the grid's samples. (Issue 13 suggested two voxels, but
-# fig12_buildings ships with r_wp = 1.28 voxels and the tests run the shots on grids down to 0.48
-# voxels per r_wp, where the buildup still meets its checks; a quarter voxel still refuses the
-# 0.01 voxels of a scene read in the wrong units, and any unit slip of 4x or more on the shots.)
+# than half a voxel across falls between the grid's samples. (Issue 13 asked to refuse under two
+# voxels, but the paper's own Fig. 12 settings, which fig12_buildings ships, are 1.28 voxels, and
+# the tests run the shots on grids down to 0.48 voxels per r_wp, where the buildup still meets its
+# checks; so under two voxels warns, and a quarter voxel still refuses the 0.01 voxels of a scene
+# read in the wrong units, and any unit slip of 4x or more on the shots.)
 MIN_PACKAGE_RADIUS_VOXELS = 0.25
+# Under two voxels the footprint is resolved too coarsely for the buildup to be independent of
+# the grid (issue 13's threshold): such a shot runs, with a warning that says how to refine it.
+RESOLVED_PACKAGE_RADIUS_VOXELS = 2.0
 # A shot's work, counted in propagations (one per deposit a package makes, paper 4.5: fig10 at
 # 128 voxels made 0.83 per emitted package, so one per package is the estimate). At about a
 # millisecond per propagation (bench/paper_table2.py's "sim ms/propagation") 10^8 are more than
@@ -203,10 +207,28 @@ def scale_refusals(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int
     return problems
 
 
+def scale_warnings(cfg: ShotConfig, est: ResourceEstimate) -> list[str]:
+    """What runs but is coarser than it should be, one line each saying what to change: r_wp
+    between MIN_PACKAGE_RADIUS_VOXELS and RESOLVED_PACKAGE_RADIUS_VOXELS voxels."""
+    if cfg.snow.method == "exposure":
+        return []
+    radius_voxels = cfg.snow.package_radius_m / est.voxel_size_m
+    if not MIN_PACKAGE_RADIUS_VOXELS <= radius_voxels < RESOLVED_PACKAGE_RADIUS_VOXELS:
+        return []
+    finer = est.voxel_size_m * radius_voxels / RESOLVED_PACKAGE_RADIUS_VOXELS
+    return [f"{cfg.path}: snow.package_radius_m = {cfg.snow.package_radius_m:g} is {radius_voxels:.3g} voxels of "
+            f"{est.voxel_size_m:.4g} m, under {RESOLVED_PACKAGE_RADIUS_VOXELS:g}: the deposits' footprint is "
+            f"coarsely resolved and the buildup depends on the grid; a voxel of at most {finer:.4g} m (a finer "
+            f"grid) or snow.package_radius_m of at least {RESOLVED_PACKAGE_RADIUS_VOXELS * est.voxel_size_m:.4g} "
+            f"m resolves it"]
+
+
 def check_scale(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int | None = None, *,
                 force: bool = False) -> None:
     """Refuse (ResourceError, exit 2) a shot with a ``scale_refusals`` problem; with ``force`` log
-    each as a warning and go ahead."""
+    each as a warning and go ahead. ``scale_warnings`` are logged either way."""
+    for warning in scale_warnings(cfg, est):
+        log.warning("%s", warning)
     problems = scale_refusals(cfg, est, max_memory_bytes)
     if problems and not force:
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
