@@ -73,7 +73,7 @@ def bare_seconds(out_dir: Path, settings: RenderSettings, frames: int, threads: 
     info = usdscene.stage_info(stage)
     geometry = ShotGeometry(stage, info)
     bound = geometry.bound()
-    meshes = list(usdscene.gather_scene(stage, info.last_frame).values())
+    meshes = usdscene.gather_scene(stage, info.last_frame)
     snow = usdscene.gather_snow(stage, info.last_frame, SNOW_ALBEDO)
     scene: dict = {"type": "scene", "integrator": {"type": "path", "max_depth": 6},
                    "sun": {"type": "directional", "irradiance": settings.sun_irradiance, "direction": [
@@ -84,10 +84,12 @@ def bare_seconds(out_dir: Path, settings: RenderSettings, frames: int, threads: 
         props = mi.Properties()
         props["bsdf"] = mi.load_dict({"type": "twosided", "material": {
             "type": "diffuse", "reflectance": {"type": "rgb", "value": list(mesh.color)}}})
-        shape = mi.Mesh(f"m{i}", len(mesh.points), len(mesh.faces), props, mesh is snow, False)
+        shape = mi.Mesh(f"m{i}", len(mesh.points), len(mesh.faces), props, mesh is snow or mesh.normals is not None, False)
         params = mi.traverse(shape)
         params["vertex_positions"] = type(params["vertex_positions"])(mesh.points.reshape(-1))
         params["faces"] = type(params["faces"])(mesh.faces.reshape(-1))
+        if mesh.normals is not None:
+            params["vertex_normals"] = type(params["vertex_normals"])(mesh.normals.reshape(-1))
         params.update()
         scene[f"m{i}"] = shape
     w, h = settings.resolution

@@ -41,6 +41,8 @@ class _MeshSlot:
     color: tuple[float, float, float]
     points: np.ndarray
     faces: np.ndarray
+    normals: np.ndarray | None
+    smooth: bool  # built with vertex normals; Mitsuba cannot add or drop them in place
 
 
 def _same_array(a: np.ndarray, b: np.ndarray) -> bool:
@@ -54,17 +56,28 @@ def _same_pose(a: CameraPose, b: CameraPose | None) -> bool:
         (b.origin, b.target, b.up, b.fov_x_deg, b.near, b.far)))
 
 
-def _filled(mesh: TriMesh, anchor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mitsuba meshes need a triangle: an empty one becomes a speck that no ray finds.
+def _same_normals(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    return (a is None and b is None) or (a is not None and b is not None and _same_array(a, b))
+
+
+def _smooth(name: str, mesh: TriMesh) -> bool:
+    # The snow is always smooth: Mitsuba recomputes area-weighted normals from the points when a
+    # snow mesh comes without published ones (older output), or is an empty speck.
+    return name == "snow" or mesh.normals is not None
+
+
+def _filled(mesh: TriMesh, anchor: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Points, faces and vertex normals (or None) for Mitsuba. Mitsuba meshes need a triangle:
+    an empty one becomes a speck that no ray finds.
 
     The speck is non-degenerate (a zero-area one has no normal and makes Mitsuba warn) and
     about a millionth of the anchor's distance from the origin across.
     """
     if not mesh.is_empty:
-        return mesh.points, mesh.faces
+        return mesh.points, mesh.faces, mesh.normals
     size = 1e-6 * max(1.0, float(np.abs(anchor).max()))
     speck = anchor[None].astype(np.float32) + np.array([[0, 0, 0], [size, 0, 0], [0, size, 0]], np.float32)
-    return speck, np.array([[0, 1, 2]], np.uint32)
+    return speck, np.array([[0, 1, 2]], np.uint32), None
 
 
 def _matte_integrator(mi: ModuleType, variant: str, sun_direction: np.ndarray) -> Any:
@@ -133,20 +146,26 @@ class SceneRenderer:
         return self.mi.load_dict({"type": "twosided", "material": {
             "type": "diffuse", "reflectance": {"type": "rgb", "value": list(color)}}})
 
-    def _new_mesh(self, name: str, mesh: TriMesh, points: np.ndarray, faces: np.ndarray, smooth: bool) -> Any:
+    def _new_mesh(self, name: str, mesh: TriMesh, points: np.ndarray, faces: np.ndarray,
+                  normals: np.ndarray | None, smooth: bool) -> Any:
         props = self.mi.Properties()
         props["bsdf"] = self._bsdf(mesh.color)
         shape = self.mi.Mesh(name, len(points), len(faces), props, smooth, False)
         params = self.mi.traverse(shape)
-        self._assign(params, "", points, faces)
+        self._assign(params, "", points, faces, normals)
         return shape
 
     @staticmethod
-    def _assign(params: Any, prefix: str, points: np.ndarray, faces: np.ndarray) -> None:
+    def _assign(params: Any, prefix: str, points: np.ndarray, faces: np.ndarray, normals: np.ndarray | None) -> None:
+        """Set a mesh's arrays. Shading normals only bend the shading frame: the geometric
+        normal, which the twosided BSDF and the matte pass test against, still comes from the
+        faces. A smooth mesh given no normals gets Mitsuba's own, recomputed from the points."""
         # type(params[key]) is the variant's own array type (llvm Float, scalar ArrayXf, ...).
-        pos_key, face_key = f"{prefix}vertex_positions", f"{prefix}faces"
-        params[pos_key] = type(params[pos_key])(np.ascontiguousarray(points, np.float32).reshape(-1))
-        params[face_key] = type(params[face_key])(np.ascontiguousarray(faces, np.uint32).reshape(-1))
+        arrays = {"vertex_positions": (points, np.float32), "faces": (faces, np.uint32)}
+        if normals is not None:
+            arrays["vertex_normals"] = (normals, np.float32)
+        for key, (values, dtype) in arrays.items():
+            params[prefix + key] = type(params[prefix + key])(np.ascontiguousarray(values, dtype).reshape(-1))
         params.update()
 
     def _sensor(self, pose: CameraPose) -> dict[str, Any]:
@@ -180,9 +199,10 @@ class SceneRenderer:
         }
         self._slots = {}
         for name, mesh in meshes.items():
-            points, faces = _filled(mesh, anchor)
-            shape = self._new_mesh(name, mesh, points, faces, smooth=name == "snow")
-            self._slots[name] = _MeshSlot(name, shape, mesh.color, points, faces)
+            points, faces, normals = _filled(mesh, anchor)
+            smooth = _smooth(name, mesh)
+            shape = self._new_mesh(name, mesh, points, faces, normals, smooth)
+            self._slots[name] = _MeshSlot(name, shape, mesh.color, points, faces, normals, smooth)
             scene[name] = shape
         self._scene = self.mi.load_dict(scene)
         self._pose = pose
@@ -197,9 +217,9 @@ class SceneRenderer:
             return False
         for name, mesh in meshes.items():
             slot = self._slots[name]
-            points, faces = _filled(mesh, anchor)
-            if slot.color != mesh.color:
-                return False  # a new albedo means a new BSDF object: rebuild
+            points, faces, _ = _filled(mesh, anchor)
+            if slot.color != mesh.color or slot.smooth != _smooth(name, mesh):
+                return False  # a new albedo means a new BSDF object, new normals a new mesh: rebuild
             if not self.resizable and (len(points) != len(slot.points) or len(faces) != len(slot.faces)):
                 return False
         return True
@@ -213,11 +233,11 @@ class SceneRenderer:
         params = self.mi.traverse(self._scene)
         for name, mesh in meshes.items():
             slot = self._slots[name]
-            points, faces = _filled(mesh, anchor)
-            if _same_array(points, slot.points) and _same_array(faces, slot.faces):
+            points, faces, normals = _filled(mesh, anchor)
+            if _same_array(points, slot.points) and _same_array(faces, slot.faces) and _same_normals(normals, slot.normals):
                 continue
-            self._assign(params, f"{name}.", points, faces)
-            slot.points, slot.faces = points, faces
+            self._assign(params, f"{name}.", points, faces, normals)
+            slot.points, slot.faces, slot.normals = points, faces, normals
         if not _same_pose(pose, self._pose):
             self._set_camera(params, pose)
 

@@ -122,7 +122,7 @@ class ShotGeometry:
         key = self.info.first_frame if self.static else frame
         if key not in self._scene_cache:
             merged = usdscene.gather_scene(self.stage, key)
-            self._scene_cache = {key: {f"scene_{i}": m for i, m in enumerate(merged.values())}}
+            self._scene_cache = {key: {f"scene_{i}": m for i, m in enumerate(merged)}}
         return self._scene_cache[key]
 
     def meshes(self, frame: int) -> dict[str, usdscene.TriMesh]:

@@ -1,9 +1,13 @@
 """Reading the published shot: stage metadata, scene and snow triangles, USD cameras.
 
 Geometry is returned in the stage's own space and units (the renderer renders there). The
-scene walk mirrors a careful ingest: native instances through instance proxies, PointInstancers
-expanded (their prototypes are not drawn where they are defined), invisible prims and guide or
-proxy purposes skipped, ``class`` prims and undefined ``over`` prims ignored.
+scene is walked by ``snowpipe.geometry.walker``, the walk the simulation collided with, so the
+same prims are drawn with the same triangles (mirrored copies flipped back outward). Two things
+differ, as options of that walk: prims with ``snowpipe:collider = false`` are drawn (they only
+do not collide), and the published snow under ``/Snow`` is left to ``gather_snow``.
+
+Curved gprims and meshes with authored normals are smooth-shaded through per-vertex normals
+(``snowpipe.geometry.tessellate.shading_normals``); the rest is drawn flat.
 """
 from __future__ import annotations
 
@@ -15,29 +19,28 @@ import numpy as np
 from pxr import Gf, Usd, UsdGeom
 
 from render.errors import RenderInputError
-from snowpipe.exceptions import MeshError
+from snowpipe.exceptions import MeshError, SceneError
+from snowpipe.geometry.tessellate import shading_normals, tessellate_gprim, vertex_normals
+from snowpipe.geometry.walker import DEFAULT_GREY, Color, place_copies, place_normals, walk_gprims
 from snowpipe.publish.layout import shot_layer_path
-from snowpipe.tessellate import is_surface_gprim, tessellate_gprim
 
 log = logging.getLogger(__name__)
 
 SNOW_ROOT = "/Snow"
 SNOW_MESH = "/Snow/Mesh"
-DEFAULT_GREY = (0.5, 0.5, 0.5)
+# Only for scene_is_static's look at time samples; the geometry walk is the shared one.
 _PREDICATE = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
-_SKIPPED_PURPOSES = (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy)
-
-Color = tuple[float, float, float]
-Triangles = tuple[np.ndarray, np.ndarray]  # points (N,3) float64, faces (M,3) int32
 
 
 @dataclass
 class TriMesh:
-    """Triangles in stage space: points (N,3) float32, faces (M,3) uint32, linear RGB albedo."""
+    """Triangles in stage space: points (N,3) float32, faces (M,3) uint32, linear RGB albedo,
+    and unit vertex normals (N,3) float32 for smooth shading, or None to shade flat."""
 
     points: np.ndarray
     faces: np.ndarray
     color: Color = DEFAULT_GREY
+    normals: np.ndarray | None = None
 
     @staticmethod
     def empty(color: Color = DEFAULT_GREY) -> TriMesh:
@@ -99,163 +102,62 @@ def up_vector(up_axis: str) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
-# Per-prim geometry in the prim's local space
+# Scene and snow geometry
 # ---------------------------------------------------------------------------------------------
 
-
-def _gprim_triangles(prim: Usd.Prim, time: Usd.TimeCode) -> Triangles | None:
-    """A surface gprim's local triangles, tessellated exactly as the simulation collided with them
-    (``snowpipe.tessellate``: the one tessellator, int32 indices, right-handed); None for prim
-    types that have no surface to draw."""
-    if not is_surface_gprim(prim):
-        if prim.IsA(UsdGeom.Gprim):
-            log.debug("%s: %s is not drawn (no surface to triangulate)", prim.GetPath(), prim.GetTypeName())
-        return None
-    try:
-        return tessellate_gprim(prim, time, str(prim.GetPath()))
-    except MeshError as exc:
-        raise RenderInputError(str(exc)) from None
+Piece = tuple[np.ndarray, np.ndarray, np.ndarray | None]  # points (stage space), faces, normals or None
+MeshKey = tuple[Color, bool]  # colour, smooth-shaded
 
 
-def _display_color(prim: Usd.Prim, time: Usd.TimeCode) -> Color:
-    """Authored displayColor (inherited constants included), averaged if it varies per face."""
-    primvar = UsdGeom.PrimvarsAPI(prim).FindPrimvarWithInheritance(UsdGeom.Tokens.primvarsDisplayColor)
-    if not primvar or not primvar.HasAuthoredValue():
-        return DEFAULT_GREY
-    values = primvar.ComputeFlattened(time)
-    if values is None or len(values) == 0:
-        return DEFAULT_GREY
-    mean = np.clip(np.asarray(values, dtype=np.float64).reshape(-1, 3).mean(axis=0), 0.0, 1.0)
-    # Rounded so prims that share a colour share one Mitsuba mesh.
-    return (round(float(mean[0]), 4), round(float(mean[1]), 4), round(float(mean[2]), 4))
+def _placed_pieces(points: np.ndarray, faces: np.ndarray, normals: np.ndarray | None,
+                   matrices: np.ndarray) -> Piece:
+    placed, triangles = place_copies(points, faces, matrices)
+    return placed, triangles, None if normals is None else place_normals(normals, matrices)
 
 
-def _apply(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    """Row-vector points times a USD (row-vector convention) 4x4 matrix."""
-    return points @ matrix[:3, :3] + matrix[3, :3]
-
-
-# ---------------------------------------------------------------------------------------------
-# Scene walk
-# ---------------------------------------------------------------------------------------------
-
-Piece = tuple[Color, np.ndarray, np.ndarray]  # colour, points (root space), faces
-
-
-class _Walker:
-    """Collects triangles below a root, in the root's space, expanding PointInstancers."""
-
-    def __init__(self, stage: Usd.Stage, time: Usd.TimeCode) -> None:
-        self.time = time
-        self.xforms = UsdGeom.XformCache(time)
-        self.prototype_roots = _prototype_roots(stage)
-        self._prototype_cache: dict[str, list[Piece]] = {}
-
-    def _skipped(self, prim: Usd.Prim) -> bool:
-        imageable = UsdGeom.Imageable(prim)
-        if not imageable:
-            return False
-        if imageable.GetVisibilityAttr().Get(self.time) == UsdGeom.Tokens.invisible:
-            return True
-        return imageable.GetPurposeAttr().Get(self.time) in _SKIPPED_PURPOSES
-
-    def _to_root(self, prim: Usd.Prim, root: Usd.Prim | None) -> np.ndarray:
-        if root is None:
-            return np.array(self.xforms.GetLocalToWorldTransform(prim))
-        matrix, _ = self.xforms.ComputeRelativeTransform(prim, root)
-        return np.array(matrix)
-
-    def walk(self, root: Usd.Prim | None, start: Usd.Prim, skip_paths: tuple[str, ...]) -> list[Piece]:
-        """Pieces below ``start``; transforms are relative to ``root`` (None = world)."""
-        pieces: list[Piece] = []
-        iterator = iter(Usd.PrimRange(start, _PREDICATE))
-        for prim in iterator:
-            path = str(prim.GetPath())
-            if prim.IsPseudoRoot():
-                continue
-            if path in skip_paths or (root is None and path in self.prototype_roots) or self._skipped(prim):
-                iterator.PruneChildren()
-                continue
-            if prim.IsA(UsdGeom.PointInstancer):
-                iterator.PruneChildren()
-                pieces += self._expand_instancer(prim, self._to_root(prim, root))
-                continue
-            tris = _gprim_triangles(prim, self.time)
-            if tris is None:
-                continue
-            points, faces = tris
-            if len(faces):
-                pieces.append((_display_color(prim, self.time), _apply(points, self._to_root(prim, root)), faces))
-        return pieces
-
-    def _prototype(self, proto: Usd.Prim) -> list[Piece]:
-        key = str(proto.GetPath())
-        if key not in self._prototype_cache:
-            # IncludeProtoXform (the default) puts the prototype root's own transform into the
-            # instance matrices, so the prototype's geometry is expressed relative to that root.
-            self._prototype_cache[key] = self.walk(proto, proto, ())
-        return self._prototype_cache[key]
-
-    def _expand_instancer(self, prim: Usd.Prim, instancer_to_root: np.ndarray) -> list[Piece]:
-        instancer = UsdGeom.PointInstancer(prim)
-        matrices = instancer.ComputeInstanceTransformsAtTime(self.time, self.time)
-        proto_indices = instancer.GetProtoIndicesAttr().Get(self.time)
-        targets = instancer.GetPrototypesRel().GetTargets()
-        if matrices is None or proto_indices is None or len(matrices) == 0:
-            return []
-        # The mask (invisibleIds, inactiveIds) is applied by dropping those rows; recompute
-        # the kept protoIndices the same way so rows and prototypes stay aligned.
-        mask = instancer.ComputeMaskAtTime(self.time)
-        proto_idx = np.asarray(proto_indices, dtype=np.int64)
-        if mask:
-            proto_idx = proto_idx[np.asarray(mask, dtype=bool)]
-        inst = np.asarray(matrices, dtype=np.float64).reshape(-1, 4, 4) @ instancer_to_root  # (K,4,4)
-        pieces: list[Piece] = []
-        for index, target in enumerate(targets):
-            chosen = inst[proto_idx == index]
-            proto = prim.GetStage().GetPrimAtPath(target)
-            if len(chosen) == 0 or not proto:
-                continue
-            for color, points, faces in self._prototype(proto):
-                placed = np.einsum("nj,kji->kni", points, chosen[:, :3, :3]) + chosen[:, None, 3, :3]
-                offsets = (np.arange(len(chosen)) * len(points))[:, None, None]
-                pieces.append((color, placed.reshape(-1, 3), (faces[None] + offsets).reshape(-1, 3)))
-        return pieces
-
-
-def _prototype_roots(stage: Usd.Stage) -> set[str]:
-    roots: set[str] = set()
-    for prim in Usd.PrimRange(stage.GetPseudoRoot(), _PREDICATE):
-        if prim.IsA(UsdGeom.PointInstancer):
-            roots.update(str(t) for t in UsdGeom.PointInstancer(prim).GetPrototypesRel().GetTargets())
-    return roots
-
-
-def _merge(pieces: list[Piece]) -> dict[Color, TriMesh]:
-    """One TriMesh per colour: fewer, larger Mitsuba shapes render and update faster."""
-    grouped: dict[Color, list[Piece]] = {}
-    for piece in pieces:
-        grouped.setdefault(piece[0], []).append(piece)
-    merged: dict[Color, TriMesh] = {}
-    for color in sorted(grouped):
-        points, faces, offset = [], [], 0
-        for _, pts, fcs in grouped[color]:
+def _merge(grouped: dict[MeshKey, list[Piece]]) -> list[TriMesh]:
+    """One TriMesh per colour and shading: fewer, larger Mitsuba shapes render and update
+    faster, and a Mitsuba mesh has vertex normals for all its vertices or none."""
+    merged = []
+    for color, smooth in sorted(grouped):
+        points, faces, normals, offset = [], [], [], 0
+        for pts, fcs, nrm in grouped[color, smooth]:
             points.append(pts)
             faces.append(fcs + offset)
+            normals.append(nrm)
             offset += len(pts)
-        merged[color] = TriMesh(np.concatenate(points).astype(np.float32),
-                                np.concatenate(faces).astype(np.uint32), color)
+        merged.append(TriMesh(np.concatenate(points).astype(np.float32), np.concatenate(faces).astype(np.uint32),
+                              color, np.concatenate(normals).astype(np.float32) if smooth else None))
     return merged
 
 
-def gather_scene(stage: Usd.Stage, frame: float) -> dict[Color, TriMesh]:
-    """Every renderable surface except the snow, at ``frame``, merged per display colour."""
-    walker = _Walker(stage, Usd.TimeCode(frame))
-    return _merge(walker.walk(None, stage.GetPseudoRoot(), (SNOW_ROOT,)))
+def gather_scene(stage: Usd.Stage, frame: float) -> list[TriMesh]:
+    """Every renderable surface except the snow, at ``frame``, merged per display colour and
+    shading (smooth or flat), in a stable order.
+
+    @throw RenderInputError naming the prim for geometry or art direction the simulation would refuse.
+    """
+    time = Usd.TimeCode(frame)
+    try:
+        walk = walk_gprims(stage, time, stage.GetRootLayer().identifier, prune_non_colliders=False,
+                           skip_paths=(SNOW_ROOT,), shading=True)
+        grouped: dict[MeshKey, list[Piece]] = {}
+        for placement in walk.placements:
+            matrices, _, _, colors = placement.copies(walk)
+            local: Piece = (placement.points, placement.triangles, None)
+            if placement.corner_normals is not None:
+                local = vertex_normals(placement.points, placement.triangles, placement.corner_normals)
+            for color in sorted(set(colors)):
+                chosen = np.array([c == color for c in colors])
+                grouped.setdefault((color, local[2] is not None), []).append(_placed_pieces(*local, matrices[chosen]))
+    except (MeshError, SceneError) as exc:
+        raise RenderInputError(str(exc)) from None
+    return _merge(grouped)
 
 
 def gather_snow(stage: Usd.Stage, frame: float, albedo: float) -> TriMesh:
-    """The snow surface at ``frame`` (possibly empty: no snow has landed yet)."""
+    """The snow surface at ``frame`` (possibly empty: no snow has landed yet), smooth-shaded
+    by the vertex normals it is published with."""
     color = (albedo, albedo, albedo)
     prim = stage.GetPrimAtPath(SNOW_MESH)
     if not prim or not prim.IsA(UsdGeom.Mesh):
@@ -263,11 +165,19 @@ def gather_snow(stage: Usd.Stage, frame: float, albedo: float) -> TriMesh:
     time = Usd.TimeCode(frame)
     if not UsdGeom.Mesh(prim).GetPointsAttr().Get(time):  # no snow has landed yet
         return TriMesh.empty(color)
-    tris = _gprim_triangles(prim, time)
-    if tris is None or len(tris[1]) == 0:
-        return TriMesh.empty(color)
-    to_world = np.array(UsdGeom.XformCache(time).GetLocalToWorldTransform(prim))
-    return TriMesh(_apply(tris[0], to_world).astype(np.float32), tris[1].astype(np.uint32), color)
+    where = f"{stage.GetRootLayer().identifier}: {SNOW_MESH}"
+    try:
+        points, faces = tessellate_gprim(prim, time, where)
+        corner_normals = shading_normals(prim, time, points, faces, where)
+    except MeshError as exc:
+        raise RenderInputError(str(exc)) from None
+    local: Piece = (points, faces, None)
+    if corner_normals is not None:
+        local = vertex_normals(points, faces, corner_normals)
+    to_world = np.array(UsdGeom.XformCache(time).GetLocalToWorldTransform(prim))[None]
+    placed, triangles, normals = _placed_pieces(*local, to_world)
+    return TriMesh(placed.astype(np.float32), triangles.astype(np.uint32), color,
+                   None if normals is None else normals.astype(np.float32))
 
 
 def scene_is_static(stage: Usd.Stage) -> bool:

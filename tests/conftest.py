@@ -18,7 +18,7 @@ def rng() -> np.random.Generator:
 
 def box_mesh(lo: Any, hi: Any) -> tuple[np.ndarray, np.ndarray]:
     """Closed axis-aligned box, outward-wound triangles (sim frame, metres)."""
-    from snowpipe.tessellate import box
+    from snowpipe.geometry.tessellate import box
 
     points, triangles = box(1.0)
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
@@ -30,7 +30,7 @@ def sphere_level_set(radius: float, voxel_size: float, half_width: int = 3) -> A
     scan-converted by the core. Its facets lie within r (1 - cos^2(pi/256)) = 1.5e-4 r of the
     sphere, far under a voxel for the radii the tests use."""
     from snowpipe import _native
-    from snowpipe.tessellate import sphere
+    from snowpipe.geometry.tessellate import sphere
 
     points, triangles = sphere(radius, 256, 128)
     phi, _, _ = _native.scan_convert(np.ascontiguousarray(points, np.float64),

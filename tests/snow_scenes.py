@@ -42,7 +42,7 @@ class SceneParts:
 
 def box_mesh(lo: Any, hi: Any) -> tuple[np.ndarray, np.ndarray]:
     """Closed axis-aligned box, outward-wound triangles (sim frame, metres)."""
-    from snowpipe.tessellate import box
+    from snowpipe.geometry.tessellate import box
 
     points, triangles = box(1.0)
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
@@ -50,7 +50,7 @@ def box_mesh(lo: Any, hi: Any) -> tuple[np.ndarray, np.ndarray]:
 
 
 def sphere_mesh(centre: Any, radius: float, segments: int = 96, rings: int = 48) -> tuple[np.ndarray, np.ndarray]:
-    from snowpipe.tessellate import sphere
+    from snowpipe.geometry.tessellate import sphere
 
     points, triangles = sphere(radius, segments=segments, rings=rings)
     return points + np.asarray(centre, float), triangles

@@ -17,7 +17,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, Vt
 
 from snowpipe.exceptions import MeshError, SceneError
 from snowpipe.ingest import SceneGeometry, load_scene, open_stage, scene_summary
-from snowpipe.tessellate import RINGS, SEGMENTS
+from snowpipe.geometry.tessellate import RINGS, SEGMENTS
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 ASSETS = SHARED / "assets"

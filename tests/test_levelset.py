@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from snowpipe import _native
-from snowpipe.tessellate import sphere
+from snowpipe.geometry.tessellate import sphere
 
 from conftest import SHARED, box_mesh, sphere_level_set
 

@@ -18,7 +18,7 @@ from render import backend, camera, display, images, tonemap, usdscene
 from render.errors import BackendError
 from render.pipeline import FrameJob, ShotGeometry, camera_for, render_shot
 from render.settings import RenderSettings
-from snowpipe import tessellate
+from snowpipe.geometry import tessellate
 from snowpipe.exceptions import MeshError
 from published_fixture import BOX_SIZE_M, FIXTURE_TEMPERATURE_C, SNOW_DEPTH_M, publish_fixture
 
@@ -51,7 +51,7 @@ def rendered(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
 
 
 def test01_triangulate_ngons_and_holes_as_the_simulation_does() -> None:
-    """The renderer draws through snowpipe.tessellate, the tessellator the simulation collides
+    """The renderer draws through snowpipe.geometry.tessellate, the tessellator the simulation collides
     with: a quad, a triangle (a hole) and a pentagon give 2 + 3 triangles; bad counts name the prim."""
     tris = tessellate.triangulate_polygons(np.array([4, 3, 5]), np.arange(12), 12, np.array([1]), "/M")
     assert len(tris) == (4 - 2) + (5 - 2) and tris.dtype == np.int32
@@ -75,7 +75,7 @@ def test02_gprims_are_closed_and_fill_their_extent(shape: tuple[np.ndarray, np.n
 def test03_instanced_scene_gathers_like_an_ingest(tmp_path: Path) -> None:
     out = publish_fixture(tmp_path / "inst", instanced=True)
     stage = usdscene.open_published(out)
-    meshes = list(usdscene.gather_scene(stage, 1).values())
+    meshes = usdscene.gather_scene(stage, 1)
     # ground (2) + instanced box (12) + two PointInstancer pebbles (12 each); the class
     # prim, the invisible cube, the guide sphere and the pebble prototype are not drawn.
     assert sum(len(m.faces) for m in meshes) == 2 + 12 + 2 * 12

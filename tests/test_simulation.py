@@ -9,7 +9,7 @@ import pytest
 
 from snowpipe import _native
 from snowpipe.publish.depthmap import column_depths
-from snowpipe.tessellate import sphere
+from snowpipe.geometry.tessellate import sphere
 
 from conftest import box_mesh, make_simulation, rotate_x
 

@@ -36,9 +36,9 @@ def test02_the_library_never_imports_the_cli() -> None:
 
 
 def test03_render_reads_only_published_output() -> None:
-    """render/ may use the output layout, the one USD-geometry module (the tessellator the
-    simulation collides with), atomic files and the error types: nothing of the simulation."""
-    allowed = ("snowpipe.publish.layout", "snowpipe.tessellate", "snowpipe.plumbing.fsutil", "snowpipe.exceptions")
+    """render/ may use the output layout, the one USD-geometry module (the walker and tessellator
+    the simulation collides with), atomic files and the error types: nothing of the simulation."""
+    allowed = ("snowpipe.publish.layout", "snowpipe.geometry", "snowpipe.plumbing.fsutil", "snowpipe.exceptions")
     offenders = [(f, n, m) for f, n, m in imports("render")
                  if m.startswith("snowpipe") and not m.startswith(allowed)]
     assert offenders == []
@@ -51,3 +51,34 @@ def test04_published_names_are_spelled_once() -> None:
                  for p in sorted((REPO / folder).rglob("*.py")) if p.name != "layout.py"
                  for name in names if name in p.read_text()]
     assert offenders == []
+
+
+def test05_one_geometry_walker() -> None:
+    """The ingest and the renderer both walk the stage through snowpipe.geometry.walker, and it
+    imports nothing of the simulation (render/ may import it). No other module walks a stage's
+    namespace (PrimRange, Traverse, GetFilteredChildren...) except two that read the published
+    /Snow prims, not the scene's gprims: validate's checks and the renderer's test for animation."""
+    for user in ("snowpipe/ingest.py", "render/usdscene.py"):
+        assert any(m == "snowpipe.geometry.walker.walk_gprims" for f, _, m in imports(user.rsplit("/", 1)[0])
+                   if f == user), f"{user} does not walk the stage with walk_gprims"
+    walker_imports = [m for f, _, m in imports("snowpipe/geometry") if m.startswith("snowpipe")]
+    assert all(m.startswith(("snowpipe.geometry", "snowpipe.exceptions")) for m in walker_imports), walker_imports
+    walking = {"PrimRange", "Traverse", "TraverseAll", "GetFilteredChildren", "GetAllChildren",
+               "GetFilteredDescendants", "GetDescendants"}
+    allowed = {("snowpipe/geometry/walker.py", "walk_children"), ("snowpipe/validate.py", "_check_meshes"),
+               ("snowpipe/validate.py", "_check_volumes"), ("render/usdscene.py", "scene_is_static")}
+    offenders, walkers = [], set()
+    for folder in ("snowpipe", "render"):
+        for path in sorted((REPO / folder).rglob("*.py")):
+            name = str(path.relative_to(REPO))
+            for function in ast.walk(ast.parse(path.read_text())):
+                if not isinstance(function, ast.FunctionDef):
+                    continue
+                calls = {node.func.attr for node in ast.walk(function)
+                         if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)}
+                if calls & walking:
+                    walkers.add((name, function.name))
+                    if (name, function.name) not in allowed:
+                        offenders.append((name, function.name, sorted(calls & walking)))
+    assert offenders == []
+    assert walkers == allowed, "an allowed walk has moved or gone: update the list"

@@ -2,7 +2,9 @@
 
 Two layers: pure numpy shape builders (``triangulate_polygons``, ``box``, ``plane``,
 ``surface_of_revolution`` and the quadrics built on it), then ``tessellate_gprim`` which reads a
-prim's schema attributes and calls them. ``snowpipe.ingest`` places the results in the world.
+prim's schema attributes and calls them. ``snowpipe.geometry.walker`` places the results in the
+world for the simulation and the renderer alike. ``shading_normals`` and ``vertex_normals`` add
+what only the renderer needs: smooth normals for the curved gprims and authored mesh normals.
 
 Every builder returns ``(points, triangles)``: ``points`` (P,3) float64 and ``triangles`` (T,3)
 int32, wound counter-clockwise seen from outside (right-handed, outward normals), so a
@@ -257,35 +259,48 @@ def _sphere(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Shape:
     return sphere(_positive(prim, "radius", time, where))
 
 
-def _cylinder(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Shape:
+# (radius_bottom, radius_top, height, axis) of the capped frustums and of the capsules, read and
+# checked once, for the triangles and for their shading normals alike.
+Params = tuple[float, float, float, str]
+
+
+def _cylinder_params(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Params:
     radius = _positive(prim, "radius", time, where)
-    return frustum(radius, radius, _positive(prim, "height", time, where), _axis(prim, time, where))
+    return radius, radius, _positive(prim, "height", time, where), _axis(prim, time, where)
 
 
-def _cylinder_1(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Shape:
+def _cylinder_1_params(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Params:
     bottom = _positive(prim, "radiusBottom", time, where, allow_zero=True)
     top = _positive(prim, "radiusTop", time, where, allow_zero=True)
     if bottom == top == 0.0:
         raise MeshError(f"{where}: radiusBottom and radiusTop are both 0; at least one must be > 0")
-    return frustum(bottom, top, _positive(prim, "height", time, where), _axis(prim, time, where))
+    return bottom, top, _positive(prim, "height", time, where), _axis(prim, time, where)
 
 
-def _cone(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Shape:
+def _cone_params(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Params:
     radius = _positive(prim, "radius", time, where)
-    return frustum(radius, 0.0, _positive(prim, "height", time, where), _axis(prim, time, where))
+    return radius, 0.0, _positive(prim, "height", time, where), _axis(prim, time, where)
 
 
-def _capsule(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Shape:
+def _capsule_params(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Params:
     radius = _positive(prim, "radius", time, where)
     height = _positive(prim, "height", time, where, allow_zero=True)
-    return capsule(radius, radius, height, _axis(prim, time, where))
+    return radius, radius, height, _axis(prim, time, where)
 
 
-def _capsule_1(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Shape:
+def _capsule_1_params(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Params:
     bottom = _positive(prim, "radiusBottom", time, where)
     top = _positive(prim, "radiusTop", time, where)
     height = _positive(prim, "height", time, where, allow_zero=True)
-    return capsule(bottom, top, height, _axis(prim, time, where))
+    return bottom, top, height, _axis(prim, time, where)
+
+
+_FRUSTUM_PARAMS: dict[type, Callable[[Usd.Prim, Usd.TimeCode, str], Params]] = {
+    UsdGeom.Cylinder: _cylinder_params, UsdGeom.Cylinder_1: _cylinder_1_params, UsdGeom.Cone: _cone_params,
+}
+_CAPSULE_PARAMS: dict[type, Callable[[Usd.Prim, Usd.TimeCode, str], Params]] = {
+    UsdGeom.Capsule: _capsule_params, UsdGeom.Capsule_1: _capsule_1_params,
+}
 
 
 def _plane(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Shape:
@@ -298,11 +313,10 @@ _READERS: list[tuple[type, Callable[[Usd.Prim, Usd.TimeCode, str], Shape]]] = [
     (UsdGeom.Mesh, _mesh),
     (UsdGeom.Cube, _cube),
     (UsdGeom.Sphere, _sphere),
-    (UsdGeom.Cylinder, _cylinder),
-    (UsdGeom.Cylinder_1, _cylinder_1),
-    (UsdGeom.Cone, _cone),
-    (UsdGeom.Capsule, _capsule),
-    (UsdGeom.Capsule_1, _capsule_1),
+    *((schema, lambda prim, time, where, read=read: frustum(*read(prim, time, where)))
+      for schema, read in _FRUSTUM_PARAMS.items()),
+    *((schema, lambda prim, time, where, read=read: capsule(*read(prim, time, where)))
+      for schema, read in _CAPSULE_PARAMS.items()),
     (UsdGeom.Plane, _plane),
 ]
 
@@ -328,3 +342,150 @@ def tessellate_gprim(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Shape:
                 triangles = triangles[:, ::-1].copy()
             return points, triangles
     raise ValueError(f"{where}: type {prim.GetTypeName()!r} is not a supported surface gprim")
+
+
+# --------------------------------------------------------------------------------------------
+# Shading normals (render only: the simulation collides with the triangles alone)
+#
+# Normals are given per triangle corner, against ``tessellate_gprim``'s own points and triangles,
+# so the collision geometry stays exactly what it was: a quadric's builders share a ring of
+# points between a cap and the side, and the crease there is kept by giving the two faces'
+# corners different normals. ``vertex_normals`` then splits those points for a renderer.
+
+
+def _unit(vectors: np.ndarray) -> np.ndarray:
+    length = np.linalg.norm(vectors, axis=-1, keepdims=True)
+    return vectors / np.where(length > 0.0, length, 1.0)
+
+
+def _frustum_side_normals(corners: np.ndarray, axis: str, radius_bottom: float, radius_top: float,
+                          height: float) -> np.ndarray:
+    """Analytic normals of a frustum's side at triangle ``corners`` (T,3,3).
+
+    The side's profile runs from (radius_bottom, -height/2) to (radius_top, height/2) in
+    (radial, axial), so its outward normal is (height, radius_bottom - radius_top). A corner on
+    the axis (a cone's apex) has no radial direction of its own; it takes its triangle's.
+    """
+    along = "XYZ".index(axis)
+    radial = corners.copy()
+    radial[..., along] = 0.0
+    on_axis = np.linalg.norm(radial, axis=-1, keepdims=True) == 0.0
+    radial = np.where(on_axis, radial.mean(axis=1, keepdims=True), radial)
+    normals = _unit(radial) * height
+    normals[..., along] = radius_bottom - radius_top
+    return _unit(normals)
+
+
+def frustum_normals(points: np.ndarray, triangles: np.ndarray, radius_bottom: float, radius_top: float,
+                    height: float, axis: str) -> np.ndarray:
+    """Corner normals (T,3,3) of ``frustum``'s triangles: smooth around the side, flat caps, and
+    a crease where they meet. A cap triangle is one whose three corners lie in one cap plane."""
+    corners = points[triangles]
+    heights = corners[..., "XYZ".index(axis)]
+    on_cap = (heights == heights[:, :1]).all(axis=1)
+    cap_normals = np.zeros_like(corners)
+    cap_normals[..., "XYZ".index(axis)] = np.sign(heights)
+    side_normals = _frustum_side_normals(corners, axis, radius_bottom, radius_top, height)
+    return np.where(on_cap[:, None, None], cap_normals, side_normals)
+
+
+def capsule_normals(points: np.ndarray, triangles: np.ndarray, radius_bottom: float, radius_top: float,
+                    height: float, axis: str) -> np.ndarray:
+    """Corner normals (T,3,3) of ``capsule``'s triangles: each hemisphere's from its centre
+    (+-height/2 on the axis), the band between the two equators a frustum's side. A triangle
+    belongs to the part its centroid lies in, so the equator rings, shared by a hemisphere and
+    the band, keep both normals (equal when the radii are, a crease when they differ)."""
+    along = "XYZ".index(axis)
+    corners = points[triangles]
+    centroid_height = corners[..., along].mean(axis=1)
+    half = np.zeros(3)
+    half[along] = height / 2.0
+    bottom, top = _unit(corners + half), _unit(corners - half)
+    band = _frustum_side_normals(corners, axis, radius_bottom, radius_top, height)
+    part = np.where(centroid_height < -height / 2.0, 0, np.where(centroid_height > height / 2.0, 2, 1))
+    return np.choose(part[:, None, None], [bottom, band, top])
+
+
+def _authored_mesh_normals(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> np.ndarray | None:
+    """A Mesh's authored normals (``primvars:normals`` over ``normals``) at its triangle corners.
+
+    constant, uniform, varying, vertex and faceVarying interpolation are honoured; normals of the
+    wrong count or with a zero/non-finite entry are ignored (drawn flat) with a warning, as Hydra
+    ignores them, since they cannot change what is drawn, only how it is shaded.
+    """
+    mesh = UsdGeom.Mesh(prim)
+    primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar("normals")
+    if primvar and primvar.HasAuthoredValue():
+        values, interpolation = primvar.ComputeFlattened(time), primvar.GetInterpolation()
+    elif mesh.GetNormalsAttr().HasAuthoredValue():
+        values, interpolation = mesh.GetNormalsAttr().Get(time), mesh.GetNormalsInterpolation()
+    else:
+        return None
+    normals = np.asarray(values if values is not None else [], dtype=np.float64).reshape(-1, 3)
+    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(time), dtype=np.int64)
+    indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(time), dtype=np.int64)
+    holes = mesh.GetHoleIndicesAttr().Get(time)
+    # The same fan as _mesh's, over face-vertex slots instead of points: corner c of triangle t
+    # is slot slots[t, c], which names its point, its face and its faceVarying value.
+    slots = triangulate_polygons(counts, np.arange(indices.size), indices.size,
+                                 holes if holes is not None else [], where)
+    if mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded:
+        slots = slots[:, ::-1]
+    lookup = {
+        UsdGeom.Tokens.constant: (1, np.zeros_like(slots)),
+        UsdGeom.Tokens.uniform: (counts.size, np.repeat(np.arange(counts.size), counts)[slots]),
+        UsdGeom.Tokens.faceVarying: (indices.size, slots),
+    }
+    point_count = int(indices.max()) + 1 if indices.size else 0
+    expected, rows = lookup.get(interpolation, (None, indices[slots]))  # vertex, varying
+    # Per-point normals cover every point, used or not (compact_vertices drops unused ones later).
+    too_few = normals.shape[0] < point_count if expected is None else normals.shape[0] != expected
+    if too_few or not np.isfinite(normals).all() or (np.linalg.norm(normals, axis=1) == 0.0).any():
+        log.warning("%s: %d %s normals do not fit the mesh or are not all finite and non-zero; drawn flat",
+                    where, normals.shape[0], interpolation)
+        return None
+    return _unit(normals[rows])
+
+
+def shading_normals(prim: Usd.Prim, time: Usd.TimeCode, points: np.ndarray, triangles: np.ndarray,
+                    where: str) -> np.ndarray | None:
+    """Unit normals (T,3,3) at each corner of ``tessellate_gprim``'s triangles, in its local
+    space; None where the surface is drawn flat.
+
+    Quadrics get their analytic normal at each corner (flat caps on cylinders and cones, the
+    crease kept). A Mesh gets its authored normals; without them it is drawn flat, as Hydra
+    draws a polygonal mesh. A subdivision cage stays flat too: it is drawn (and collided with)
+    as its control mesh, and smoothing a cage's normals would shade a cube like a ball whose
+    silhouette stays a cube. Cubes and planes are flat.
+    """
+    if prim.IsA(UsdGeom.Sphere):
+        return _unit(points[triangles])
+    for schema, read in _FRUSTUM_PARAMS.items():
+        if prim.IsA(schema):
+            return frustum_normals(points, triangles, *read(prim, time, where))
+    for schema, read in _CAPSULE_PARAMS.items():
+        if prim.IsA(schema):
+            return capsule_normals(points, triangles, *read(prim, time, where))
+    if prim.IsA(UsdGeom.Mesh):
+        return _authored_mesh_normals(prim, time, where)
+    return None
+
+
+def vertex_normals(points: np.ndarray, triangles: np.ndarray, corner_normals: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One normal per point, as a renderer wants them: (points, triangles, normals).
+
+    Where every corner at a point has the same normal (a sphere, or a mesh with vertex normals)
+    the points and triangles are returned as they are. Otherwise a point is split into one copy
+    per distinct corner normal (a cylinder's rim: one for the cap, one for the side), so the
+    triangles keep their order and their corners' positions.
+    """
+    flat_corners = corner_normals.reshape(-1, 3)
+    normals = np.zeros_like(points, dtype=np.float64)
+    normals[triangles.ravel()] = flat_corners
+    # 1e-6 is far below any shading difference (a 64-segment facet turns by 5.6 degrees).
+    if np.allclose(normals[triangles], corner_normals, rtol=0.0, atol=1e-6):
+        return points, triangles, normals
+    keys = np.concatenate([triangles.reshape(-1, 1).astype(np.float64), np.round(flat_corners, 6)], axis=1)
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    split = triangles.ravel()[first]
+    return points[split], inverse.reshape(triangles.shape).astype(np.int32), flat_corners[first]
