@@ -168,3 +168,128 @@ def test03_render_refuses_what_the_simulation_refuses(tmp_path: Path) -> None:
     stage.GetPrimAtPath("/Box").GetAttribute("snowpipe:receive").Clear()
     with pytest.raises(RenderInputError, match=r"/Rocks: protoIndices\[1\] = 3 is out of range"):
         usdscene.gather_scene(stage, 1)
+
+
+def _mitsuba_normals(meshes: dict[str, usdscene.TriMesh], name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(positions, normals) of one mesh as Mitsuba holds them after a scene build."""
+    import mitsuba as mi
+
+    pose = usdscene.CameraPose(np.array([0.0, 0.0, 10.0]), np.zeros(3), np.array([0.0, 1.0, 0.0]), 40.0, 0.01, 100.0)
+    renderer = SceneRenderer(RenderSettings(resolution=(8, 8), spp=1), "Y")
+    renderer.update(meshes, pose)
+    params = mi.traverse(renderer._slots[name].mesh)
+    return (np.array(params["vertex_positions"]).reshape(-1, 3), np.array(params["vertex_normals"]).reshape(-1, 3))
+
+
+def test04_curved_gprims_reach_mitsuba_with_their_analytic_normals(tmp_path: Path) -> None:
+    """An ellipsoid (a sphere scaled 1 x 2 x 1: normal (x, y / 4, z) normalised) and a cylinder
+    (caps along +-Y, a crease at the rims, the side radial) are smooth in Mitsuba, not faceted,
+    and their normals are these, not Mitsuba's recomputed ones."""
+    stage = _new_stage(tmp_path / "round.usda", "Y", 1.0)
+    ball = UsdGeom.Sphere.Define(stage, "/Ball")
+    ball.CreateRadiusAttr(1.0)
+    ball.AddScaleOp().Set(Gf.Vec3f(1, 2, 1))
+    ball.CreateDisplayColorAttr([Gf.Vec3f(0.9, 0.1, 0.1)])
+    post = UsdGeom.Cylinder.Define(stage, "/Post")
+    post.CreateRadiusAttr(0.5), post.CreateHeightAttr(2.0), post.CreateAxisAttr("Y")
+    post.AddTranslateOp().Set(Gf.Vec3d(5, 0, 0))
+    post.CreateDisplayColorAttr([Gf.Vec3f(0.1, 0.9, 0.1)])
+    meshes = {f"scene_{i}": m for i, m in enumerate(usdscene.gather_scene(stage, 1))}
+    by_color = {m.color: name for name, m in meshes.items()}
+    points, normals = _mitsuba_normals(meshes, by_color[(0.9, 0.1, 0.1)])
+    assert len(points) == SEGMENTS * (RINGS - 1) + 2, "a sphere has no crease: no vertex is split"
+    expected = points / np.array([1.0, 4.0, 1.0])
+    assert np.abs(normals - expected / np.linalg.norm(expected, axis=1, keepdims=True)).max() < SAME_NORMAL
+    points, normals = _mitsuba_normals(meshes, by_color[(0.1, 0.9, 0.1)])
+    assert len(meshes[by_color[(0.1, 0.9, 0.1)]].faces) == CYLINDER_TRIANGLES
+    # Each rim point is split in two (cap, side); the cap centres stay single.
+    assert len(points) == 4 * SEGMENTS + 2
+    on_cap = np.abs(np.abs(normals[:, 1]) - 1.0) < SAME_NORMAL
+    assert (np.sign(normals[on_cap, 1]) == np.sign(points[on_cap, 1])).all(), "caps face away from the middle"
+    radial = points[~on_cap] - np.array([5.0, 0.0, 0.0])
+    radial[:, 1] = 0.0
+    assert on_cap.sum() == 2 * (SEGMENTS + 1)
+    assert np.abs(normals[~on_cap] - radial / np.linalg.norm(radial, axis=1, keepdims=True)).max() < SAME_NORMAL
+
+
+def test05_mirrored_copies_keep_outward_normals(tmp_path: Path) -> None:
+    """Normals go through the inverse transpose, so a mirrored sphere's still point out, and
+    agree with its (flipped back) winding."""
+    stage = _new_stage(tmp_path / "mirror.usda", "Y", 1.0)
+    ball = UsdGeom.Sphere.Define(stage, "/Ball")
+    ball.AddTranslateOp().Set(Gf.Vec3d(3, 0, 0))
+    ball.AddScaleOp().Set(Gf.Vec3f(-1, 1, 1))
+    (mesh,) = usdscene.gather_scene(stage, 1)
+    outward = mesh.points - np.array([3.0, 0.0, 0.0], np.float32)
+    assert (np.einsum("ij,ij->i", mesh.normals, outward) > 0.99).all()
+    corners = mesh.points[mesh.faces]
+    facing = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    assert (np.einsum("ij,ij->i", facing, mesh.normals[mesh.faces].mean(axis=1)) > 0).all()
+
+
+def _cube_mesh(stage: Usd.Stage, path: str) -> UsdGeom.Mesh:
+    points, _ = tessellate.box(2.0)
+    mesh = UsdGeom.Mesh.Define(stage, path)
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
+    quads = [(0, 4, 6, 2), (1, 3, 7, 5), (0, 1, 5, 4), (2, 6, 7, 3), (0, 2, 3, 1), (4, 5, 7, 6)]  # -X +X -Y +Y -Z +Z
+    mesh.CreateFaceVertexCountsAttr([4] * 6)
+    mesh.CreateFaceVertexIndicesAttr(np.ravel(quads).tolist())
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    return mesh
+
+
+def test06_mesh_normals_as_authored_else_flat(tmp_path: Path) -> None:
+    """faceVarying normals per face of a cube keep its edges hard (each corner split per face);
+    a mesh without normals is drawn flat (no normals, as Hydra draws a polygonal mesh)."""
+    stage = _new_stage(tmp_path / "meshes.usda", "Y", 1.0)
+    shaded = _cube_mesh(stage, "/Shaded")
+    face_normals = np.repeat(np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]]), 4, axis=0)
+    shaded.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(face_normals.astype(np.float32)))
+    shaded.SetNormalsInterpolation(UsdGeom.Tokens.faceVarying)
+    shaded.CreateDisplayColorAttr([Gf.Vec3f(0.2, 0.2, 0.9)])
+    _cube_mesh(stage, "/Plain").AddTranslateOp().Set(Gf.Vec3d(5, 0, 0))
+    meshes = {m.color: m for m in usdscene.gather_scene(stage, 1)}
+    smooth, flat = meshes[(0.2, 0.2, 0.9)], meshes[(0.5, 0.5, 0.5)]
+    assert flat.normals is None and len(flat.faces) == CUBE_TRIANGLES
+    assert len(smooth.points) == 24, "8 corners, each split into its 3 faces"
+    corners = smooth.points[smooth.faces]
+    facing = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    facing /= np.linalg.norm(facing, axis=1, keepdims=True)
+    assert np.abs(smooth.normals[smooth.faces] - facing[:, None]).max() < SAME_NORMAL
+
+
+def test07_snow_is_shaded_by_its_published_normals(tmp_path: Path) -> None:
+    """/Snow/Mesh's vertex normals reach Mitsuba as published. They are tilted on purpose, so
+    Mitsuba's own (recomputed from the flat quad: straight up) would differ."""
+    stage = _new_stage(tmp_path / "snow.usda", "Y", 1.0)
+    snow = UsdGeom.Mesh.Define(stage, "/Snow/Mesh")
+    snow.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(-1, 0, -1), Gf.Vec3f(-1, 0, 1), Gf.Vec3f(1, 0, 1), Gf.Vec3f(1, 0, -1)]))
+    snow.CreateFaceVertexCountsAttr([4])
+    snow.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    tilted = np.array([[-0.6, 0.8, 0.0], [-0.6, 0.8, 0.0], [0.6, 0.8, 0.0], [0.6, 0.8, 0.0]], np.float32)
+    snow.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(tilted))
+    snow.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    mesh = usdscene.gather_snow(stage, 1, 0.9)
+    assert np.allclose(mesh.normals, tilted)
+    points, normals = _mitsuba_normals({"snow": mesh}, "snow")
+    assert np.abs(normals - tilted).max() < SAME_NORMAL
+
+
+@pytest.mark.parametrize("bottom,top,height", [(0.5, 0.5, 1.0), (0.3, 0.6, 2.0), (0.4, 0.6, 0.0)])
+def test08_capsule_normals_point_from_each_cap_centre(bottom: float, top: float, height: float) -> None:
+    """Hemisphere corners' normals point from their cap's centre (+-height/2 on the axis);
+    the band between the equators is a frustum side, radial when the radii are equal."""
+    points, triangles = tessellate.capsule(bottom, top, height, "Z")
+    normals = tessellate.capsule_normals(points, triangles, bottom, top, height, "Z")
+    corners = points[triangles]
+    assert np.allclose(np.linalg.norm(normals, axis=2), 1.0)
+    # The band's corners all lie on the two equators, |z| = height/2 (up to rounding); each
+    # hemisphere triangle has a corner beyond them.
+    band = (np.abs(np.abs(corners[..., 2]) - height / 2) < 1e-12).all(axis=1)
+    for part, centre, radius in ((~band & (corners[..., 2].mean(axis=1) < 0), -height / 2, bottom),
+                                 (~band & (corners[..., 2].mean(axis=1) > 0), height / 2, top)):
+        offset = corners[part] - np.array([0.0, 0.0, centre])
+        assert np.allclose(normals[part], offset / radius, atol=1e-12)
+    side = np.array([height, bottom - top]) / np.hypot(height, bottom - top)
+    assert np.allclose(np.hypot(normals[band][..., 0], normals[band][..., 1]), side[0])
+    assert np.allclose(normals[band][..., 2], side[1])

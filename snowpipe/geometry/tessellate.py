@@ -402,7 +402,10 @@ def capsule_normals(points: np.ndarray, triangles: np.ndarray, radius_bottom: fl
     half[along] = height / 2.0
     bottom, top = _unit(corners + half), _unit(corners - half)
     band = _frustum_side_normals(corners, axis, radius_bottom, radius_top, height)
-    part = np.where(centroid_height < -height / 2.0, 0, np.where(centroid_height > height / 2.0, 2, 1))
+    # The equator rings' heights carry cos(pi/2) = 6e-17 of rounding; a hemisphere's triangles
+    # lie at least r (1 - cos(pi / RINGS)) / 3 beyond them, far more than this slack.
+    slack = 1e-9 * (radius_bottom + radius_top)
+    part = np.where(centroid_height < -height / 2.0 - slack, 0, np.where(centroid_height > height / 2.0 + slack, 2, 1))
     return np.choose(part[:, None, None], [bottom, band, top])
 
 
