@@ -172,12 +172,12 @@ def test03_render_refuses_what_the_simulation_refuses(tmp_path: Path) -> None:
 
 def _mitsuba_normals(meshes: dict[str, usdscene.TriMesh], name: str) -> tuple[np.ndarray, np.ndarray]:
     """(positions, normals) of one mesh as Mitsuba holds them after a scene build."""
-    import mitsuba as mi
-
     pose = usdscene.CameraPose(np.array([0.0, 0.0, 10.0]), np.zeros(3), np.array([0.0, 1.0, 0.0]), 40.0, 0.01, 100.0)
     renderer = SceneRenderer(RenderSettings(resolution=(8, 8), spp=1), "Y")
     renderer.update(meshes, pose)
-    params = mi.traverse(renderer._slots[name].mesh)
+    # Through the renderer's own mitsuba: importing it here first would load drjit before
+    # render.backend has pointed it at a usable libLLVM.
+    params = renderer.mi.traverse(renderer._slots[name].mesh)
     return (np.array(params["vertex_positions"]).reshape(-1, 3), np.array(params["vertex_normals"]).reshape(-1, 3))
 
 
