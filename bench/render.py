@@ -84,7 +84,8 @@ def bare_seconds(out_dir: Path, settings: RenderSettings, frames: int, threads: 
         props = mi.Properties()
         props["bsdf"] = mi.load_dict({"type": "twosided", "material": {
             "type": "diffuse", "reflectance": {"type": "rgb", "value": list(mesh.color)}}})
-        shape = mi.Mesh(f"m{i}", len(mesh.points), len(mesh.faces), props, mesh is snow or mesh.normals is not None, False)
+        smooth = mesh is snow or mesh.normals is not None
+        shape = mi.Mesh(f"m{i}", len(mesh.points), len(mesh.faces), props, smooth, False)
         params = mi.traverse(shape)
         params["vertex_positions"] = type(params["vertex_positions"])(mesh.points.reshape(-1))
         params["faces"] = type(params["faces"])(mesh.faces.reshape(-1))

@@ -234,7 +234,8 @@ class SceneRenderer:
         for name, mesh in meshes.items():
             slot = self._slots[name]
             points, faces, normals = _filled(mesh, anchor)
-            if _same_array(points, slot.points) and _same_array(faces, slot.faces) and _same_normals(normals, slot.normals):
+            if (_same_array(points, slot.points) and _same_array(faces, slot.faces)
+                    and _same_normals(normals, slot.normals)):
                 continue
             self._assign(params, f"{name}.", points, faces, normals)
             slot.points, slot.faces, slot.normals = points, faces, normals

@@ -43,7 +43,8 @@ def _rock(stage: Usd.Stage, path: str) -> None:
     """A tetrahedron with no mirror symmetry, wound outward: a mirrored copy left unflipped
     would show its inside."""
     mesh = UsdGeom.Mesh.Define(stage, path)
-    mesh.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(0, 0, 0), Gf.Vec3f(40, 0, 0), Gf.Vec3f(0, 30, 0), Gf.Vec3f(0, 0, 20)]))
+    mesh.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(0, 0, 0), Gf.Vec3f(40, 0, 0),
+                                         Gf.Vec3f(0, 30, 0), Gf.Vec3f(0, 0, 20)]))
     mesh.CreateFaceVertexCountsAttr([3, 3, 3, 3])
     mesh.CreateFaceVertexIndicesAttr([0, 2, 1, 0, 1, 3, 0, 3, 2, 1, 2, 3])
     mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
@@ -78,7 +79,8 @@ def _mixed_scene(tmp_path: Path) -> Path:
     instancer.CreateProtoIndicesAttr([0, 0, 1, 1])
     instancer.CreatePositionsAttr(Vt.Vec3fArray([Gf.Vec3f(300, 10, -300), Gf.Vec3f(-300, 10, -300),
                                                  Gf.Vec3f(300, 20, 300), Gf.Vec3f(-300, 20, 300)]))
-    instancer.CreateScalesAttr(Vt.Vec3fArray([Gf.Vec3f(1, 1, 1), Gf.Vec3f(1, 1, 1), Gf.Vec3f(-1, 1, 1), Gf.Vec3f(1, 1, 1)]))
+    instancer.CreateScalesAttr(Vt.Vec3fArray([Gf.Vec3f(1, 1, 1), Gf.Vec3f(1, 1, 1),
+                                              Gf.Vec3f(-1, 1, 1), Gf.Vec3f(1, 1, 1)]))
     instancer.CreateInvisibleIdsAttr([1])
     hidden = UsdGeom.Cube.Define(stage, "/World/Hidden")
     hidden.CreateSizeAttr(30.0)
@@ -263,7 +265,8 @@ def test07_snow_is_shaded_by_its_published_normals(tmp_path: Path) -> None:
     Mitsuba's own (recomputed from the flat quad: straight up) would differ."""
     stage = _new_stage(tmp_path / "snow.usda", "Y", 1.0)
     snow = UsdGeom.Mesh.Define(stage, "/Snow/Mesh")
-    snow.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(-1, 0, -1), Gf.Vec3f(-1, 0, 1), Gf.Vec3f(1, 0, 1), Gf.Vec3f(1, 0, -1)]))
+    snow.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(-1, 0, -1), Gf.Vec3f(-1, 0, 1),
+                                         Gf.Vec3f(1, 0, 1), Gf.Vec3f(1, 0, -1)]))
     snow.CreateFaceVertexCountsAttr([4])
     snow.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
     tilted = np.array([[-0.6, 0.8, 0.0], [-0.6, 0.8, 0.0], [0.6, 0.8, 0.0], [0.6, 0.8, 0.0]], np.float32)

@@ -51,8 +51,9 @@ def rendered(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
 
 
 def test01_triangulate_ngons_and_holes_as_the_simulation_does() -> None:
-    """The renderer draws through snowpipe.geometry.tessellate, the tessellator the simulation collides
-    with: a quad, a triangle (a hole) and a pentagon give 2 + 3 triangles; bad counts name the prim."""
+    """The renderer draws through snowpipe.geometry.tessellate, the tessellator the simulation
+    collides with: a quad, a triangle (a hole) and a pentagon give 2 + 3 triangles; bad counts
+    name the prim."""
     tris = tessellate.triangulate_polygons(np.array([4, 3, 5]), np.arange(12), 12, np.array([1]), "/M")
     assert len(tris) == (4 - 2) + (5 - 2) and tris.dtype == np.int32
     assert not np.isin(np.arange(4, 7), tris).any()

@@ -111,8 +111,8 @@ def test06_ground_plane_where_the_paper_has_one():
 
 @pytest.mark.parametrize("shot", SHOTS)
 def test07_curved_gprims_are_tessellated_within_half_a_voxel(shot: str):
-    """Issue 13: the one tessellation (snowpipe.geometry.tessellate, which the renderer draws too) must be
-    fine enough that no facet shows: its chord error, r (1 - cos(pi/SEGMENTS) cos(pi/(2 RINGS)))
+    """Issue 13: the one tessellation (snowpipe.geometry.tessellate, which the renderer draws
+    too) must be fine enough that no facet shows: its chord error, r (1 - cos(pi/SEGMENTS) cos(pi/(2 RINGS)))
     for a sphere (the largest of the curved gprims), stays under half the shot's voxel."""
     from pxr import Usd, UsdGeom
 

@@ -474,7 +474,8 @@ def shading_normals(prim: Usd.Prim, time: Usd.TimeCode, points: np.ndarray, tria
     return None
 
 
-def vertex_normals(points: np.ndarray, triangles: np.ndarray, corner_normals: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def vertex_normals(points: np.ndarray, triangles: np.ndarray,
+                   corner_normals: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One normal per point, as a renderer wants them: (points, triangles, normals).
 
     Where every corner at a point has the same normal (a sphere, or a mesh with vertex normals)
