@@ -227,6 +227,16 @@ def test05_mirrored_copies_keep_outward_normals(tmp_path: Path) -> None:
     corners = mesh.points[mesh.faces]
     facing = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     assert (np.einsum("ij,ij->i", facing, mesh.normals[mesh.faces].mean(axis=1)) > 0).all()
+    # A sphere scaled flat (a common way to hide a prop) has no inverse transform: still drawn,
+    # as a disc whose normals face up and down (zero on the rim, where the sphere's own normal
+    # had no Y part to keep).
+    flat = UsdGeom.Sphere.Define(stage, "/Flat")
+    flat.AddScaleOp().Set(Gf.Vec3f(1, 0, 1))
+    flat.CreateDisplayColorAttr([Gf.Vec3f(0.1, 0.1, 0.1)])
+    disc = next(m for m in usdscene.gather_scene(stage, 1) if m.color == (0.1, 0.1, 0.1))
+    on_rim = tessellate.sphere(1.0)[0][:, 1] == 0.0  # a sphere's points, in the order drawn
+    assert (disc.points[:, 1] == 0.0).all() and 0 < on_rim.sum() < len(on_rim) / 2
+    assert np.allclose(np.abs(disc.normals[~on_rim, 1]), 1.0) and (disc.normals[on_rim] == 0.0).all()
 
 
 def _cube_mesh(stage: Usd.Stage, path: str) -> UsdGeom.Mesh:

@@ -125,11 +125,18 @@ def place_copies(points: np.ndarray, triangles: np.ndarray, matrices: np.ndarray
 def place_normals(normals: np.ndarray, matrices: np.ndarray) -> np.ndarray:
     """Per-point normals (P,3) carried by K matrices: (K*P,3), unit length.
 
-    Normals go by the inverse transpose, which keeps them outward under mirroring and non-uniform scale.
+    Normals go by the inverse transpose, which keeps them outward under mirroring and non-uniform
+    scale. It is taken as the cofactor matrix times the determinant's sign (the inverse transpose
+    times |det|, the same once normalised), so a prim scaled flat, which has no inverse, gets
+    its flattened shape's normals instead of an error.
     """
-    inverse_transpose = np.linalg.inv(matrices[:, :3, :3]).transpose(0, 2, 1)
-    placed = (normals @ inverse_transpose).reshape(-1, 3)
-    return placed / np.linalg.norm(placed, axis=1, keepdims=True)
+    linear = matrices[:, :3, :3]
+    rows = [linear[:, i] for i in range(3)]
+    cofactor = np.stack([np.cross(rows[1], rows[2]), np.cross(rows[2], rows[0]), np.cross(rows[0], rows[1])], axis=1)
+    sign = np.where(np.linalg.det(linear) < 0.0, -1.0, 1.0)
+    placed = (normals @ (cofactor * sign[:, None, None])).reshape(-1, 3)
+    length = np.linalg.norm(placed, axis=1, keepdims=True)
+    return placed / np.where(length > 0.0, length, 1.0)
 
 
 def display_color(prim: Usd.Prim, time: Usd.TimeCode) -> Color:
