@@ -24,7 +24,7 @@ from typing import Any
 import pytest
 from pxr import Usd, UsdVol
 
-from snowpipe.plumbing import checkpoint
+from snowpipe.plumbing import checkpoint, signals
 from snowpipe.validate import validate_output, vdb_grid_names
 
 REPO = Path(__file__).resolve().parents[1]
@@ -407,6 +407,28 @@ def test14_second_signal_stops_a_fluid_solve_within_a_second(tmp_path: Path) -> 
     assert waited < 1.0, stderr
     assert not (out / "checkpoint" / checkpoint.MANIFEST_NAME).exists()
     assert not list(out.glob("frames/*"))
+
+
+def test14b_second_signal_does_not_wait_for_a_long_publish_step(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 13: the second signal ends the process within 1 s even while the previous frame is
+    still publishing on the publish thread (a test hook stalls frame 1's publish for a minute,
+    between its VDB and its USD layer): the run does not wait for that step. Frame 1 never got
+    its checkpoint, so there is none; the same command then reruns from the start, sweeps the
+    temporaries and publishes every frame."""
+    out = tmp_path / "out"
+    settings = ["--set", "shot.frames=[1,2]", "--threads", "2"]
+    monkeypatch.setenv(signals.STALL_ENV, "publish:1")
+    code, waited, stderr = _signal_twice_when(
+        out, DEMO, settings, lambda r: "stalling this thread" in r.get("message", ""), signal.SIGTERM)
+    monkeypatch.delenv(signals.STALL_ENV)
+    assert code == 3, stderr
+    assert waited < 1.0, stderr
+    assert "abandoned the current frame" in stderr
+    assert not (out / "checkpoint" / checkpoint.MANIFEST_NAME).exists()
+    rerun = sim(out, settings=settings)
+    assert rerun.returncode == 0, rerun.stderr
+    assert checkpoint.load(out).frames_done == 2
+    assert [p for p in out.rglob(".*.tmp*")] == []
 
 
 #: A tmpfs this small holds the demo's first frames at 24 voxels but not the whole shot (its

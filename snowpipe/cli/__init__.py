@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+import os
 import sys
 from typing import Callable, Sequence
 
@@ -50,7 +51,27 @@ def _usage() -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = list(sys.argv[1:] if argv is None else argv)
+    """The ``snowpipe`` command; ``argv`` None reads ``sys.argv`` (the process's own command)."""
+    code = _dispatch(list(sys.argv[1:] if argv is None else argv))
+    if argv is None and code == FrameAbandoned.exit_code:
+        _exit_now_if_publishing(code)
+    return code
+
+
+def _exit_now_if_publishing(code: int) -> None:
+    """An abandoned run does not wait for a publish step still writing (snowpipe.publish.queue):
+    it ends here, so that the interpreter's shutdown does not run native destructors under that
+    thread's feet. Its temporary file never gets a final name; the next run sweeps it."""
+    from snowpipe.publish.queue import publishing
+
+    if publishing():
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+
+
+def _dispatch(args: list[str]) -> int:
     if not args or args[0] in ("-h", "--help"):
         print(_usage())
         return 0 if args else 2

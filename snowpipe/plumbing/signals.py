@@ -19,7 +19,8 @@ value-clip assembly; frame = the last frame published) or ``trace`` (about 50 ms
 simulate_frame of that frame, from a timer thread, so the kill lands inside tracing, once the
 previous frame's publish and checkpoint, which otherwise overlap it, are done).
 ``SNOWPIPE_TEST_STOP_AT=<point>:<frame>`` sends SIGSTOP instead (not at ``trace``): the process
-freezes there, holding its lock, until the test sends SIGCONT.
+freezes there, holding its lock, until the test sends SIGCONT. ``SNOWPIPE_TEST_STALL_AT=<point>:<frame>``
+makes only the thread that reaches it sleep for a minute: a publish step that takes long.
 """
 from __future__ import annotations
 
@@ -36,6 +37,8 @@ log = logging.getLogger(__name__)
 
 KILL_ENV = "SNOWPIPE_TEST_KILL_AT"
 STOP_ENV = "SNOWPIPE_TEST_STOP_AT"
+STALL_ENV = "SNOWPIPE_TEST_STALL_AT"
+_STALL_S = 60.0
 _TRACE_KILL_DELAY_S = 0.05
 
 
@@ -94,10 +97,15 @@ def kill_point_armed(point: str, frame: int) -> bool:
 
 
 def kill_point(point: str, frame: int) -> None:
-    """SIGKILL (or SIGSTOP) this process if ``SNOWPIPE_TEST_KILL_AT`` (``_STOP_AT``) names
-    ``point:frame`` (tests only)."""
+    """SIGKILL (or SIGSTOP, or stall) this process if ``SNOWPIPE_TEST_KILL_AT`` (``_STOP_AT``,
+    ``_STALL_AT``) names ``point:frame`` (tests only)."""
     if _kill_target(STOP_ENV) == (point, int(frame)):
         os.kill(os.getpid(), signal.SIGSTOP)
+    if _kill_target(STALL_ENV) == (point, int(frame)):
+        import time
+
+        log.warning("test hook: stalling this thread at %s:%d for %g s", point, frame, _STALL_S)
+        time.sleep(_STALL_S)
     target = _kill_target()
     if target is None or target != (point, int(frame)):
         return

@@ -20,7 +20,10 @@ What the serial loop guaranteed still holds:
   frame being simulated beside it ends, before anything of that frame is written.
 * **Interrupts.** Leaving the ``with`` block by an exception (the second SIGINT/SIGTERM, or an
   error) abandons the job at its next :meth:`PublishQueue.step`, so it writes no checkpoint for
-  a frame the run gave up on, and waits for its current step only (one file).
+  a frame the run gave up on. It waits for the current step (one file) at most
+  :data:`ABANDON_WAIT_S`: a step still writing then is left to the process's exit, like a
+  SIGKILL there (its temporary never reaches a final name, and the next run sweeps it), so
+  the second signal still ends the process within a second (``snowpipe.cli.main``).
 """
 from __future__ import annotations
 
@@ -30,6 +33,16 @@ from types import TracebackType
 from typing import Any, Callable
 
 import numpy as np
+
+
+#: The longest an abandoning run waits for the publish step in flight, seconds.
+ABANDON_WAIT_S = 0.5
+THREAD_NAME = "snowpipe-publish"
+
+
+def publishing() -> bool:
+    """Whether a publish job is still running (one an abandoned run stopped waiting for)."""
+    return any(t.name == THREAD_NAME and t.is_alive() for t in threading.enumerate())
 
 
 class Abandoned(Exception):
@@ -52,7 +65,7 @@ class PublishQueue:
         if not self.overlap:
             job()
             return
-        self._thread = threading.Thread(target=self._run, args=(job,), name="snowpipe-publish", daemon=True)
+        self._thread = threading.Thread(target=self._run, args=(job,), name=THREAD_NAME, daemon=True)
         self._thread.start()
 
     def wait(self) -> None:
@@ -71,12 +84,12 @@ class PublishQueue:
             raise Abandoned()
 
     def abandon(self) -> None:
-        """Stop the job in flight at its next step and wait for it; its error is dropped, since
-        the run is already failing with its own."""
+        """Stop the job in flight at its next step and wait for it, at most ABANDON_WAIT_S; its
+        error is dropped, since the run is already failing with its own."""
         self._abandoned.set()
         thread, self._thread = self._thread, None
         if thread is not None:
-            thread.join()
+            thread.join(ABANDON_WAIT_S)
         self._error = None
 
     def _run(self, job: Callable[[], None]) -> None:
