@@ -124,8 +124,8 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
         with usd_diagnostics_as_log(log):
             geometry = load_scene(cfg.scene_path)
         lo, hi = geometry.bounds()
-        check_scale(cfg, estimate(cfg, lo, hi, geometry.surface_area(), geometry.up_axis), max_memory_bytes,
-                    force=force)
+        scale_warnings = check_scale(cfg, estimate(cfg, lo, hi, geometry.surface_area(), geometry.up_axis),
+                                     max_memory_bytes, force=force)
         log.info("scene %s: %d triangles, up %s, %g m/unit", cfg.scene_path, len(geometry.triangles),
                  geometry.up_axis, geometry.meters_per_unit)
         with usd_diagnostics_as_log(log):
@@ -136,6 +136,8 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
             f"{checkpoint.manifest_path(out_dir)}: the checkpoint was written for another version of "
             f"the scene {cfg.scene_path} (or a layer it uses) or of snowpipe or its native build; rerun "
             f"with --restart to discard it, or use another --out")
+    for warning in scale_warnings:
+        log.warning("%s", warning)
     info = stage_info(cfg, geometry)
     result = SimulationResult(out_dir=out_dir)
     if ckpt is not None:

@@ -125,16 +125,15 @@ def test04b_guard_rails_refuse_scale_mistakes_with_what_to_change(cube: ShotConf
     assert any("propagations" in p and "snow.snowfall_depth_m" in p for p in resources.scale_refusals(huge, est))
 
 
-def test04c_guard_rails_warn_under_two_voxels(cube: ShotConfig, caplog: pytest.LogCaptureFixture) -> None:
+def test04c_guard_rails_warn_under_two_voxels(cube: ShotConfig) -> None:
     """Issue 13's two-voxel threshold for r_wp: fig12_buildings' paper settings (r_wp 0.1 m on a
-    128 grid over 10 m, 1.28 voxels) run, with one warning naming the key and the finer voxel
-    that resolves it; at two voxels and above there is none."""
+    128 grid over 10 m, 1.28 voxels) pass the checks, which return one warning naming the key and
+    the finer voxel that resolves it (the caller logs it once its other checks pass); at two
+    voxels and above there is none."""
     coarse = cube.replace(**{"grid.voxel_size_m": 0.078125, "snow.package_radius_m": 0.1})
     est = estimate(coarse, (-5, -5, 0), (5, 5, 2), 100.0)
     assert resources.scale_refusals(coarse, est) == []
-    with caplog.at_level("WARNING", logger=resources.log.name):
-        resources.check_scale(coarse, est)
-    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    warnings = resources.check_scale(coarse, est)
     assert len(warnings) == 1 and "snow.package_radius_m = 0.1 is 1.28 voxels" in warnings[0]
     assert "0.05 m" in warnings[0]  # 0.1 m / 2 voxels
     fine = coarse.replace(**{"grid.voxel_size_m": 0.05})

@@ -32,8 +32,9 @@ def shot_info(cfg: Any, max_memory_bytes: int | None = None, force: bool = False
     summary = scene_summary(cfg.scene_path)
     lo, hi = summary["bounds_m"]["min"], summary["bounds_m"]["max"]
     est = estimate(cfg, lo, hi, summary["surface_area_m2"], summary["up_axis"])
-    check_scale(cfg, est, max_memory_bytes, force=force)
+    warnings = check_scale(cfg, est, max_memory_bytes, force=force)
     return {
+        "warnings": warnings,
         "shot": cfg.shot.name,
         "scene": summary,
         "frames": list(cfg.shot.frames),
@@ -64,6 +65,7 @@ def _text(info: dict[str, Any]) -> str:
         f"estimate    {e['active_voxels']:,} active voxels, {e['packages']:,} packages, {e['propagations']:,} propagations, "
         f"{e['memory_mib']:,} MiB peak",
     ]
+    lines += [f"warning     {w}" for w in info["warnings"]]
     return "\n".join(lines)
 
 

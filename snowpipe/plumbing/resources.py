@@ -224,11 +224,10 @@ def scale_warnings(cfg: ShotConfig, est: ResourceEstimate) -> list[str]:
 
 
 def check_scale(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int | None = None, *,
-                force: bool = False) -> None:
+                force: bool = False) -> list[str]:
     """Refuse (ResourceError, exit 2) a shot with a ``scale_refusals`` problem; with ``force`` log
-    each as a warning and go ahead. ``scale_warnings`` are logged either way."""
-    for warning in scale_warnings(cfg, est):
-        log.warning("%s", warning)
+    each as a warning and go ahead. Returns the ``scale_warnings``, for the caller to log once
+    its other checks have passed (a refused run's stderr stays the one line of its error)."""
     problems = scale_refusals(cfg, est, max_memory_bytes)
     if problems and not force:
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
@@ -236,6 +235,7 @@ def check_scale(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int | 
     for problem in problems:
         log.warning("--force: %s", problem)
     log.debug("scale checks passed for %s: %s", cfg.shot.name, est)
+    return scale_warnings(cfg, est)
 
 
 def _coarser_grid(cfg: ShotConfig) -> str:
