@@ -204,6 +204,9 @@ openvdb::FloatGrid::Ptr snow_covered_surface(const openvdb::FloatGrid& phi_stati
             for (size_t g = g0; g < g1; ++g) {
                 if (!has_snow(g)) continue;
                 const double dz = std::max({0.0, z - top(g), bottom(g) - z});
+                // The gap is at least dz: a neighbour that cannot bring the value under both
+                // what it is and the band (beyond which every value is the band) changes nothing.
+                if (dz >= std::min(value, double(band))) continue;
                 // In the air beside the solid under the neighbour's snow: the gap to that solid's
                 // side; beside more of its own solid: the gap between the two columns.
                 const double beside = solid.value(openvdb::Vec3d(c.x() * dx, c.y() * dx, bottom(g)));

@@ -66,18 +66,41 @@ void renormalize_local(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid
     openvdb::tools::LevelSetTracker<openvdb::FloatGrid> tracker(*local);
     tracker.setNormCount(kNormalizeIterations);
     tracker.normalize(&region.tree());
-    {
-        auto target = phi_dynamic.getAccessor();
+    // region lies within phi_dynamic's active voxels (the intersection above), so each of its
+    // leaves has one in phi_dynamic, and the leaves are written side by side.
+    const float band = phi_dynamic.background();
+    openvdb::tree::LeafManager<const openvdb::MaskTree> region_leaves(region.tree());
+    std::vector<const openvdb::MaskTree::LeafNodeType*> without_leaf(region_leaves.leafCount(), nullptr);
+    const auto write_back = [&](const openvdb::MaskTree::LeafNodeType& mask, auto&& set) {
         auto solid = phi_static.getConstAccessor();
         const auto from = local->getConstAccessor();
-        const float band = phi_dynamic.background();
-        // region lies within phi_dynamic's active voxels (the intersection above).
-        for (auto it = region.tree().cbeginValueOn(); it; ++it) {
+        for (auto it = mask.cbeginValueOn(); it; ++it) {
             const openvdb::Coord ijk = it.getCoord();
             const float value = solid_bounded(from.getValue(ijk), solid.getValue(ijk), band);
-            if (std::abs(value) >= band) target.setValueOff(ijk, std::copysign(band, value));
-            else target.setValue(ijk, value);
+            set(ijk, value, std::abs(value) >= band);
         }
+    };
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, region_leaves.leafCount(), 8), [&](const auto& r) {
+        for (size_t l = r.begin(); l < r.end(); ++l) {
+            const auto& mask = region_leaves.leaf(l);
+            openvdb::FloatTree::LeafNodeType* leaf = phi_dynamic.tree().probeLeaf(mask.origin());
+            if (!leaf) {
+                without_leaf[l] = &mask;
+                continue;
+            }
+            write_back(mask, [&](const openvdb::Coord& ijk, float value, bool outside_band) {
+                if (outside_band) leaf->setValueOff(ijk, std::copysign(band, value));
+                else leaf->setValueOn(ijk, value);
+            });
+        }
+    });
+    auto target = phi_dynamic.getAccessor();
+    for (const auto* mask : without_leaf) {
+        if (!mask) continue;
+        write_back(*mask, [&](const openvdb::Coord& ijk, float value, bool outside_band) {
+            if (outside_band) target.setValueOff(ijk, std::copysign(band, value));
+            else target.setValue(ijk, value);
+        });
     }
 }
 

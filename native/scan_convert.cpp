@@ -26,6 +26,7 @@ using openvdb::Vec3I;
 // Union-find over welded vertices; components of a triangle soup.
 struct Components {
     std::vector<uint32_t> of_triangle;
+    std::vector<uint32_t> welded;  // each point's representative among coincident points
     size_t count = 0;
 };
 
@@ -63,7 +64,33 @@ Components connected_components(const std::vector<Vec3d>& points, const std::vec
         if (inserted) ++result.count;
         result.of_triangle[i] = it->second;
     }
+    result.welded = std::move(welded);
     return result;
+}
+
+// Every edge of the (welded) triangles shared by exactly two of them, in opposite directions,
+// and no triangle degenerate: a closed, consistently oriented surface, whose inside OpenVDB's
+// signed meshToVolume finds on its own (it needs a closed surface, not normals or a manifold).
+bool is_closed(const std::vector<Vec3I>& tris, const std::vector<uint32_t>& members,
+               const std::vector<uint32_t>& welded)
+{
+    std::unordered_map<uint64_t, int> balance;  // +1 per a->b with a < b, -1 per b->a
+    std::unordered_map<uint64_t, int> uses;
+    balance.reserve(3 * members.size());
+    uses.reserve(3 * members.size());
+    for (uint32_t t : members) {
+        const uint32_t v[3] = {welded[tris[t][0]], welded[tris[t][1]], welded[tris[t][2]]};
+        if (v[0] == v[1] || v[1] == v[2] || v[2] == v[0]) return false;
+        for (int e = 0; e < 3; ++e) {
+            const uint32_t a = v[e], b = v[(e + 1) % 3];
+            const uint64_t key = (uint64_t(std::min(a, b)) << 32) | std::max(a, b);
+            balance[key] += a < b ? 1 : -1;
+            ++uses[key];
+        }
+    }
+    for (const auto& [key, count] : uses)
+        if (count != 2 || balance[key] != 0) return false;
+    return true;
 }
 
 // Mean of w(just inside) + w(just outside) over sample triangles: 1 for a surface that encloses
@@ -92,11 +119,12 @@ struct Field {
     openvdb::Int32Grid::Ptr closest;
 };
 
-// Unsigned distance (exact within the band) to a subset of triangles, in index space as
-// MeshToVolume expects; the closest-primitive grid maps back to the caller's triangle indices.
-Field unsigned_distance(const std::vector<Vec3d>& points, const std::vector<Vec3I>& tris,
-                        const std::vector<uint32_t>& subset, const openvdb::math::Transform& xform,
-                        float band_voxels)
+// Distance (exact within the band) to a subset of triangles, unsigned or signed by OpenVDB (for
+// closed surfaces), in index space as MeshToVolume expects; the closest-primitive grid maps back
+// to the caller's triangle indices.
+Field distance_field(const std::vector<Vec3d>& points, const std::vector<Vec3I>& tris,
+                     const std::vector<uint32_t>& subset, const openvdb::math::Transform& xform,
+                     float band_voxels, bool signed_distance)
 {
     std::vector<openvdb::Vec3s> index_points(points.size());
     for (size_t i = 0; i < points.size(); ++i)
@@ -109,10 +137,59 @@ Field unsigned_distance(const std::vector<Vec3d>& points, const std::vector<Vec3
     openvdb::util::NullInterrupter interrupter;
     field.distance = openvdb::tools::meshToVolume<openvdb::FloatGrid>(
         interrupter, mesh, xform, band_voxels, band_voxels,
-        openvdb::tools::UNSIGNED_DISTANCE_FIELD, field.closest.get());
+        signed_distance ? 0 : openvdb::tools::UNSIGNED_DISTANCE_FIELD, field.closest.get());
     for (auto it = field.closest->tree().beginValueOn(); it; ++it)
         if (*it >= 0) it.setValue(static_cast<int32_t>(subset[*it]));
     return field;
+}
+
+/// Nothing when @a tree has a leaf at @a origin, else a new leaf filled with the tile there:
+/// the leaf an accessor's setValue would create.
+template <typename TreeT>
+std::unique_ptr<typename TreeT::LeafNodeType> leaf_or_fill(const TreeT& tree, const openvdb::Coord& origin, bool& existed)
+{
+    using Leaf = typename TreeT::LeafNodeType;
+    existed = tree.probeConstLeaf(origin) != nullptr;
+    return existed ? nullptr : std::make_unique<Leaf>(origin, tree.getValue(origin), tree.isValueOn(origin));
+}
+
+// Where the sheet is closer than what phi holds, take its distance and closest triangle.
+// Leaf by leaf in parallel (each sheet leaf meets one leaf of each grid); the leaves a voxel's
+// write would create are built aside and added after, so the grids end as a serial pass leaves them.
+void merge_closer(openvdb::FloatGrid& phi, openvdb::Int32Grid& closest,
+                  const openvdb::FloatGrid& sheet, const openvdb::Int32Grid& sheet_closest)
+{
+    using FloatLeaf = openvdb::FloatTree::LeafNodeType;
+    using IndexLeaf = openvdb::Int32Tree::LeafNodeType;
+    openvdb::tree::LeafManager<const openvdb::FloatTree> sheet_leaves(sheet.tree());
+    std::vector<std::unique_ptr<FloatLeaf>> new_phi(sheet_leaves.leafCount());
+    std::vector<std::unique_ptr<IndexLeaf>> new_closest(sheet_leaves.leafCount());
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, sheet_leaves.leafCount(), 8), [&](const auto& r) {
+        auto sheet_index = sheet_closest.getConstAccessor();
+        for (size_t l = r.begin(); l < r.end(); ++l) {
+            const FloatLeaf& from = sheet_leaves.leaf(l);
+            bool phi_existed = false, closest_existed = false;
+            std::unique_ptr<FloatLeaf> phi_made = leaf_or_fill(phi.tree(), from.origin(), phi_existed);
+            std::unique_ptr<IndexLeaf> closest_made = leaf_or_fill(closest.tree(), from.origin(), closest_existed);
+            FloatLeaf* phi_leaf = phi_existed ? phi.tree().probeLeaf(from.origin()) : phi_made.get();
+            IndexLeaf* closest_leaf = closest_existed ? closest.tree().probeLeaf(from.origin()) : closest_made.get();
+            bool any = false;
+            for (auto it = from.cbeginValueOn(); it; ++it) {
+                if (!(*it < phi_leaf->getValue(it.pos()))) continue;
+                phi_leaf->setValueOn(it.pos(), *it);
+                closest_leaf->setValueOn(it.pos(), sheet_index.getValue(it.getCoord()));
+                any = true;
+            }
+            if (any) {
+                new_phi[l] = std::move(phi_made);
+                new_closest[l] = std::move(closest_made);
+            }
+        }
+    });
+    for (size_t l = 0; l < sheet_leaves.leafCount(); ++l) {
+        if (new_phi[l]) phi.tree().addLeaf(new_phi[l].release());
+        if (new_closest[l]) closest.tree().addLeaf(new_closest[l].release());
+    }
 }
 
 } // namespace
@@ -142,6 +219,7 @@ ScanConversion scan_convert(const std::vector<Vec3d>& points_m, const std::vecto
 
     // Classify each component; volumes keep their orientation (flipped if inverted).
     std::vector<uint32_t> volume_tris, flipped_tris, sheet_tris;
+    bool volumes_closed = true;
     ScanConversion result;
     const double probe_offset = 0.05 * voxel_size_m;
     for (const auto& group : members) {
@@ -154,6 +232,7 @@ ScanConversion scan_convert(const std::vector<Vec3d>& points_m, const std::vecto
             auto& target = c > 0.0 ? volume_tris : flipped_tris;
             target.insert(target.end(), group.begin(), group.end());
             ++result.volume_components;
+            volumes_closed = volumes_closed && is_closed(triangles, group, components.welded);
         } else {
             sheet_tris.insert(sheet_tris.end(), group.begin(), group.end());
             ++result.sheet_components;
@@ -166,8 +245,14 @@ ScanConversion scan_convert(const std::vector<Vec3d>& points_m, const std::vecto
     all_volume.insert(all_volume.end(), flipped_tris.begin(), flipped_tris.end());
     const detail::WindingNumber wn_pos(points_m, triangles, volume_tris);
     const detail::WindingNumber wn_neg(points_m, triangles, flipped_tris, /*flip=*/true);
-    if (!all_volume.empty()) {
-        Field field = unsigned_distance(points_m, triangles, all_volume, *xform, float(half_width_voxels));
+    if (!all_volume.empty() && volumes_closed) {
+        // Closed surfaces: OpenVDB signs them itself, as the winding number would (1 inside a
+        // closed surface, 0 outside), at a fraction of the cost of a winding number per voxel.
+        Field field = distance_field(points_m, triangles, all_volume, *xform, float(half_width_voxels), true);
+        phi = field.distance;
+        closest = field.closest;
+    } else if (!all_volume.empty()) {
+        Field field = distance_field(points_m, triangles, all_volume, *xform, float(half_width_voxels), false);
         openvdb::tree::LeafManager<openvdb::FloatTree> leaves(field.distance->tree());
         tbb::parallel_for(leaves.leafRange(), [&](const auto& range) {
             for (auto leaf = range.begin(); leaf; ++leaf) {
@@ -185,24 +270,15 @@ ScanConversion scan_convert(const std::vector<Vec3d>& points_m, const std::vecto
     }
     if (!sheet_tris.empty()) {
         const int extra = static_cast<int>(std::ceil(sheet_half_thickness_m / voxel_size_m)) + 1;
-        Field field = unsigned_distance(points_m, triangles, sheet_tris, *xform,
-                                        float(half_width_voxels + extra));
+        Field field = distance_field(points_m, triangles, sheet_tris, *xform,
+                                     float(half_width_voxels + extra), false);
         const float thickness = static_cast<float>(sheet_half_thickness_m);
         for (auto it = field.distance->tree().beginValueOn(); it; ++it) it.setValue(*it - thickness);
         if (!phi) {
             phi = field.distance;
             closest = field.closest;
         } else {
-            auto phi_acc = phi->getAccessor();
-            auto closest_acc = closest->getAccessor();
-            auto sheet_closest = field.closest->getConstAccessor();
-            for (auto it = field.distance->tree().cbeginValueOn(); it; ++it) {
-                const openvdb::Coord ijk = it.getCoord();
-                if (*it < phi_acc.getValue(ijk)) {
-                    phi_acc.setValue(ijk, *it);
-                    closest_acc.setValue(ijk, sheet_closest.getValue(ijk));
-                }
-            }
+            merge_closer(*phi, *closest, *field.distance, *field.closest);
         }
     }
     // Clamp to the band and let the sign of the band fill the interior.

@@ -4,7 +4,9 @@
 /// Production meshes are rarely watertight. Each connected component (after welding coincident
 /// vertices) is classified by its generalized winding number: components that enclose volume,
 /// even with holes, cracks or a missing base, get their sign from the winding number; open sheets
-/// (a one-quad ground plane, billboards) become thin solids a few voxels thick.
+/// (a one-quad ground plane, billboards) become thin solids a few voxels thick. When every
+/// volume is closed (each welded edge shared by two triangles in opposite directions), OpenVDB's
+/// signed meshToVolume signs them instead: the same inside, without a winding number per voxel.
 #pragma once
 
 #include <openvdb/openvdb.h>
@@ -17,7 +19,7 @@ namespace snowpipe {
 struct ScanConversion {
     openvdb::FloatGrid::Ptr phi_static;       ///< level set, metres, narrow band
     openvdb::Int32Grid::Ptr closest_triangle; ///< nearest input triangle per band voxel
-    size_t volume_components = 0;             ///< components signed by winding number
+    size_t volume_components = 0;             ///< components that enclose volume (signed)
     size_t sheet_components = 0;              ///< open components thickened into sheets
 };
 

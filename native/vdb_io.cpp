@@ -2,6 +2,8 @@
 
 #include "fluid.h"
 
+#include <openvdb/tools/ValueTransformer.h>
+
 
 #include <cstdio>
 #include <fstream>
@@ -62,17 +64,21 @@ void write_vdb(const std::string& path, const std::vector<openvdb::FloatGrid::Co
     openvdb::GridPtrVec out;
     // OpenVDB maps row vectors (p' = p M), so the column-vector matrix goes in transposed.
     const openvdb::Mat4d row_major = sim_to_stage.transpose();
-    const bool identity = sim_to_stage.eq(openvdb::Mat4d::identity()) && value_scale == 1.0;
+    const bool identity = sim_to_stage.eq(openvdb::Mat4d::identity());
     for (const auto& grid : grids) {
         openvdb::FloatGrid::Ptr copy;
-        if (identity) {
+        if (value_scale == 1.0) {
             // Shares the tree; only the copy's metadata and transform are new.
             copy = std::const_pointer_cast<openvdb::FloatGrid>(grid)->copy();
         } else {
             copy = grid->deepCopy();
             const float scale = static_cast<float>(value_scale);
-            for (auto it = copy->tree().beginValueAll(); it; ++it) it.setValue(*it * scale);
+            openvdb::tools::foreach(copy->beginValueAll(), [scale](const openvdb::FloatGrid::ValueAllIter& it) {
+                it.setValue(*it * scale);
+            });
             copy->tree().root().setBackground(grid->background() * scale, true);
+        }
+        if (!identity) {
             openvdb::math::Transform::Ptr xform = grid->transform().copy();
             xform->postMult(row_major);
             copy->setTransform(xform);

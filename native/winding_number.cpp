@@ -36,6 +36,15 @@ WindingNumber::WindingNumber(const std::vector<openvdb::Vec3d>& points,
     std::iota(m_triangles.begin(), m_triangles.end(), 0u);
     m_nodes.reserve(2 * n / kLeafSize + 2);
     if (n > 0) build(0, static_cast<uint32_t>(n));
+    // Store the corners in tree order so a leaf's triangles sit side by side in memory; the
+    // sums run over the same triangles in the same order, so the values do not change.
+    std::vector<openvdb::Vec3d> a(n), b(n), c(n);
+    for (size_t i = 0; i < n; ++i) {
+        a[i] = m_a[m_triangles[i]];
+        b[i] = m_b[m_triangles[i]];
+        c[i] = m_c[m_triangles[i]];
+    }
+    m_a.swap(a); m_b.swap(b); m_c.swap(c);
 }
 
 int32_t WindingNumber::build(uint32_t first, uint32_t count)
@@ -85,10 +94,7 @@ int32_t WindingNumber::build(uint32_t first, uint32_t count)
 double WindingNumber::exact(const openvdb::Vec3d& q, uint32_t first, uint32_t count) const
 {
     double omega = 0.0;
-    for (uint32_t i = first; i < first + count; ++i) {
-        const uint32_t t = m_triangles[i];
-        omega += solid_angle(m_a[t] - q, m_b[t] - q, m_c[t] - q);
-    }
+    for (uint32_t i = first; i < first + count; ++i) omega += solid_angle(m_a[i] - q, m_b[i] - q, m_c[i] - q);
     return omega;
 }
 

@@ -16,6 +16,10 @@
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 
+#include <cmath>
+#include <limits>
+#include <unordered_map>
+
 namespace nb = nanobind;
 using namespace nb::literals;
 using namespace snowpipe;
@@ -37,6 +41,50 @@ nb::ndarray<nb::numpy, double> sample_grid(const openvdb::FloatGrid& grid, const
     return snowpipe::py::to_numpy(values.data(), values.size(), 0);
 }
 
+// For each leaf-wide column of a level set, the highest voxel that is not the outside
+// background: a leaf's, or an inside tile's (a level set's interior lies under its band's
+// leaves, but a tile costs nothing to count). Above it every value is the background.
+class ColumnCeilings {
+public:
+    explicit ColumnCeilings(const openvdb::FloatGrid& grid) : m_grid(grid)
+    {
+        for (auto leaf = grid.tree().cbeginLeaf(); leaf; ++leaf) raise(leaf->getNodeBoundingBox());
+        auto it = grid.tree().cbeginValueAll();
+        it.setMaxDepth(openvdb::FloatTree::ValueAllCIter::LEAF_DEPTH - 1);  // tiles only
+        for (; it; ++it)
+            if (it.isValueOn() || *it < 0.0f) raise(it.getBoundingBox());
+    }
+    /// A height (metres) above every non-background voxel whose value the trilinear phi at
+    /// (x, y) reads; -infinity when there is none.
+    double above(double x, double y) const
+    {
+        const openvdb::Vec3d ijk = m_grid.transform().worldToIndex(openvdb::Vec3d(x, y, 0.0));
+        const int i0 = int(std::floor(ijk[0])), j0 = int(std::floor(ijk[1]));
+        int top = std::numeric_limits<int>::min();
+        for (int i = i0; i <= i0 + 1; ++i)
+            for (int j = j0; j <= j0 + 1; ++j) {
+                const auto found = m_top.find(key(i & ~kMask, j & ~kMask));
+                if (found != m_top.end()) top = std::max(top, found->second);
+            }
+        if (top == std::numeric_limits<int>::min()) return -std::numeric_limits<double>::infinity();
+        return m_grid.transform().indexToWorld(openvdb::Vec3d(ijk[0], ijk[1], top + 2.0))[2];
+    }
+
+private:
+    static constexpr int kMask = int(openvdb::FloatTree::LeafNodeType::DIM) - 1;
+    static uint64_t key(int i, int j) { return (uint64_t(uint32_t(i)) << 32) | uint32_t(j); }
+    void raise(const openvdb::CoordBBox& box)
+    {
+        for (int i = box.min().x() & ~kMask; i <= box.max().x(); i += kMask + 1)
+            for (int j = box.min().y() & ~kMask; j <= box.max().y(); j += kMask + 1) {
+                auto [it, inserted] = m_top.emplace(key(i, j), box.max().z());
+                if (!inserted) it->second = std::max(it->second, box.max().z());
+            }
+    }
+    const openvdb::FloatGrid& m_grid;
+    std::unordered_map<uint64_t, int> m_top;
+};
+
 // Highest z in [z_low, z_high] where phi crosses from outside (> 0) to inside, per (x, y);
 // NaN where the column never enters the solid. Marches down by 0.9 phi (phi is at most the
 // distance to the nearest surface, so no surface is stepped over) but at least half a voxel,
@@ -53,13 +101,17 @@ nb::ndarray<nb::numpy, double> top_heights(const openvdb::FloatGrid& grid,
     for (size_t i = 0; i < n; ++i) columns[i] = openvdb::Vec2d(xy(i, 0), xy(i, 1));
     {
         nb::gil_scoped_release release;
+        const ColumnCeilings ceilings(grid);
         tbb::parallel_for(tbb::blocked_range<size_t>(0, n, 64), [&](const auto& r) {
             LevelSetSampler sampler(grid);
             const double step = 0.5 * sampler.voxel_size();
             for (size_t i = r.begin(); i < r.end(); ++i) {
                 const auto at = [&](double z) { return sampler.value({columns[i][0], columns[i][1], z}); };
-                double z_prev = z_high, phi_prev = at(z_high);
-                for (double z = z_high - std::max(step, 0.9 * phi_prev); z >= z_low;
+                // Above the column's last leaf phi is the background: no crossing to find there.
+                const double z_start = std::min(z_high, ceilings.above(columns[i][0], columns[i][1]));
+                if (!(z_start >= z_low)) continue;
+                double z_prev = z_start, phi_prev = at(z_start);
+                for (double z = z_start - std::max(step, 0.9 * phi_prev); z >= z_low;
                      z -= std::max(step, 0.9 * phi_prev)) {
                     const double phi = at(z);
                     if (phi_prev > 0.0 && phi <= 0.0) {
