@@ -8,8 +8,8 @@
    ingest and publish included): the median of ``--runs`` wall times (target <= 3 s), and the
    exposure + level_set + publish phases of its stats.json (target <= 2 s).
 2. **The full method**, the same scene and frame, once (``snow.method = packages``).
-3. **Scale.** The preview at 256 and 512 voxels: wall time and peak memory (the child's
-   ru_maxrss); targets <= 6 s and <= 30 s.
+3. **Scale.** The preview at 128, 256 and 512 voxels: the median wall time of ``--scale-runs``
+   and peak memory (the child's ru_maxrss); targets <= 3, <= 6 s and <= 30 s.
 4. **Where the methods differ.** Both methods on the retention scene (tests/snow_scenes.py,
    issue 10's table: ground, block, board on legs, ball; -5 C, 0.2 m of snowfall), depths side by
    side at board edges, caps, drip lines and shelter edges, where no threshold is tested.
@@ -122,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--skip-full", action="store_true", help="do not time the full method")
     parser.add_argument("--skip-scale", action="store_true", help="do not run 256 and 512 voxels")
+    parser.add_argument("--scale-runs", type=int, default=3, help="runs per resolution for the scale median (default 3)")
     parser.add_argument("--skip-table", action="store_true", help="do not print the depth table")
     args = parser.parse_args(argv)
     if not (REPO.parent / "shared" / "assets" / "bunny" / "bunny.usdc").is_file():
@@ -153,10 +154,15 @@ def main(argv: list[str] | None = None) -> int:
                   f"{stats['sim_time_s']:.1f} s simulating, peak RSS {_mib(peak)}")
 
         if not args.skip_scale:
-            print(f"\n{'voxels':>8s}{'whole process (s)':>20s}{'target':>10s}{'peak RSS':>12s}")
+            # A shared or virtual machine's times vary from run to run by 10-25 %: report the median.
+            print(f"\n{'voxels':>8s}{'median (s)':>12s}{'min':>8s}{'max':>8s}{'target':>10s}{'peak RSS':>12s}"
+                  f"   (whole process, {args.scale_runs} runs)")
             for resolution, target in ((128, 3), (256, 6), (512, 30)):
-                wall, peak, _ = run_sim(out / f"scale{resolution}", "exposure", resolution, args.threads)
-                print(f"{resolution:8d}{wall:20.2f}{'<= ' + str(target):>10s}{_mib(peak):>12s}")
+                runs = [run_sim(out / f"scale{resolution}", "exposure", resolution, args.threads)
+                        for _ in range(args.scale_runs)]
+                scale_walls = [r[0] for r in runs]
+                print(f"{resolution:8d}{statistics.median(scale_walls):12.2f}{min(scale_walls):8.2f}"
+                      f"{max(scale_walls):8.2f}{'<= ' + str(target):>10s}{_mib(max(r[1] for r in runs)):>12s}")
 
     if not args.skip_table:
         print("\nretention scene (issue 10's table), depth in m: where the methods are expected to differ")
