@@ -194,9 +194,10 @@ _counter = itertools.count()
 
 
 @st.composite
-def meshes(draw: st.DrawFn) -> tuple[list[tuple[float, float, float]], list[int], list[int]]:
-    """A third each: well-formed (finite points, faces of 3-5 valid indices, so scan conversion
-    runs), non-finite points in a well-formed mesh, and arbitrary counts / indices."""
+def meshes(draw: st.DrawFn) -> tuple[str, list[tuple[float, float, float]], list[int], list[int]]:
+    """A third each, with its kind: well-formed ("valid": finite points, faces of 3-5 valid
+    indices, so scan conversion runs), non-finite points in a well-formed mesh ("nonfinite"), and
+    arbitrary counts / indices ("topology")."""
     kind = draw(st.sampled_from(["valid", "nonfinite", "topology"]))
     n = draw(st.integers(3, 8) if kind != "topology" else st.integers(0, 8))
     points = [tuple(draw(_finite) for _ in range(3)) for _ in range(n)]
@@ -209,7 +210,7 @@ def meshes(draw: st.DrawFn) -> tuple[list[tuple[float, float, float]], list[int]
     else:
         counts = draw(st.lists(st.integers(3, 5), min_size=1, max_size=4))
         indices = [draw(st.integers(0, n - 1)) for _ in range(sum(counts))]
-    return points, counts, indices
+    return kind, points, counts, indices
 
 
 def _write_mesh(folder: Path, points: list, counts: list[int], indices: list[int], up: str) -> Path:
@@ -227,28 +228,41 @@ def _write_mesh(folder: Path, points: list, counts: list[int], indices: list[int
     return path
 
 
-@settings(max_examples=150, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-@given(mesh=meshes(), up=st.sampled_from(["Y", "Z"]))
-def test10_fuzz_mesh_ingest_and_scan_conversion(tmp_path: Path, mesh: tuple, up: str) -> None:
+def test10_fuzz_mesh_ingest_and_scan_conversion(tmp_path: Path) -> None:
+    """Ingest either refuses a mesh with a one-line SnowpipeError naming the file, or gives finite
+    points and in-range triangles that the native scan conversion takes. A well-formed mesh must
+    take the second way and a non-finite point the first (the strategy's own definitions), so
+    neither branch can go unexercised."""
     from snowpipe import _native
     from snowpipe.exceptions import SnowpipeError
     from snowpipe.ingest import load_scene
 
-    points, counts, indices = mesh
-    path = _write_mesh(tmp_path, points, counts, indices, up)
-    try:
-        geometry = load_scene(path)
-    except SnowpipeError as exc:
-        assert str(path) in str(exc) and "\n" not in str(exc)
-        return
-    assert np.all(np.isfinite(geometry.points))
-    assert geometry.triangles.size and geometry.triangles.min() >= 0
-    assert geometry.triangles.max() < len(geometry.points)
-    lo, hi = geometry.bounds()
-    voxel = max(float(np.max(hi - lo)) / 8.0, 0.05)
-    phi, _, _ = _native.scan_convert(
-        np.ascontiguousarray(geometry.points, dtype=np.float64),
-        np.ascontiguousarray(geometry.triangles, dtype=np.int32), voxel, 3, 0.5 * voxel)
-    event("scan-converted")
-    assert phi.voxel_size == pytest.approx(voxel)
+    seen: dict[str, set[str]] = {"refused": set(), "scan-converted": set()}
+
+    @settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+    @given(mesh=meshes(), up=st.sampled_from(["Y", "Z"]))
+    def case(mesh: tuple, up: str) -> None:
+        kind, points, counts, indices = mesh
+        path = _write_mesh(tmp_path, points, counts, indices, up)
+        try:
+            geometry = load_scene(path)
+        except SnowpipeError as exc:
+            assert str(path) in str(exc) and "\n" not in str(exc)
+            assert kind != "valid", f"a well-formed mesh was refused: {exc}"
+            seen["refused"].add(kind)
+            return
+        assert kind != "nonfinite", "a mesh with a non-finite point was accepted"
+        assert np.all(np.isfinite(geometry.points))
+        assert geometry.triangles.size and geometry.triangles.min() >= 0
+        assert geometry.triangles.max() < len(geometry.points)
+        lo, hi = geometry.bounds()
+        voxel = max(float(np.max(hi - lo)) / 8.0, 0.05)
+        phi, _, _ = _native.scan_convert(
+            np.ascontiguousarray(geometry.points, dtype=np.float64),
+            np.ascontiguousarray(geometry.triangles, dtype=np.int32), voxel, 3, 0.5 * voxel)
+        event("scan-converted")
+        assert phi.voxel_size == pytest.approx(voxel)
+        seen["scan-converted"].add(kind)
+
+    case()
+    assert "valid" in seen["scan-converted"] and "nonfinite" in seen["refused"], seen
