@@ -5,6 +5,8 @@ horizontal wind U the horizontal velocity relaxes to U.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -37,13 +39,20 @@ def test02_fall_speed_sets_the_terminal_speed():
 
 
 def test03_uniform_wind_horizontal_speed_relaxes_to_wind():
+    """The lag w = U - v_x obeys dw/dt = -k |u - v| w, k = g / v_t^2, and |u - v| lies between w
+    (no fall speed yet) and w + v_t (|v_z| <= v_t: test02). So w falls to 0.01 U no sooner than
+    under k (w + v_t) w, t = ln((0.04 / 1.04) / (4 / 5)) / (-k v_t) = 0.309 s, and no later than
+    under k w^2, t = 99 / (k U) = 2.52 s."""
     U = 4.0
     dt = 1e-3
     traj = _native.flake_trajectory(1.0, (U, 0.0, 0.0), dt, 5000, 0, 0.0)
     vx = traj[:, 1, 0]
     reached = np.argmax(vx >= 0.99 * U)
     assert vx[-1] >= 0.99 * U and vx.max() <= U * (1 + 1e-9)
-    assert 0 < reached * dt < 5.0
+    k = G / 1.0**2
+    fastest = math.log((0.01 * U / (0.01 * U + 1.0)) / (U / (U + 1.0))) / (-k * 1.0)
+    slowest = 99.0 / (k * U)
+    assert fastest <= reached * dt <= slowest, (fastest, reached * dt, slowest)
     assert traj[-1, 1, 2] == pytest.approx(-1.0, rel=1e-3)  # still falls at v_t
     assert np.allclose(traj[:, 1, 1], 0.0)
 
