@@ -174,12 +174,17 @@ def test06_wait_takes_the_lease_when_the_holder_finishes(tmp_path: Path) -> None
 
 
 def test07_a_shared_newcomer_that_withdraws_lets_the_exclusive_one_in(tmp_path: Path) -> None:
-    """The tie rule: a shared lease that disappears within WITHDRAW_GRACE_S does not block."""
+    """The tie rule: a shared lease that disappears within WITHDRAW_GRACE_S does not block. The
+    exclusive one is taken only once the shared one has gone (0.3 s in), so it saw it, and
+    before the grace ran out (when it would have been refused)."""
     path = lock.lock_dir(tmp_path) / "shared.feedfacefeedface.json"
     forge_lease(tmp_path, path.name, token="feedfacefeedface")
+    started = time.monotonic()
     threading.Timer(0.3, path.unlink).start()
     with output_lock(tmp_path, EXCLUSIVE, "sim"):
-        pass
+        waited = time.monotonic() - started
+        assert not path.exists()
+    assert 0.3 <= waited < lock.WITHDRAW_GRACE_S, waited
 
 
 def test08_renewal_updates_the_lease_and_notices_a_takeover(tmp_path: Path) -> None:
