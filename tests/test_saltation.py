@@ -288,12 +288,26 @@ def test11_drift_map_is_the_frames_depth_change(flat, tmp_path):
     from snowpipe import drift
     from snowpipe.publish import layout
 
+    from render import colormap
+
     _, _, _, sim = flat["saltation"]
     path = drift.write_drift_png(tmp_path, 3, sim.last_drift())
     assert path == layout.drift_png_path(tmp_path, 3) and path.is_file()
-    image = ImageInput.open(str(path))
+    # Flat ground in equilibrium changes by exactly nothing, so the map above is blank: the
+    # orientation and the scale are checked on a change of our own. Native rows run along +y:
+    # +0.02 m in the +y half (the map's top, drawn blue: more snow), -0.01 m in the -y half (red).
+    change = np.zeros((64, 64))
+    change[32:], change[:32] = 0.02, -0.01
+    known = drift.write_drift_png(tmp_path / "known", 4, {**sim.last_drift(), "depth_change_m": change})
+    image = ImageInput.open(str(known))
     try:
-        assert image.spec().nchannels == 3
-        assert float(image.spec().get_string_attribute("snowpipe:limit_m")) > 0.0
+        spec = image.spec()
+        assert spec.nchannels == 3
+        assert float(spec.get_string_attribute("snowpipe:limit_m")) == pytest.approx(colormap.nice_limit(0.02))
+        px = image.read_image("uint8")
     finally:
         image.close()
+    rep = colormap.MIN_WIDTH // 64
+    top, bottom = (px[colormap.TITLE_BAND + row * rep, 32 * rep].astype(int) for row in (16, 48))
+    assert tuple(top) == tuple(colormap.apply_ramp(np.array([[0.02]]), -0.02, 0.02, colormap.DIVERGING_RAMP)[0, 0])
+    assert bottom[0] > bottom[2], "less snow is red"
