@@ -28,6 +28,8 @@ EXPECTED_HEIGHT_M = {
     "fig10_bunny": (0.99, 0.01),
     "fig11_statue": (0.200, 0.002),
 }
+#: Shots whose scene.usda authors a Sphere, Cylinder, Cone or Capsule (the others are meshes).
+CURVED_SHOTS = {"demo", "fig09_spheres_m2", "fig09_spheres_m8"}
 #: Table 2 of the paper: (resolution, r_wp in m, temperature in C).
 TABLE2 = {
     "fig09_spheres_m2": (128, 0.05, -2.0),
@@ -127,6 +129,7 @@ def test07_curved_gprims_are_tessellated_within_half_a_voxel(shot: str):
     mpu = UsdGeom.GetStageMetersPerUnit(stage)
     cache = UsdGeom.XformCache(Usd.TimeCode.Default())
     sag = 1.0 - np.cos(np.pi / SEGMENTS) * np.cos(np.pi / (2 * RINGS))
+    checked = []
     for prim in Usd.PrimRange(stage.GetPseudoRoot(), Usd.TraverseInstanceProxies()):
         if not (prim.IsA(UsdGeom.Sphere) or prim.IsA(UsdGeom.Cylinder) or prim.IsA(UsdGeom.Cone)
                 or prim.IsA(UsdGeom.Capsule)):
@@ -134,3 +137,7 @@ def test07_curved_gprims_are_tessellated_within_half_a_voxel(shot: str):
         scale = abs(np.linalg.det(np.array(cache.GetLocalToWorldTransform(prim))[:3, :3])) ** (1 / 3)
         radius_m = float(prim.GetAttribute("radius").Get()) * scale * mpu
         assert radius_m * sag < half_voxel, f"{prim.GetPath()}: chord error {radius_m * sag:.4g} m"
+        checked.append(prim.GetPath())
+    # The shots whose scenes author curved gprims (the demo's ball, Fig. 9's spheres) must have
+    # had them checked: a traversal that found none would pass vacuously.
+    assert bool(checked) == (shot in CURVED_SHOTS), checked
