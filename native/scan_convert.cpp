@@ -137,7 +137,10 @@ Field distance_field(const std::vector<Vec3d>& points, const std::vector<Vec3I>&
     openvdb::util::NullInterrupter interrupter;
     field.distance = openvdb::tools::meshToVolume<openvdb::FloatGrid>(
         interrupter, mesh, xform, band_voxels, band_voxels,
-        signed_distance ? 0 : openvdb::tools::UNSIGNED_DISTANCE_FIELD, field.closest.get());
+        // Signed: keep the exact distances (OpenVDB's renormalization smooths them by up to half
+        // a voxel, which the deposits' slopes feel); the sign is all that is wanted from it.
+        signed_distance ? (openvdb::tools::DISABLE_RENORMALIZATION | openvdb::tools::DISABLE_INTERSECTING_VOXEL_REMOVAL) : openvdb::tools::UNSIGNED_DISTANCE_FIELD,
+        field.closest.get());
     for (auto it = field.closest->tree().beginValueOn(); it; ++it)
         if (*it >= 0) it.setValue(static_cast<int32_t>(subset[*it]));
     return field;
