@@ -71,37 +71,27 @@ void renormalize_local(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid
     const float band = phi_dynamic.background();
     openvdb::tree::LeafManager<const openvdb::MaskTree> region_leaves(region.tree());
     std::vector<const openvdb::MaskTree::LeafNodeType*> without_leaf(region_leaves.leafCount(), nullptr);
-    const auto write_back = [&](const openvdb::MaskTree::LeafNodeType& mask, auto&& set) {
+    // Leaves and accessors share setValueOn/setValueOff by coordinate.
+    const auto write_back = [&](const openvdb::MaskTree::LeafNodeType& mask, auto& target) {
         auto solid = phi_static.getConstAccessor();
         const auto from = local->getConstAccessor();
         for (auto it = mask.cbeginValueOn(); it; ++it) {
             const openvdb::Coord ijk = it.getCoord();
             const float value = solid_bounded(from.getValue(ijk), solid.getValue(ijk), band);
-            set(ijk, value, std::abs(value) >= band);
+            if (std::abs(value) >= band) target.setValueOff(ijk, std::copysign(band, value));
+            else target.setValueOn(ijk, value);
         }
     };
     tbb::parallel_for(tbb::blocked_range<size_t>(0, region_leaves.leafCount(), 8), [&](const auto& r) {
         for (size_t l = r.begin(); l < r.end(); ++l) {
             const auto& mask = region_leaves.leaf(l);
-            openvdb::FloatTree::LeafNodeType* leaf = phi_dynamic.tree().probeLeaf(mask.origin());
-            if (!leaf) {
-                without_leaf[l] = &mask;
-                continue;
-            }
-            write_back(mask, [&](const openvdb::Coord& ijk, float value, bool outside_band) {
-                if (outside_band) leaf->setValueOff(ijk, std::copysign(band, value));
-                else leaf->setValueOn(ijk, value);
-            });
+            if (auto* leaf = phi_dynamic.tree().probeLeaf(mask.origin())) write_back(mask, *leaf);
+            else without_leaf[l] = &mask;
         }
     });
     auto target = phi_dynamic.getAccessor();
-    for (const auto* mask : without_leaf) {
-        if (!mask) continue;
-        write_back(*mask, [&](const openvdb::Coord& ijk, float value, bool outside_band) {
-            if (outside_band) target.setValueOff(ijk, std::copysign(band, value));
-            else target.setValue(ijk, value);
-        });
-    }
+    for (const auto* mask : without_leaf)
+        if (mask) write_back(*mask, target);
 }
 
 size_t settle_snow(openvdb::FloatGrid& phi_dynamic, const openvdb::FloatGrid& phi_static, int iterations)

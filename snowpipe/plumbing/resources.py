@@ -176,8 +176,8 @@ def scale_refusals(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int
     under MIN_PACKAGE_RADIUS_VOXELS voxels, more than MAX_PROPAGATIONS estimated propagations, or
     the memory estimate above ``max_memory_bytes`` or the machine's MemAvailable."""
     problems = []
-    if cfg.snow.method != "exposure":
-        radius_voxels = cfg.snow.package_radius_m / est.voxel_size_m
+    radius_voxels = _package_radius_voxels(cfg, est)
+    if radius_voxels is not None:
         if radius_voxels < MIN_PACKAGE_RADIUS_VOXELS:
             problems.append(
                 f"{cfg.path}: snow.package_radius_m = {cfg.snow.package_radius_m:g} is {radius_voxels:.3g} voxels of "
@@ -210,10 +210,8 @@ def scale_refusals(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int
 def scale_warnings(cfg: ShotConfig, est: ResourceEstimate) -> list[str]:
     """What runs but is coarser than it should be, one line each saying what to change: r_wp
     between MIN_PACKAGE_RADIUS_VOXELS and RESOLVED_PACKAGE_RADIUS_VOXELS voxels."""
-    if cfg.snow.method == "exposure":
-        return []
-    radius_voxels = cfg.snow.package_radius_m / est.voxel_size_m
-    if not MIN_PACKAGE_RADIUS_VOXELS <= radius_voxels < RESOLVED_PACKAGE_RADIUS_VOXELS:
+    radius_voxels = _package_radius_voxels(cfg, est)
+    if radius_voxels is None or not MIN_PACKAGE_RADIUS_VOXELS <= radius_voxels < RESOLVED_PACKAGE_RADIUS_VOXELS:
         return []
     finer = est.voxel_size_m * radius_voxels / RESOLVED_PACKAGE_RADIUS_VOXELS
     return [f"{cfg.path}: snow.package_radius_m = {cfg.snow.package_radius_m:g} is {radius_voxels:.3g} voxels of "
@@ -236,6 +234,11 @@ def check_scale(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int | 
         log.warning("--force: %s", problem)
     log.debug("scale checks passed for %s: %s", cfg.shot.name, est)
     return scale_warnings(cfg, est)
+
+
+def _package_radius_voxels(cfg: ShotConfig, est: ResourceEstimate) -> float | None:
+    """r_wp in voxels; None for the exposure method, which has no packages."""
+    return None if cfg.snow.method == "exposure" else cfg.snow.package_radius_m / est.voxel_size_m
 
 
 def _coarser_grid(cfg: ShotConfig) -> str:
