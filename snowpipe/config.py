@@ -17,13 +17,14 @@ import difflib
 import hashlib
 import json
 import logging
-import math
 import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from snowpipe.config_spec import (REQUIRED, Array, Bool, Choice, Invalid, Text, integer, is_int, real,
+                                  spec_field, toml_scalar)
 from snowpipe.exceptions import ConfigError
 
 log = logging.getLogger(__name__)
@@ -37,178 +38,6 @@ METHODS = ("packages", "exposure")
 _HASH_FORMAT = 1
 
 
-class _Invalid(Exception):
-    """A value failed its spec; the argument says what is allowed."""
-
-
-def _is_number(value: Any) -> bool:
-    # bool is a subclass of int in Python, but `alpha = true` is a mistake, not 1.
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _fmt(number: float) -> str:
-    return str(int(number)) if float(number).is_integer() and abs(number) < 1e15 else repr(float(number))
-
-
-def _toml_scalar(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        # A JSON string with non-ASCII kept literally is a valid TOML basic string.
-        return json.dumps(value, ensure_ascii=False)
-    if isinstance(value, float):
-        return repr(value)  # repr round-trips exactly; values are validated finite
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_scalar(v) for v in value) + "]"
-    raise TypeError(f"cannot write {type(value).__name__} as TOML")
-
-
-# --------------------------------------------------------------------------------------------
-# Value specs: one per kind of key. ``coerce`` returns the canonical Python value or raises
-# _Invalid with the allowed-values text.
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _Spec:
-    unit: str = ""
-
-    def coerce(self, value: Any) -> Any:
-        raise NotImplementedError
-
-    def allowed(self) -> str:
-        raise NotImplementedError
-
-    def to_plain(self, value: Any) -> Any:
-        """The TOML-native value (tuples become lists) for to_toml and hashing."""
-        return list(value) if isinstance(value, tuple) else value
-
-
-@dataclass(frozen=True)
-class _Number(_Spec):
-    integer: bool = False
-    lo: float | None = None
-    hi: float | None = None
-    lo_open: bool = False
-    hi_open: bool = False
-
-    def allowed(self) -> str:
-        kind = "an integer" if self.integer else "a finite number"
-        if self.lo is not None and self.hi is not None:
-            left, right = "(" if self.lo_open else "[", ")" if self.hi_open else "]"
-            text = f"{kind} in {left}{_fmt(self.lo)}, {_fmt(self.hi)}{right}"
-        elif self.lo is not None:
-            text = f"{kind} {'>' if self.lo_open else '>='} {_fmt(self.lo)}"
-        elif self.hi is not None:
-            text = f"{kind} {'<' if self.hi_open else '<='} {_fmt(self.hi)}"
-        else:
-            text = kind
-        return f"{text} ({self.unit})" if self.unit else text
-
-    def coerce(self, value: Any) -> Any:
-        if self.integer:
-            if not _is_int(value):
-                raise _Invalid(self.allowed())
-        elif not _is_number(value) or not math.isfinite(value):
-            raise _Invalid(self.allowed())
-        number = int(value) if self.integer else float(value)
-        too_low = self.lo is not None and (number <= self.lo if self.lo_open else number < self.lo)
-        too_high = self.hi is not None and (number >= self.hi if self.hi_open else number > self.hi)
-        if too_low or too_high:
-            raise _Invalid(self.allowed())
-        return number
-
-
-@dataclass(frozen=True)
-class _Text(_Spec):
-    pattern: str = ""  # full-match regex; "" accepts any string
-    pattern_text: str = ""
-
-    def allowed(self) -> str:
-        return f"a string matching {self.pattern_text or self.pattern}" if self.pattern else "a string"
-
-    def coerce(self, value: Any) -> Any:
-        if not isinstance(value, str) or (self.pattern and not re.fullmatch(self.pattern, value)):
-            raise _Invalid(self.allowed())
-        return value
-
-
-@dataclass(frozen=True)
-class _Choice(_Spec):
-    options: tuple[str, ...] = ()
-
-    def allowed(self) -> str:
-        return "one of " + ", ".join(repr(o) for o in self.options)
-
-    def coerce(self, value: Any) -> Any:
-        if value not in self.options or not isinstance(value, str):
-            raise _Invalid(self.allowed())
-        return value
-
-
-@dataclass(frozen=True)
-class _Bool(_Spec):
-    def allowed(self) -> str:
-        return "true or false"
-
-    def coerce(self, value: Any) -> Any:
-        if not isinstance(value, bool):
-            raise _Invalid(self.allowed())
-        return value
-
-
-@dataclass(frozen=True)
-class _Array(_Spec):
-    """A fixed-length array of numbers; optionally ordered, optionally given as one scalar."""
-
-    length: int = 2
-    item: _Number = _Number()
-    ordered: bool = False  # item[0] <= item[1], e.g. an inclusive frame range
-    scalar_ok: bool = False  # `resolution = 512` means [512, 512]
-
-    def allowed(self) -> str:
-        text = f"an array of {self.length} items, each {self.item.allowed()}"
-        if self.ordered:
-            text += ", first <= last"
-        if self.scalar_ok:
-            text = f"one integer or {text}"
-        return text
-
-    def coerce(self, value: Any) -> Any:
-        if self.scalar_ok and _is_number(value):
-            value = [value] * self.length
-        if not isinstance(value, list) or len(value) != self.length:
-            raise _Invalid(self.allowed())
-        try:
-            items = tuple(self.item.coerce(v) for v in value)
-        except _Invalid:
-            raise _Invalid(self.allowed()) from None
-        if self.ordered and list(items) != sorted(items):
-            raise _Invalid(self.allowed())
-        return items
-
-
-_REQUIRED = dataclasses.MISSING
-
-
-def _key(spec: _Spec, default: Any = _REQUIRED) -> Any:
-    """A dataclass field whose metadata holds its spec: the schema lives on the dataclass."""
-    return dataclasses.field(default=default, metadata={"spec": spec})
-
-
-def _float(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
-           hi_open: bool = False, unit: str = "") -> _Number:
-    return _Number(unit=unit, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open)
-
-
-def _int(lo: int | None = None, hi: int | None = None, unit: str = "") -> _Number:
-    return _Number(unit=unit, integer=True, lo=lo, hi=hi)
 
 
 # --------------------------------------------------------------------------------------------
@@ -218,97 +47,97 @@ def _int(lo: int | None = None, hi: int | None = None, unit: str = "") -> _Numbe
 
 @dataclass(frozen=True)
 class ShotSection:
-    name: str = _key(_Text(pattern=r"[A-Za-z0-9_.-]+", pattern_text="[A-Za-z0-9_.-]+"))
-    scene: str = _key(_Text(pattern=r".+", pattern_text="a non-empty path"))
+    name: str = spec_field(Text(pattern=r"[A-Za-z0-9_.-]+", pattern_text="[A-Za-z0-9_.-]+"))
+    scene: str = spec_field(Text(pattern=r".+", pattern_text="a non-empty path"))
     # Frames start at 0 or later: `--frames A-B` and farm frame ranges cannot spell negatives.
-    frames: tuple[int, int] = _key(_Array(length=2, item=_int(0), ordered=True), (1, 24))
-    fps: float = _key(_float(0, lo_open=True, unit="frames per second"), 24.0)
+    frames: tuple[int, int] = spec_field(Array(length=2, item=integer(0), ordered=True), (1, 24))
+    fps: float = spec_field(real(0, lo_open=True, unit="frames per second"), 24.0)
     # Always CURRENT_SCHEMA after load: older files are upgraded before validation.
-    schema: int = _key(_int(0, CURRENT_SCHEMA), CURRENT_SCHEMA)
+    schema: int = spec_field(integer(0, CURRENT_SCHEMA), CURRENT_SCHEMA)
 
 
 @dataclass(frozen=True)
 class SnowSection:
     # The paper's angle-of-repose fit (Fearing) is valid for T in [-35, 0] degrees C.
-    temperature_c: float = _key(_float(-35.0, 0.0, unit="degrees Celsius"), -5.0)
-    package_radius_m: float = _key(_float(0.0, 10.0, lo_open=True, unit="metres"), 0.05)
-    snowfall_depth_m: float = _key(_float(0.0, 100.0, lo_open=True, unit="metres"), 0.25)
+    temperature_c: float = spec_field(real(-35.0, 0.0, unit="degrees Celsius"), -5.0)
+    package_radius_m: float = spec_field(real(0.0, 10.0, lo_open=True, unit="metres"), 0.05)
+    snowfall_depth_m: float = spec_field(real(0.0, 100.0, lo_open=True, unit="metres"), 0.25)
     # The shape-function smoothing alpha is defined on (0, 1]; the paper uses 0.8 throughout.
-    alpha: float = _key(_float(0.0, 1.0, lo_open=True), 0.8)
+    alpha: float = spec_field(real(0.0, 1.0, lo_open=True), 0.8)
     # The paper's 128 is for packages carrying a whole sphere; thin deposits carry ~1/20 of that,
     # and each renormalizes only where it moved the surface, so a larger buffer costs little.
-    propagation_buffer: int = _key(_int(1, 1_000_000, unit="propagations"), 4096)
-    seed: int = _key(_int(0), 1)
+    propagation_buffer: int = spec_field(integer(1, 1_000_000, unit="propagations"), 4096)
+    seed: int = spec_field(integer(0), 1)
     # Peak height of one package's deposit on level ground: a thin layer, so that overlapping
     # deposits average to a smooth surface. Below a tenth of a voxel a deposit is lost in the
     # grid's noise (and the package count explodes); above 4 voxels the snow turns lumpy.
-    deposit_height_voxels: float = _key(_float(0.1, 4.0, unit="voxels"), 1.0)
-    fall_speed_mps: float = _key(_float(0.0, 10.0, lo_open=True, unit="m/s"), 1.0)
+    deposit_height_voxels: float = spec_field(real(0.1, 4.0, unit="voxels"), 1.0)
+    fall_speed_mps: float = spec_field(real(0.0, 10.0, lo_open=True, unit="m/s"), 1.0)
     # "packages" traces snow packages (the paper's method); "exposure" is the fast preview
     # (native/exposure.h): rays up the snowfall direction, no packages.
-    method: str = _key(_Choice(options=METHODS), "packages")
+    method: str = spec_field(Choice(options=METHODS), "packages")
     # The exposure method's cone of snowfall directions (flutter, turbulence): a half-angle. Past
     # 45 degrees a tilted snowfall's cone reaches below the horizon, and "the snowfall
     # direction" no longer means much.
-    spread_deg: float = _key(_float(0.0, 45.0, unit="degrees"), 10.0)
+    spread_deg: float = spec_field(real(0.0, 45.0, unit="degrees"), 10.0)
 
 
 @dataclass(frozen=True)
 class GridSection:
     # One of the two sets the level-set voxel size; both given is an error, neither = 128.
-    resolution: int | None = _key(_int(8, 4096, unit="voxels across the largest horizontal extent"), 128)
-    voxel_size_m: float | None = _key(_float(0.0, lo_open=True, unit="metres"), None)
+    resolution: int | None = spec_field(integer(8, 4096, unit="voxels across the largest horizontal extent"), 128)
+    voxel_size_m: float | None = spec_field(real(0.0, lo_open=True, unit="metres"), None)
 
 
 @dataclass(frozen=True)
 class WindSection:
-    mode: str = _key(_Choice(options=("none", "constant", "fluid")), "none")
-    velocity_mps: tuple[float, float, float] = _key(
-        _Array(length=3, item=_float(), unit="m/s, stage axes"), (0.0, 0.0, 0.0))
-    fluid_resolution: int = _key(_int(8, 512, unit="cells across the largest extent"), 64)
-    viscosity_m2ps: float = _key(_float(0.0, unit="m^2/s"), 1.5e-5)  # air at about 15 C
-    advection: str = _key(_Choice(options=("semi_lagrangian", "bfecc", "maccormack")), "semi_lagrangian")
-    vorticity_confinement: float = _key(_float(0.0), 0.0)
+    mode: str = spec_field(Choice(options=("none", "constant", "fluid")), "none")
+    velocity_mps: tuple[float, float, float] = spec_field(
+        Array(length=3, item=real(), unit="m/s, stage axes"), (0.0, 0.0, 0.0))
+    fluid_resolution: int = spec_field(integer(8, 512, unit="cells across the largest extent"), 64)
+    viscosity_m2ps: float = spec_field(real(0.0, unit="m^2/s"), 1.5e-5)  # air at about 15 C
+    advection: str = spec_field(Choice(options=("semi_lagrangian", "bfecc", "maccormack")), "semi_lagrangian")
+    vorticity_confinement: float = spec_field(real(0.0), 0.0)
     # "log": the fluid's inflow is the atmospheric boundary layer's log law (roughness
     # drift.roughness_m), velocity_mps being the wind at reference_height_m; saltation needs it,
     # since a uniform inflow gives the wrong u* near the ground. "uniform" keeps every older shot.
-    profile: str = _key(_Choice(options=("uniform", "log")), "uniform")
-    reference_height_m: float = _key(_float(0.0, 1000.0, lo_open=True, unit="metres"), 10.0)
+    profile: str = spec_field(Choice(options=("uniform", "log")), "uniform")
+    reference_height_m: float = spec_field(real(0.0, 1000.0, lo_open=True, unit="metres"), 10.0)
 
 
 @dataclass(frozen=True)
 class DriftSection:
     """Drifting snow, beyond the paper (native/drift.h): saltation erodes landed snow where the
     friction velocity exceeds its threshold and drops it where the flux converges."""
-    mode: str = _key(_Choice(options=("none", "saltation")), "none")
+    mode: str = spec_field(Choice(options=("none", "saltation")), "none")
     # Aerodynamic roughness z0 of a snow surface, 1e-4 to 1e-3 m (Pomeroy & Gray 1990 use 2e-4 m).
-    roughness_m: float = _key(_float(0.0, 0.1, lo_open=True, unit="metres"), 2e-4)
+    roughness_m: float = spec_field(real(0.0, 0.1, lo_open=True, unit="metres"), 2e-4)
     # Unset: Li & Pomeroy 1997's dry-snow threshold from snow.temperature_c (0.33 m/s at -5 C);
     # fresh snow moves from 0.15-0.20 m/s (Oikawa et al.). Field values reach 0.07-0.7 m/s.
-    threshold_friction_velocity_mps: float | None = _key(_float(0.0, 2.0, lo_open=True, unit="m/s"), None)
+    threshold_friction_velocity_mps: float | None = spec_field(real(0.0, 2.0, lo_open=True, unit="m/s"), None)
     # A_ero of the erosion flux A_ero rho_s u* (1 - u*t^2 / u*^2), as in Tominaga-type models.
-    erosion_coefficient: float = _key(_float(0.0, 0.1, lo_open=True), 7e-4)
+    erosion_coefficient: float = spec_field(real(0.0, 0.1, lo_open=True), 7e-4)
     # Of the snow that lies and drifts: fresh snow 50-200 kg/m^3, wind-packed 300-400.
-    snow_density_kgm3: float = _key(_float(20.0, 917.0, unit="kg/m^3"), 150.0)
+    snow_density_kgm3: float = spec_field(real(20.0, 917.0, unit="kg/m^3"), 150.0)
     # The wind blows through the whole snowfall for this long, split evenly over the frames.
-    storm_duration_s: float = _key(_float(0.0, 1e7, lo_open=True, unit="seconds"), 3600.0)
+    storm_duration_s: float = spec_field(real(0.0, 1e7, lo_open=True, unit="seconds"), 3600.0)
 
 
 @dataclass(frozen=True)
 class RenderSection:
-    resolution: tuple[int, int] = _key(
-        _Array(length=2, item=_int(16, 8192), scalar_ok=True, unit="pixels, width x height"), (512, 512))
-    spp: int = _key(_int(1, 65536, unit="samples per pixel"), 64)
-    turntable_frames: int = _key(_int(1, 10000), 48)
-    sun_elevation_deg: float = _key(_float(-90.0, 90.0, unit="degrees"), 45.0)
-    sun_azimuth_deg: float = _key(_float(-360.0, 360.0, unit="degrees"), 135.0)
-    sun_irradiance: float = _key(_float(0.0, lo_open=True, unit="W/m^2, relative"), 3.0)
-    sky_radiance: float = _key(_float(0.0, unit="W/m^2/sr, relative"), 0.4)
+    resolution: tuple[int, int] = spec_field(
+        Array(length=2, item=integer(16, 8192), scalar_ok=True, unit="pixels, width x height"), (512, 512))
+    spp: int = spec_field(integer(1, 65536, unit="samples per pixel"), 64)
+    turntable_frames: int = spec_field(integer(1, 10000), 48)
+    sun_elevation_deg: float = spec_field(real(-90.0, 90.0, unit="degrees"), 45.0)
+    sun_azimuth_deg: float = spec_field(real(-360.0, 360.0, unit="degrees"), 135.0)
+    sun_irradiance: float = spec_field(real(0.0, lo_open=True, unit="W/m^2, relative"), 3.0)
+    sky_radiance: float = spec_field(real(0.0, unit="W/m^2/sr, relative"), 0.4)
     # "" = automatic turntable camera, else an absolute USD prim path such as /World/Cam.
-    camera: str = _key(_Text(pattern=r"(/[A-Za-z_][A-Za-z0-9_]*)*",
+    camera: str = spec_field(Text(pattern=r"(/[A-Za-z_][A-Za-z0-9_]*)*",
                              pattern_text="'' or an absolute prim path like /World/Camera"), "")
-    camera_elevation_deg: float = _key(_float(-89.0, 89.0, unit="degrees"), 25.0)
-    variant: str = _key(_Choice(options=("auto", "cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")), "auto")
+    camera_elevation_deg: float = spec_field(real(-89.0, 89.0, unit="degrees"), 25.0)
+    variant: str = spec_field(Choice(options=("auto", "cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")), "auto")
 
 
 @dataclass(frozen=True)
@@ -316,13 +145,13 @@ class PublishSection:
     # The published grids' narrow band (the sim's is ceil(r_wp/dx) + 3 voxels, 29 for fig10 at
     # 512): meshing reads one voxel each side of the surface and the normals one more, so 2 is the
     # least; the sim's band caps it.
-    band_voxels: int = _key(_int(2, 64, unit="voxels each side of the surface"), 3)
+    band_voxels: int = spec_field(integer(2, 64, unit="voxels each side of the surface"), 3)
     # 16-bit halves keep about three significant digits: a thousandth of a voxel over a 3-voxel band.
-    half_float: bool = _key(_Bool(), True)
+    half_float: bool = spec_field(Bool(), True)
     # OpenVDB volumeToMesh's adaptivity: 0 keeps one vertex per surface voxel. Its merged faces cut
     # curves: up to 0.02 they stay within half a voxel of the level set (spheres of 8 to 64 voxels,
     # tests/test_levelset.py), at 0.05 a 32-voxel sphere's are 0.6 voxel off, at 0.2 an 8-voxel one's 0.9.
-    mesh_adaptivity: float = _key(_float(0.0, 0.02), 0.01)
+    mesh_adaptivity: float = spec_field(real(0.0, 0.02), 0.01)
 
 
 SECTIONS: dict[str, type] = {
@@ -380,7 +209,7 @@ class ShotConfig:
         """Canonical shot.toml text (current schema, every key explicit); round-trips via load."""
         lines = [f"# snowpipe shot config, schema {CURRENT_SCHEMA}; keys: docs/shot-toml.md"]
         for section, values in self.to_dict().items():
-            lines += ["", f"[{section}]"] + [f"{k} = {_toml_scalar(v)}" for k, v in values.items()]
+            lines += ["", f"[{section}]"] + [f"{k} = {toml_scalar(v)}" for k, v in values.items()]
         return "\n".join(lines) + "\n"
 
     def replace(self, **dotted: Any) -> ShotConfig:
@@ -444,7 +273,7 @@ def _upgrade_1_to_2(raw: dict[str, Any], source: str) -> dict[str, Any]:
 def _upgrade(raw: dict[str, Any], source: str) -> dict[str, Any]:
     shot = raw.get("shot")
     version = shot.get("schema", CURRENT_SCHEMA) if isinstance(shot, dict) else CURRENT_SCHEMA
-    if not _is_int(version) or not 0 <= version <= CURRENT_SCHEMA:
+    if not is_int(version) or not 0 <= version <= CURRENT_SCHEMA:
         raise ConfigError(f"{source}: shot.schema = {_show(version)}: expected an integer in "
                           f"[0, {CURRENT_SCHEMA}] (this snowpipe reads schemas up to {CURRENT_SCHEMA})")
     for step in range(version, CURRENT_SCHEMA):
@@ -497,14 +326,14 @@ def _section_values(section: str, table: dict[str, Any], sources: dict[str, str]
     for name, f in fields.items():
         dotted = f"{section}.{name}"
         if name not in table:
-            if f.default is _REQUIRED:
+            if f.default is REQUIRED:
                 raise ConfigError(f"{default_source}: missing required key {dotted} "
                                   f"(expected {f.metadata['spec'].allowed()})")
             values[name] = f.default
             continue
         try:
             values[name] = f.metadata["spec"].coerce(table[name])
-        except _Invalid as bad:
+        except Invalid as bad:
             src = sources.get(dotted, default_source)
             raise ConfigError(f"{src}: {dotted} = {_show(table[name])}: expected {bad}") from None
     if section == "grid" and "voxel_size_m" in table:
