@@ -151,7 +151,8 @@ class PublishSection:
     # OpenVDB volumeToMesh's adaptivity: 0 keeps one vertex per surface voxel. Its merged faces cut
     # curves: up to 0.02 they stay within half a voxel of the level set (spheres of 8 to 64 voxels,
     # tests/test_levelset.py), at 0.05 a 32-voxel sphere's are 0.6 voxel off, at 0.2 an 8-voxel one's 0.9.
-    mesh_adaptivity: float = spec_field(real(0.0, 0.02), 0.01)
+    # The default is the most merging that keeps that bound: the lightest mesh that is still as close.
+    mesh_adaptivity: float = spec_field(real(0.0, 0.02), 0.02)
 
 
 SECTIONS: dict[str, type] = {
