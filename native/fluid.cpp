@@ -77,7 +77,7 @@ void FluidSolver::Impl::rebuild()
                     const bool hi_fluid = has_hi && !solid[cell(i, j, k)];
                     uint8_t flag = 1;
                     if (has_lo && has_hi) {
-                        flag = (lo_fluid && hi_fluid) ? 0 : 1;
+                        flag = (lo_fluid && hi_fluid) ? 0 : (lo_fluid || hi_fluid) ? 1 : 3;
                     } else {
                         const bool inside_fluid = has_lo ? lo_fluid : hi_fluid;
                         const BoundaryCondition& b = bc[size_t(2 * c + (has_lo ? 1 : 0))];
@@ -115,29 +115,63 @@ double FluidSolver::Impl::fixed_value(int c, const int ijk[3], uint8_t flag) con
     return bc[size_t(face)].velocity_mps[c] * bc[size_t(face)].profile((ijk[2] + (c == 2 ? 0.0 : 0.5)) * h);
 }
 
+namespace {
+
+/// Calls fn(id, ijk) for every face of @a f, its x rows in parallel.
+template <class Fn>
+void for_each_face(const detail::FaceField& f, int grain, const Fn& fn)
+{
+    parallel_range(f.m[0], grain, [&](int i0, int i1) {
+        for (int i = i0; i < i1; ++i)
+            for (int j = 0; j < f.m[1]; ++j)
+                for (int k = 0; k < f.m[2]; ++k) {
+                    const int ijk[3] = {i, j, k};
+                    fn(f.idx(i, j, k), ijk);
+                }
+    });
+}
+
+} // namespace
+
 void FluidSolver::Impl::enforce_fixed(std::array<FaceField, 3>& F) const
 {
     for (int c = 0; c < 3; ++c) {
         FaceField& f = F[c];
         const std::vector<uint8_t>& fx = fixed[c];
-        parallel_range(f.m[0], grain(), [&](int i0, int i1) {
-            for (int i = i0; i < i1; ++i)
-                for (int j = 0; j < f.m[1]; ++j)
-                    for (int k = 0; k < f.m[2]; ++k) {
-                        const size_t id = f.idx(i, j, k);
-                        if (fx[id]) {
-                            const int ijk[3] = {i, j, k};
-                            f.v[id] = fixed_value(c, ijk, fx[id]);
-                        }
-                    }
+        for_each_face(f, grain(), [&](size_t id, const int* ijk) {
+            if (fx[id]) f.v[id] = fixed_value(c, ijk, fx[id]);
         });
     }
 }
 
 // ---- sampling ---------------------------------------------------------------------------
 
+void FluidSolver::Impl::extrapolate_into_solids(std::array<FaceField, 3>& F) const
+{
+    for (int c = 0; c < 3; ++c) {
+        FaceField& f = F[c];
+        const std::vector<uint8_t>& fx = fixed[c];
+        // Reads free faces only and writes solid ones only, so the rows run in parallel.
+        for_each_face(f, grain(), [&](size_t id, const int* at) {
+            if (fx[id] != 3) return;
+            double sum = 0.0;
+            int count = 0;
+            for (int d = 0; d < 3; ++d)
+                for (int step = -1; step <= 1; step += 2) {
+                    int nb[3] = {at[0], at[1], at[2]};
+                    nb[d] += step;
+                    if (nb[d] < 0 || nb[d] >= f.m[d]) continue;
+                    const size_t nid = f.idx(nb[0], nb[1], nb[2]);
+                    if (fx[nid] == 0) { sum += f.v[nid]; ++count; }
+                }
+            f.v[id] = count ? sum / count : 0.0;
+        });
+    }
+}
+
 void FluidSolver::Impl::refresh()
 {
+    extrapolate_into_solids(vel);
     fill_all_ghosts(vel);
     update_max_speed();
 }

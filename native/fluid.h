@@ -6,8 +6,11 @@
 /// (RK2 back-trace, trilinear; optionally MacCormack or BFECC with min/max clamping), an explicit
 /// viscosity term, optional vorticity confinement, and a pressure projection solved with
 /// preconditioned conjugate gradients (multigrid V-cycle, MIC(0) or Jacobi preconditioner) to
-/// a relative residual. Cells whose centre lies inside phi_dynamic (phi < 0) are solid; the
-/// velocity on every face of a solid cell is zero.
+/// a relative residual. Cells whose centre lies inside phi_dynamic (phi < 0) are solid. A face
+/// between a solid and a fluid cell is a wall (zero velocity through it); a face inside a solid
+/// carries the mean of its fluid neighbours, so the walls are free-slip: at a few cells across a
+/// body the grid cannot resolve a boundary layer, and blending in zeros there acted as a
+/// numerical no-slip wall that slowed the whole first cell along it.
 ///
 /// Frames and units: the simulation frame (metres, right-handed, Z up, gravity along -Z), m/s,
 /// seconds. Cell (i, j, k) spans origin + h * [i, i+1] x [j, j+1] x [k, k+1]; flat cell arrays

@@ -146,6 +146,27 @@ def test07_uniform_flow_is_preserved():
     assert np.allclose(g[..., 0], 3.0, atol=1e-5) and np.allclose(g[..., 1:], 0.0, atol=1e-5)
 
 
+def test07b_solid_walls_let_the_stream_slide_past():
+    """A uniform stream along a solid floor is an exact solution of the Euler equations with a
+    free-slip wall, and the solver's walls are free-slip (FluidSolver::Impl::extrapolate_into_solids):
+    the wind stays at the stream's speed down to the wall, within 1 % (the solve's tolerance and
+    air's viscosity over 3 m of fetch give far less). Blending in the solid's zero velocity, as
+    the solver once did, slowed the sample a fifth of a cell above the wall to about 0.7x."""
+    s = _native.FluidSolver((0.0, 0.0, 0.0), 0.1, (32, 8, 8))
+    s.set_boundary("x_min", "velocity", (3.0, 0.0, 0.0))
+    s.set_boundary("x_max", "outflow")
+    for face in ("y_min", "y_max", "z_min", "z_max"):
+        s.set_boundary(face, "slip")
+    s.set_solid_boxes(np.array([[0.0, 0.0, 0.0, 3.2, 0.8, 0.2]]))  # the floor: the two lowest rows of cells
+    s.fill_velocity((3.0, 0.0, 0.0))
+    assert s.solve_steady(1e-6, 400), s.stats()
+    xs = np.linspace(0.5, 2.7, 12)
+    for z in (0.22, 0.25, 0.5):
+        pts = np.stack([xs, np.full_like(xs, 0.4), np.full_like(xs, z)], 1).astype(np.float32)
+        u = s.sample(pts)
+        assert np.allclose(u[:, 0], 3.0, rtol=0.01) and np.allclose(u[:, 1:], 0.0, atol=0.03), (z, u)
+
+
 def _box_phi(lo_box, hi_box, origin, voxel, shape):
     """Signed distance (metres) of an axis-aligned box on a dense grid."""
     idx = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), -1)
@@ -228,7 +249,10 @@ def test12_new_snow_reclassifies_and_resolves():
     assert st1["solid_cells"] == st0["solid_cells"] + changed
     assert st1["steady_solves"] == st0["steady_solves"] + 1 and st1["steps"] > st0["steps"]
     assert w.solid_mask().sum() == st1["solid_cells"]
-    assert np.allclose(w.sample(probe), 0.0)  # the snow cell's faces are walls now
+    # The snow cell's faces are walls now: no wind through its top face (the walls are free-slip,
+    # so inside the cell the sample is the tangential wind extrapolated from the fluid beside it).
+    top_face = probe + np.array([[0.0, 0.0, 0.125]], np.float32)
+    assert abs(float(w.sample(top_face)[0][2])) < 1e-9
 
 
 def test13_wrappers_check_inputs():

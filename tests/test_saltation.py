@@ -30,11 +30,12 @@ SHOTS = Path(__file__).resolve().parents[1] / "shots"
 H, X_FRONT, X_BACK, Y_SIDE = 1.0, -1.5, -0.5, 0.5
 CUBE_REDUCED = {"shot.frames": (1, 6)}
 #: Why the side and lee observations are not reproduced (measured at the shot's level set 64 /
-#: fluid 48; README, Known limitations): the fluid is laminar and coarse, and beside the cube its
-#: near-ground wind is slower than in the far field (at 0.5 m: 1.5-2.8 m/s within 0.5 m of a side
-#: face against 4.6 m/s far), not faster as around a real cube, so u* there never exceeds the
-#: far field's; and the wake's recirculation carries no flux into the lee, where the packages'
-#: shadow at 6 m/s (0.75x far without drift) stays.
+#: fluid 48; README, Known limitations): the fluid is laminar and coarse (the cube is three cells
+#: wide). Its walls are free-slip, yet its near-ground wind beside the cube is still slower than
+#: the far field's (0.7x at one cell up), not faster as around a real cube, so u* there stays
+#: below the far field's and the drift drops snow beside the cube instead of scouring it: the
+#: side bands are 0.8x the far field only because the falling packages' shadow leaves them
+#: 0.64x. The wake's recirculation carries no flux into the lee.
 NO_SIDE_SPEED_UP = ("the fluid's near-ground wind beside the cube is slower than the far field's "
                     "(no speed-up, so no higher u*); see NO_SIDE_SPEED_UP's comment")
 
@@ -94,6 +95,17 @@ def _sides(m):  # H/2 beside each side face, along the cube
                   + _band(m, X_FRONT, X_BACK, -Y_SIDE - 0.5 * H, -Y_SIDE))
 
 
+def _drift_change(drifts, dx, x0, x1, y0, y1):
+    """The drift's net change in snow depth (m) over all frames, averaged over a band's columns
+    (each frame's ``depth_change_m``; native rows run along +y)."""
+    total = 0.0
+    for dr in drifts:
+        change, origin = np.asarray(dr["depth_change_m"]), dr["column_origin"]
+        xs, ys = (origin[0] + np.arange(change.shape[1])) * dx, (origin[1] + np.arange(change.shape[0])) * dx
+        total += float(np.nanmean(change[np.ix_((ys >= y0) & (ys <= y1), (xs >= x0) & (xs <= x1))]))
+    return total
+
+
 def _lee(m):  # 1-2 H behind the lee face, H/2 wide across the wind
     return _band(m, X_BACK + H, X_BACK + 2 * H, -0.25 * H, 0.25 * H)
 
@@ -102,9 +114,14 @@ def _lee(m):  # 1-2 H behind the lee face, H/2 wide across the wind
 def test01_the_side_faces_are_scoured(cube):
     """Oikawa et al. saw erosion nearly all around the cube above about 4 m/s (the wind scoop),
     strongest beside it, where Tominaga et al. 2011's CFD puts the highest u*: beside the side
-    faces the snow is at most 0.85x the far field. Not met (see NO_SIDE_SPEED_UP)."""
-    m, _, _ = cube
+    faces the snow is at most 0.85x the far field, and the drift took snow away there (its net
+    change in depth over the frames is negative), so that the falling packages' shadow alone
+    cannot pass. Not met (see NO_SIDE_SPEED_UP)."""
+    m, drifts, sim = cube
+    dx = sim.phi_dynamic.voxel_size
     assert _sides(m) <= 0.85 * _far(m), (_sides(m), _far(m))
+    for y0, y1 in ((Y_SIDE, Y_SIDE + 0.5 * H), (-Y_SIDE - 0.5 * H, -Y_SIDE)):
+        assert _drift_change(drifts, dx, X_FRONT, X_BACK, y0, y1) < 0.0, (y0, y1)
 
 
 def test02_deposit_in_front(cube):
@@ -119,8 +136,7 @@ def test02_deposit_in_front(cube):
 @pytest.mark.xfail(strict=True, reason=NO_SIDE_SPEED_UP)
 def test02b_deposit_in_the_lee(cube):
     """Tominaga et al. 2011 find a deposit behind the cube as well: 1-2 H behind the lee face the
-    snow is at least 1.1x the far field. Not met (see NO_SIDE_SPEED_UP): only the roof's flux
-    drops at the foot of the lee face."""
+    snow is at least 1.1x the far field. Not met (see NO_SIDE_SPEED_UP)."""
     m, _, _ = cube
     assert _lee(m) >= 1.1 * _far(m), (_lee(m), _far(m))
 

@@ -32,7 +32,9 @@ struct FluidSolver::Impl {
     std::array<BoundaryCondition, 6> bc;
     std::vector<uint8_t> solid;
     std::array<FaceField, 3> vel, adv, scratch, lo, hi;
-    std::array<std::vector<uint8_t>, 3> fixed;  ///< per face: 0 free, 1 fixed 0, 2 fixed to the boundary value
+    /// per face: 0 free, 1 fixed 0 (a wall's normal component), 2 fixed to the boundary value,
+    /// 3 inside a solid (both cells solid): the mean of its free neighbours (extrapolate_into_solids)
+    std::array<std::vector<uint8_t>, 3> fixed;
     /// confine_vorticity's per-cell fields (centred velocity, vorticity, its magnitude, force),
     /// kept so that a step does not allocate them anew.
     std::vector<Vec3d> vort_uc, vort_w, vort_f;
@@ -65,6 +67,13 @@ struct FluidSolver::Impl {
     double fixed_value(int c, const int ijk[3], uint8_t flag) const;
 
     void enforce_fixed(std::array<FaceField, 3>& F) const;
+
+    /// Give every face inside a solid next to the fluid the mean of its free neighbours: the
+    /// tangential velocity a free-slip wall carries, so that sampling and the semi-Lagrangian
+    /// back-traces near a wall no longer blend in the solid's zeros, which acted as a no-slip
+    /// wall with a numerical viscosity of about u h / 2 and slowed the first cell along every
+    /// wall (the wind beside fig12_drift's cube was 0.4x the far field's, not faster).
+    void extrapolate_into_solids(std::array<FaceField, 3>& F) const;
 
     /// Fill the ghost layer of component @a c (x, then y, then z, so edges and corners are set).
     void fill_ghosts(FaceField& f, int c) const;
