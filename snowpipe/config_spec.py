@@ -11,6 +11,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
+
 class Invalid(Exception):
     """A value failed its spec; the argument says what is allowed."""
 
@@ -171,7 +172,7 @@ def spec_field(spec: Spec, default: Any = REQUIRED) -> Any:
 
 
 def real(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
-           hi_open: bool = False, unit: str = "") -> Number:
+         hi_open: bool = False, unit: str = "") -> Number:
     return Number(unit=unit, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open)
 
 

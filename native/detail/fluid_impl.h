@@ -71,8 +71,8 @@ struct FluidSolver::Impl {
     /// Give every face inside a solid next to the fluid the mean of its free neighbours: the
     /// tangential velocity a free-slip wall carries, so that sampling and the semi-Lagrangian
     /// back-traces near a wall no longer blend in the solid's zeros, which acted as a no-slip
-    /// wall with a numerical viscosity of about u h / 2 and slowed the first cell along every
-    /// wall (the wind beside fig12_drift's cube was 0.4x the far field's, not faster).
+    /// wall and slowed the first cell along every wall (the wind beside fig12_drift's cube was
+    /// 0.4x the far field's, not faster; test_fluid test07b).
     void extrapolate_into_solids(std::array<FaceField, 3>& F) const;
 
     /// Fill the ghost layer of component @a c (x, then y, then z, so edges and corners are set).
