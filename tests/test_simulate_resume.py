@@ -310,6 +310,29 @@ def test11_edited_scene_is_refused_until_restart(tmp_path: Path) -> None:
     assert published_files(out)["frames/snow.0002.usdc"] != before["frames/snow.0002.usdc"]
 
 
+def test11b_checkpoint_of_another_native_build_is_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A rebuilt core may simulate differently (stop 19's free-slip fluid walls did), so a
+    checkpoint keyed to another build of the compiled core must not resume: frames from two
+    builds in one shot would match neither's uninterrupted run. The build is identified by the
+    sha256 of the loaded extension's file; here another build is stood in for by another digest."""
+    import hashlib
+
+    from snowpipe import core
+    from snowpipe.config import load_shot
+    from snowpipe.exceptions import CheckpointError
+    from snowpipe.simulate import run_simulation
+
+    assert core.build_id() == hashlib.sha256(Path(core.native().__file__).read_bytes()).hexdigest()
+    cfg = load_shot(DEMO, ["grid.resolution=24", "shot.frames=[1,2]"])
+    out = tmp_path / "out"
+    run_simulation(cfg, out_dir=out, frames=(1, 1), threads=1)
+    before = published_files(out)
+    monkeypatch.setattr(checkpoint, "build_id", lambda: "0" * 64)
+    with pytest.raises(CheckpointError, match="native build.*--restart"):
+        run_simulation(cfg, out_dir=out, frames=(2, 2), threads=1)
+    assert published_files(out) == before
+
+
 FLUID_SHOT = REPO / "shots" / "fig12_buildings"
 FLUID_SETTINGS = ["--set", "grid.resolution=48", "--set", "wind.fluid_resolution=24",
                   "--set", "snow.snowfall_depth_m=1.2",  # deep enough to turn fluid cells solid
