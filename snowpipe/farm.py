@@ -69,6 +69,14 @@ def frame_chunks(first: int, last: int, chunk: int) -> list[tuple[int, int]]:
     return [(start, min(start + chunk - 1, last)) for start in range(first, last + 1, chunk)]
 
 
+def render_range(cfg: ShotConfig) -> tuple[int, int]:
+    """The frames ``snowpipe render`` is asked for: the sim frames and the turntable's, which
+    are numbered from the first frame and run past the last on a short shot (the range
+    ``render.pipeline.full_frame_range`` gives for the published stage)."""
+    first, last = cfg.shot.frames
+    return first, max(last, first + cfg.render.turntable_frames - 1)
+
+
 def _frames_text(first: int, last: int) -> str:
     return f"{first}-{last}"
 
@@ -77,8 +85,11 @@ def _threads_args(job: FarmJob, value: str) -> list[str]:
     return ["--threads", value] if job.threads is not None else []
 
 
-def _overrides_words(overrides: Sequence[str]) -> str:
-    return shlex.join([word for text in overrides for word in ("--set", text)])
+def _overrides_args(overrides: Sequence[str]) -> list[str]:
+    """``--set`` for each override: sim and render both read shot.toml, so both take them. They
+    go in the commands themselves, so that extra arguments given at submission add to them
+    rather than replace them."""
+    return [word for text in overrides for word in ("--set", text)]
 
 
 # --------------------------------------------------------------------------------------------
@@ -127,7 +138,7 @@ def openjd_template(job: FarmJob, template_dir: Path) -> dict[str, Any]:
     """The OpenJD job template as a dict; PATH defaults are relative to ``template_dir``."""
     cfg = job.cfg
     first, last = cfg.shot.frames
-    words = _overrides_words(job.overrides)
+    overrides = _overrides_args(job.overrides)
     params: list[dict[str, Any]] = [
         _path_param("ShotDir", "shot folder holding shot.toml", "IN",
                     _relative_default(cfg.shot_dir, template_dir, "ShotDir")),
@@ -135,9 +146,10 @@ def openjd_template(job: FarmJob, template_dir: Path) -> dict[str, Any]:
                     _relative_default(job.out_dir, template_dir, "OutDir")),
         {"name": "Snowpipe", "type": "STRING", "default": job.snowpipe,
          "description": "the snowpipe executable on the worker"},
-        {"name": "SimArgs", "type": "STRING", "default": words,
-         "description": "extra `snowpipe sim` arguments as shell words, e.g. --set grid.resolution=32"},
-        {"name": "RenderArgs", "type": "STRING", "default": words,
+        {"name": "SimArgs", "type": "STRING", "default": "",
+         "description": "extra `snowpipe sim` arguments as shell words, e.g. --max-memory 16G "
+                        "(the farm verb's --set overrides are in the command already)"},
+        {"name": "RenderArgs", "type": "STRING", "default": "",
          "description": "extra `snowpipe render` arguments as shell words, e.g. --spp 16"},
     ]
     threads: list[str] = []
@@ -150,7 +162,7 @@ def openjd_template(job: FarmJob, template_dir: Path) -> dict[str, Any]:
         "description": "the whole shot in one task: the simulation is sequential; a retry resumes",
         "script": {"actions": {"onRun": _bash_with_extra("SimArgs", [
             "sim", "{{Param.ShotDir}}", "--frames", _frames_text(first, last),
-            "--out", "{{Param.OutDir}}", *SIM_LOCK_WAIT_ARGS, *threads])}},
+            "--out", "{{Param.OutDir}}", *SIM_LOCK_WAIT_ARGS, *threads, *overrides])}},
     }
     requirements = _openjd_host_requirements(job)
     if requirements:
@@ -161,10 +173,10 @@ def openjd_template(job: FarmJob, template_dir: Path) -> dict[str, Any]:
         "dependencies": [{"dependsOn": "Sim"}],
         "parameterSpace": {"taskParameterDefinitions": [{
             "name": "Frames", "type": "STRING",
-            "range": [_frames_text(a, b) for a, b in frame_chunks(first, last, job.chunk)]}]},
+            "range": [_frames_text(a, b) for a, b in frame_chunks(*render_range(cfg), job.chunk)]}]},
         "script": {"actions": {"onRun": _bash_with_extra("RenderArgs", [
             "render", "{{Param.ShotDir}}", "--frames", "{{Task.Param.Frames}}",
-            "--out", "{{Param.OutDir}}", *threads])}},
+            "--out", "{{Param.OutDir}}", *threads, *overrides])}},
     }
     dailies = {
         "name": "Dailies",
@@ -210,8 +222,8 @@ def write_openjd(job: FarmJob, path: Path) -> Path:
 def _cue_command(job: FarmJob, verb: str, frames: str) -> str:
     argv = [job.snowpipe, verb, str(job.cfg.shot_dir), "--frames", frames, "--out", str(job.out_dir),
             *(SIM_LOCK_WAIT_ARGS if verb == "sim" else []), *_threads_args(job, str(job.threads))]
-    if verb in ("sim", "render"):  # both read shot.toml, so both take the same --set overrides
-        argv += [word for text in job.overrides for word in ("--set", text)]
+    if verb in ("sim", "render"):
+        argv += _overrides_args(job.overrides)
     # Cuebot replaces #FRAME_START# / #FRAME_END# with the first / last frame of the chunk.
     return shlex.join(argv)
 
@@ -227,7 +239,7 @@ def opencue_spec(job: FarmJob) -> str:
     chunked = "#FRAME_START#-#FRAME_END#"
     ol = outline.Outline(job.job_name, shot=job.cfg.shot.name)
     sim_args: dict[str, Any] = {"range": _frames_text(first, last), "chunk": last - first + 1}
-    render_args: dict[str, Any] = {"range": _frames_text(first, last), "chunk": job.chunk}
+    render_args: dict[str, Any] = {"range": _frames_text(*render_range(job.cfg)), "chunk": job.chunk}
     if job.threads is not None:
         sim_args["cores"] = render_args["cores"] = job.threads
     if job.estimate is not None:
@@ -277,7 +289,42 @@ def write_job(job: FarmJob, engine: str, path: Path) -> Path:
     """Write ``job`` for ``engine`` (``openjd`` or ``opencue``) to ``path``."""
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+    path = check_job_path(path)
+    return write_openjd(job, path) if engine == "openjd" else write_opencue(job, path)
+
+
+def check_job_path(path: Path) -> Path:
+    """``path`` if a job file may be written there: OutputError for a folder, or for a file that
+    is not an earlier job of ours (a shot.toml, a scene, anything the user had)."""
     path = Path(path)
     if path.is_dir():
         raise OutputError(f"{path}: is a folder; --out names the job file to write")
-    return write_openjd(job, path) if engine == "openjd" else write_opencue(job, path)
+    if path.exists() and not is_snowpipe_job(path):
+        raise OutputError(f"{path}: exists and is not a job file snowpipe wrote; choose another --out, "
+                          f"or move it away")
+    return path
+
+
+def is_snowpipe_job(path: Path) -> bool:
+    """Whether ``path`` holds a job this module wrote (an OpenJD template or a Cue spec whose
+    job is named ``snowpipe_<shot>``), which a new ``farm --out`` may replace."""
+    try:
+        text = Path(path).read_text(errors="replace")
+    except OSError:
+        return False
+    if text.lstrip().startswith("<"):
+        import xml.etree.ElementTree as ET
+
+        try:
+            root = ET.fromstring(text)
+        except ET.ParseError:
+            return False
+        return any((job.get("name") or "").startswith("snowpipe_") for job in root.iter("job"))
+    import yaml  # openjd-model's own dependency; JSON is YAML
+
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError:
+        return False
+    return (isinstance(doc, dict) and doc.get("specificationVersion") == OPENJD_SPEC
+            and str(doc.get("name", "")).startswith("snowpipe_"))

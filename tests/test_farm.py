@@ -22,7 +22,8 @@ from snowpipe.plumbing import resources
 from snowpipe.cli import farm as farm_cli
 from snowpipe.config import ShotConfig, load_shot
 from snowpipe.exceptions import SceneError
-from snowpipe.farm import FarmJob, frame_chunks, opencue_spec, openjd_template, write_job
+from snowpipe.farm import (FarmJob, frame_chunks, is_snowpipe_job, opencue_spec, openjd_template, render_range,
+                           write_job)
 from snowpipe.plumbing.resources import ResourceEstimate, estimate
 
 REPO = Path(__file__).resolve().parents[1]
@@ -178,15 +179,20 @@ def test07_openjd_template_validates_and_instantiates(cube: ShotConfig, tmp_path
     # PATH defaults are written relative and resolve against the template's folder.
     assert values["ShotDir"].value == str(cube.shot_dir)
     assert values["OutDir"].value == str(tmp_path / "out" / "cube")
-    assert values["SimArgs"].value == "--set grid.resolution=32"
-    assert values["RenderArgs"].value == "--set grid.resolution=32"  # render reads shot.toml too
+    # The --set overrides sit in both commands (render reads shot.toml too), so that arguments
+    # given at submission add to them.
+    assert values["SimArgs"].value == values["RenderArgs"].value == ""
+    for step in yaml.safe_load(path.read_text())["steps"][:2]:
+        assert step["script"]["actions"]["onRun"]["args"][-2:] == ["--set", "grid.resolution=32"]
     created = create_job(job_template=template, job_parameter_values=values)
     assert [s.name for s in created.steps] == ["Sim", "Render", "Dailies"]
     deps = {s.name: [d.dependsOn for d in (s.dependencies or [])] for s in created.steps}
     assert deps == {"Sim": [], "Render": ["Sim"], "Dailies": ["Render"]}
     render = created.steps[1]
     frames = render.parameterSpace.taskParameterDefinitions["Frames"].range
-    assert list(frames) == ["1-8", "9-16", "17-20"]
+    # The shot's 20 frames and its 48 turntable frames (render.turntable_frames' default), which
+    # are numbered from frame 1 and run past the shot's last.
+    assert list(frames) == ["1-8", "9-16", "17-24", "25-32", "33-40", "41-48"]
     sim = created.steps[0]
     amounts = {a.name: a.min for a in sim.hostRequirements.amounts}
     assert amounts == {"amount.worker.memory": job.estimate.memory_mib, "amount.worker.vcpu": 3}
@@ -202,7 +208,7 @@ def test08_openjd_job_runs_each_step_in_order(cube: ShotConfig, tmp_path: Path) 
     printed = [line.split("\t", 1)[-1] for line in run.stdout.splitlines()]
     expected = [f"sim {shot} --frames 1-20 --out {out} --wait 120 --threads 2 --set snow.temperature_c=-8"]
     expected += [f"render {shot} --frames {f} --out {out} --threads 2 --set snow.temperature_c=-8"
-                 for f in ("1-8", "9-16", "17-20")]
+                 for f in ("1-8", "9-16", "17-24", "25-32", "33-40", "41-48")]
     expected += [f"dailies {out} --out {out}/dailies"]
     assert [line for line in printed if line in expected] == expected
 
@@ -229,6 +235,50 @@ def test10_template_without_threads_or_estimate_has_no_host_requirements(cube: S
     decode_job_template(template=template)
 
 
+def test10b_arguments_given_at_submission_add_to_the_overrides(cube: ShotConfig, tmp_path: Path) -> None:
+    """The README's advice, -p "SimArgs=--max-memory 16G", must not drop the farm verb's --set
+    overrides: the Sim would run at shot.toml's settings but with the overridden frame range."""
+    assert OPENJD, "openjd CLI not found next to the test interpreter"
+    path = write_job(_job(cube, overrides=("grid.resolution=32",)), "openjd", tmp_path / "job.yaml")
+    run = subprocess.run([OPENJD, "run", str(path), "--step", "Sim", "-p", "Snowpipe=echo",
+                          "-p", "SimArgs=--max-memory 16G"], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stdout + run.stderr
+    printed = [line.split("\t", 1)[-1] for line in run.stdout.splitlines() if "\tsim " in line or line.startswith("sim ")]
+    assert any(line.endswith("--set grid.resolution=32 --max-memory 16G") for line in printed), run.stdout
+
+
+def test10c_render_chunks_cover_a_turntable_longer_than_the_shot(tmp_path: Path) -> None:
+    """render.turntable_frames frames are numbered from the first frame (render.pipeline's
+    full_frame_range), so a 3-frame shot with a 5-frame turntable renders frames 1-5."""
+    cfg = make_shot(tmp_path, frames=(1, 3), extra="[render]\nturntable_frames = 5\n")
+    template = openjd_template(FarmJob(cfg=cfg, out_dir=cfg.shot_dir / "out", chunk=2), cfg.shot_dir)
+    assert template["steps"][1]["parameterSpace"]["taskParameterDefinitions"][0]["range"] == ["1-2", "3-4", "5-5"]
+    root = ET.fromstring(opencue_spec(FarmJob(cfg=cfg, out_dir=cfg.shot_dir / "out", chunk=2)))
+    render = next(layer for layer in root.iter("layer") if layer.get("name") == "Render")
+    assert render.findtext("range") == "1-5"
+    longer = make_shot(tmp_path / "long", frames=(10, 30), extra="[render]\nturntable_frames = 5\n")
+    assert render_range(longer) == (10, 30)  # a short turntable lies inside the shot
+
+
+def test10d_farm_out_replaces_only_its_own_job_files(cube: ShotConfig, tmp_path: Path) -> None:
+    """Nothing the user had is overwritten: --out naming the shot's own shot.toml, its scene or
+    any other file refuses (exit 2, one line, the file unchanged); an earlier job is replaced."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    notes = tmp_path / "notes.yaml"
+    notes.write_text("todo: light the snow\n")
+    for engine, target in (("opencue", cube.path), ("openjd", cube.scene_path), ("openjd", notes)):
+        before = target.read_bytes()
+        run = subprocess.run([sys.executable, "-m", "snowpipe.cli", "farm", str(cube.shot_dir), "--engine", engine,
+                              "--out", str(target)], capture_output=True, text=True, env=env, timeout=120)
+        assert run.returncode == 2, run.stderr
+        assert len(run.stderr.strip().splitlines()) == 1 and str(target) in run.stderr
+        assert target.read_bytes() == before
+    for engine, name in (("openjd", "job.yaml"), ("opencue", "job.xml")):
+        first = write_job(_job(cube), engine, tmp_path / name)
+        again = write_job(_job(cube, chunk=3), engine, tmp_path / name)
+        assert again == first and is_snowpipe_job(again)
+
+
 # ---- OpenCue --------------------------------------------------------------------------------
 
 
@@ -239,7 +289,7 @@ def test11_opencue_spec_layers_ranges_chunks_and_depends(cube: ShotConfig) -> No
     assert list(layers) == ["Sim", "Render", "Dailies"]
     text = {name: {child.tag: child.text for child in layer} for name, layer in layers.items()}
     assert (text["Sim"]["range"], text["Sim"]["chunk"]) == ("1-20", "20")  # one task for the shot
-    assert (text["Render"]["range"], text["Render"]["chunk"]) == ("1-20", "6")
+    assert (text["Render"]["range"], text["Render"]["chunk"]) == ("1-48", "6")  # and the turntable's
     assert (text["Dailies"]["range"], text["Dailies"]["chunk"]) == ("1-1", "1")
     assert text["Sim"]["memory"] == f"{job.estimate.memory_mib}m"
     assert text["Sim"]["cores"] == text["Render"]["cores"] == "4.0"
@@ -275,7 +325,8 @@ def test13_farm_verb_subprocess_exit_codes(cube: ShotConfig, tmp_path: Path) -> 
     ok = subprocess.run([*base, "--out", str(tmp_path / "job.yaml"), "--set", "snow.seed=3"],
                         capture_output=True, text=True, env=env, timeout=120)
     assert ok.returncode == 0, ok.stderr
-    assert "--set snow.seed=3" in (tmp_path / "job.yaml").read_text()
+    sim_args = yaml.safe_load((tmp_path / "job.yaml").read_text())["steps"][0]["script"]["actions"]["onRun"]["args"]
+    assert sim_args[-2:] == ["--set", "snow.seed=3"]
     bad_set = subprocess.run([*base, "--out", str(tmp_path / "j2.yaml"), "--set", "snow.sed=3"],
                              capture_output=True, text=True, env=env, timeout=120)
     assert bad_set.returncode == 2 and "did you mean snow.seed" in bad_set.stderr

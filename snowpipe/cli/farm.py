@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import add_overrides, add_shot, add_threads, make_parser, positive_int
+from snowpipe.cli.common import add_overrides, add_shot, add_threads, make_parser, path, positive_int
 from snowpipe.plumbing.log import setup_logging
 
 
@@ -21,12 +21,12 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = make_parser("farm", "Write an OpenJD or OpenCue job (Sim -> Render -> Dailies) for a shot.")
     add_shot(parser, type=Path)
     parser.add_argument("--engine", required=True, choices=("openjd", "opencue"), help="job format")
-    parser.add_argument("--out", required=True, type=Path, metavar="FILE",
+    parser.add_argument("--out", required=True, type=path, metavar="FILE",
                         help="job file to write (OpenJD: .yaml or .json; OpenCue: XML spec)")
     parser.add_argument("--chunk", type=positive_int, default=8, metavar="N",
                         help="frames per Render task (default 8)")
     add_threads(parser)
-    parser.add_argument("--sim-out", type=Path, default=None, metavar="DIR",
+    parser.add_argument("--sim-out", type=path, default=None, metavar="DIR",
                         help="output folder the job publishes to (default out/<shot name>)")
     add_overrides(parser, "snow.temperature_c=-8", "; passed on to the job's sim and render")
     parser.add_argument("--snowpipe", default="snowpipe", metavar="EXE",
@@ -41,8 +41,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def body() -> int:
         from snowpipe.config import load_shot
-        from snowpipe.farm import FarmJob, estimate_for_shot, write_job
+        from snowpipe.farm import FarmJob, check_job_path, estimate_for_shot, write_job
 
+        check_job_path(args.out)  # before the scene is read for the estimate
         cfg = load_shot(args.shot, args.overrides)
         out_dir = (args.sim_out or cfg.default_out_dir()).absolute()
         job = FarmJob(cfg=cfg, out_dir=out_dir, chunk=args.chunk, threads=args.threads,
