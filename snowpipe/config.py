@@ -45,12 +45,19 @@ _HASH_FORMAT = 1
 # --------------------------------------------------------------------------------------------
 
 
+MAX_FRAME = 1_000_000
+
+
 @dataclass(frozen=True)
 class ShotSection:
-    name: str = spec_field(Text(pattern=r"[A-Za-z0-9_.-]+", pattern_text="[A-Za-z0-9_.-]+"))
+    # Not only dots: the name is the default output folder's, and "." or ".." would put the
+    # output in out/ itself or in the working folder.
+    name: str = spec_field(Text(pattern=r"[A-Za-z0-9_.-]*[A-Za-z0-9_-][A-Za-z0-9_.-]*",
+                                pattern_text="[A-Za-z0-9_.-]+, not only dots"))
     scene: str = spec_field(Text(pattern=r".+", pattern_text="a non-empty path"))
     # Frames start at 0 or later: `--frames A-B` and farm frame ranges cannot spell negatives.
-    frames: tuple[int, int] = spec_field(Array(length=2, item=integer(0), ordered=True), (1, 24))
+    # The native core counts frames in a 32-bit int; a million is far beyond any shot.
+    frames: tuple[int, int] = spec_field(Array(length=2, item=integer(0, MAX_FRAME), ordered=True), (1, 24))
     fps: float = spec_field(real(0, lo_open=True, unit="frames per second"), 24.0)
     # Always CURRENT_SCHEMA after load: older files are upgraded before validation.
     schema: int = spec_field(integer(0, CURRENT_SCHEMA), CURRENT_SCHEMA)
@@ -67,7 +74,7 @@ class SnowSection:
     # The paper's 128 is for packages carrying a whole sphere; thin deposits carry ~1/20 of that,
     # and each renormalizes only where it moved the surface, so a larger buffer costs little.
     propagation_buffer: int = spec_field(integer(1, 1_000_000, unit="propagations"), 4096)
-    seed: int = spec_field(integer(0), 1)
+    seed: int = spec_field(integer(0, 2**64 - 1), 1)  # the native generator's 64-bit seed
     # Peak height of one package's deposit on level ground: a thin layer, so that overlapping
     # deposits average to a smooth surface. Below a tenth of a voxel a deposit is lost in the
     # grid's noise (and the package count explodes); above 4 voxels the snow turns lumpy.
@@ -86,7 +93,9 @@ class SnowSection:
 class GridSection:
     # One of the two sets the level-set voxel size; both given is an error, neither = 128.
     resolution: int | None = spec_field(integer(8, 4096, unit="voxels across the largest horizontal extent"), 128)
-    voxel_size_m: float | None = spec_field(real(0.0, lo_open=True, unit="metres"), None)
+    # A micrometre to a kilometre: outside that the voxel counts overflow before the guard rails
+    # can judge them.
+    voxel_size_m: float | None = spec_field(real(1e-6, 1000.0, unit="metres"), None)
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ from snowpipe.ingest import SceneGeometry, load_scene
 from snowpipe.plumbing import checkpoint
 from snowpipe.plumbing.lock import EXCLUSIVE, Lease, clear_publishing, mark_publishing, output_lock
 from snowpipe.plumbing.log import log_context, progress_enabled, usd_diagnostics_as_log
-from snowpipe.plumbing.outdir import prepare_out_dir, remove_temporaries
+from snowpipe.plumbing.outdir import check_output_folder, prepare_out_dir, remove_temporaries
 from snowpipe.plumbing.resources import check_scale, estimate, voxel_size
 from snowpipe.plumbing.signals import kill_point, kill_point_armed
 from snowpipe.publish.depthmap import depth_map, depth_stats, ground_heights, open_ground_mask, write_frame_depth
@@ -77,7 +77,7 @@ def run_simulation(
     requested range is published. After every frame a checkpoint is written under
     ``OUT/checkpoint`` (``snowpipe.plumbing.checkpoint``); a later call with the same settings and scene
     resumes after the last complete frame, and does nothing when the range is published
-    already. ``restart`` discards the checkpoint first. The scale guard rails
+    already. ``restart`` discards the checkpoint once the scene and the guard rails pass. The scale guard rails
     (``snowpipe.plumbing.resources.check_scale``) refuse a shot whose r_wp is under a quarter voxel (and warn under
     two), whose estimated work is absurd for one machine, or whose memory estimate exceeds
     ``max_memory_bytes`` or the machine's available memory; ``force`` goes ahead anyway. ``stop`` (``snowpipe.plumbing.signals.StopFlag``) is checked after each
@@ -97,10 +97,19 @@ def run_simulation(
     publish_from, publish_to = frames if frames is not None else (first, last)
     if publish_from < first or publish_to > last or publish_to < publish_from:
         raise SnowpipeError(f"--frames {publish_from}-{publish_to} is outside the shot's frames {first}-{last}")
-    out_dir = prepare_out_dir(Path(out_dir) if out_dir is not None else cfg.default_out_dir())
+    out_dir = prepare_output(cfg, out_dir, restart)
     with output_lock(out_dir, EXCLUSIVE, "sim", lock_wait_s) as lease:
         return _run_locked(cfg, out_dir, (publish_from, publish_to), threads, on_frame, restart,
                            max_memory_bytes, stop, lease, force, overlap)
+
+
+def prepare_output(cfg: ShotConfig, out_dir: Path | None, restart: bool) -> Path:
+    """The shot's output folder (``out_dir``, or the shot's default), refused with OutputError
+    where publishing would overwrite what the user has (``check_output_folder``), then created."""
+    out_dir = Path(out_dir) if out_dir is not None else cfg.default_out_dir()
+    with usd_diagnostics_as_log(log):
+        check_output_folder(out_dir, checkpoint.scene_layer_paths(cfg.scene_path), restart)
+    return prepare_out_dir(out_dir)
 
 
 def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads: int | None,
@@ -111,10 +120,9 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
     first, last = cfg.shot.frames
     publish_from, publish_to = frames
     remove_temporaries(out_dir)
-    if restart:
-        checkpoint.discard(out_dir)
-        log.info("--restart: discarded any checkpoint under %s", checkpoint.checkpoint_dir(out_dir))
-    ckpt = checkpoint.load(out_dir)
+    # --restart discards the checkpoint only once the scene and the guard rails have passed, so
+    # that a refused run leaves the folder as it was.
+    ckpt = None if restart else checkpoint.load(out_dir)
     if ckpt is not None:
         checkpoint.check_settings(cfg, ckpt, out_dir)
     set_threads(threads)
@@ -136,6 +144,9 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
             f"{checkpoint.manifest_path(out_dir)}: the checkpoint was written for another version of "
             f"the scene {cfg.scene_path} (or a layer it uses) or of snowpipe or its native build; rerun "
             f"with --restart to discard it, or use another --out")
+    if restart:
+        checkpoint.discard(out_dir)
+        log.info("--restart: discarded any checkpoint under %s", checkpoint.checkpoint_dir(out_dir))
     for warning in scale_warnings:
         log.warning("%s", warning)
     info = stage_info(cfg, geometry)

@@ -112,7 +112,8 @@ def test02_committed_bad_input_is_one_line_exit_2_and_leaves_the_output(kind: st
 
 GENERATED_KINDS = ("output_is_a_file", "output_under_a_file", "output_in_proc", "output_read_only",
                    "truncated_checkpoint_vdb", "corrupt_checkpoint_manifest", "missing_checkpoint_file",
-                   "truncated_usdc")
+                   "truncated_usdc", "output_holds_the_scene", "output_holds_user_files",
+                   "frames_without_checkpoint", "refused_restart", "values_out_of_any_range")
 
 
 def test03_generated_output_is_a_file(tmp_path: Path) -> None:
@@ -184,6 +185,73 @@ def test09_generated_truncated_usdc(out: Path, tmp_path: Path) -> None:
     before = snapshot(out)
     one_error_line(sim(shot, out), str(shot / "scene.usdc"), "not a readable USD layer")
     assert snapshot(out) == before
+
+
+def test09b_generated_output_holds_the_scene(tmp_path: Path) -> None:
+    """--out the shot's own folder, whose scene is named like a published layer (snow.usda, then
+    shot_snow.usda): publishing would overwrite the scene, so the run is refused."""
+    for name in ("snow.usda", "shot_snow.usda"):
+        shot = tmp_path / name.replace(".", "_")
+        shot.mkdir()
+        (shot / name).write_bytes((GOOD / "scene.usda").read_bytes())
+        (shot / "shot.toml").write_text((GOOD / "shot.toml").read_text().replace("scene.usda", name))
+        before = snapshot(shot)
+        one_error_line(sim(shot, shot), str(shot / name), "a layer of the scene", "another --out")
+        assert snapshot(shot) == before
+
+
+def test09c_generated_output_holds_files_snowpipe_did_not_write(tmp_path: Path) -> None:
+    """A folder of the user's own with a stats.json (or frames/) in it is not overwritten."""
+    target = tmp_path / "mine"
+    (target / "frames").mkdir(parents=True)
+    (target / "stats.json").write_text('{"mine": 1}')
+    (target / "frames" / "notes.txt").write_text("keep")
+    before = snapshot(target)
+    one_error_line(sim(GOOD, target), str(target), "stats.json, frames", "snowpipe did not write")
+    assert snapshot(target) == before
+
+
+def test09d_generated_published_frames_without_a_checkpoint(out: Path) -> None:
+    """Frames published, then the checkpoint deleted (to save disk): other settings must not
+    replace the frames silently; --restart does."""
+    shutil.rmtree(out / "checkpoint")
+    before = snapshot(out)
+    one_error_line(sim(GOOD, out, "--set", "snow.temperature_c=-8"), str(out), "no checkpoint", "--restart")
+    assert snapshot(out) == before
+    run = sim(GOOD, out, "--set", "snow.temperature_c=-8", "--restart")
+    assert run.returncode == 0, run.stderr
+
+
+def test09e_generated_refused_restart_keeps_the_checkpoint(out: Path) -> None:
+    """--restart discards the checkpoint only once the run is accepted: a typo in the scene
+    path, or a guard rail, leaves the folder as it was."""
+    before = snapshot(out)
+    one_error_line(sim(GOOD, out, "--restart", "--set", "shot.scene=typo.usda"), "typo.usda", "not found")
+    one_error_line(sim(GOOD, out, "--restart", "--set", "snow.package_radius_m=0.0001"), "snow.package_radius_m")
+    assert snapshot(out) == before
+
+
+@pytest.mark.parametrize("extra, fragments", [
+    (("--set", "shot.name=.."), ("shot.name", "'..'", "not only dots")),
+    (("--set", "shot.name=."), ("shot.name", "'.'", "not only dots")),
+    (("--set", "snow.seed=18446744073709551616"), ("snow.seed", "18446744073709551616")),
+    (("--set", "shot.frames=[0,2147483647]"), ("shot.frames", "2147483647", "1000000")),
+    (("--set", "grid.voxel_size_m=1e-160"), ("grid.voxel_size_m", "1e-160")),
+    (("--set", "grid.voxel_size_m=1e300"), ("grid.voxel_size_m", "1e+300")),
+    (("--threads", "99999999999999999999"), ("--threads", "99999999999999999999")),
+    (("--out", ""), ("--out", "empty")),
+])
+def test09f_generated_values_out_of_any_range(extra: tuple[str, ...], fragments: tuple[str, ...], tmp_path: Path) -> None:
+    """Values the schema and the flags take in principle but the core cannot hold (64-bit seed,
+    32-bit frame counts, voxel counts that overflow), a name of dots that would put the output
+    in the working folder, and an empty --out: each is bad input (one line, exit 2), not an
+    internal error, and writes nothing."""
+    args = [sys.executable, "-m", "snowpipe", "sim", str(GOOD), "-q", *extra]
+    if "--out" not in extra:
+        args += ["--out", str(tmp_path / "out")]
+    run = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    one_error_line(run, *fragments)
+    assert list(tmp_path.iterdir()) == []
 
 
 # --- fuzz: mesh ingest and scan conversion -------------------------------------------------

@@ -94,5 +94,5 @@ def test07_threads_below_one_is_a_usage_error(verb: str, tmp_path: Path,
     with pytest.raises(SystemExit) as exit_info:
         main([verb, str(REPO / "shots/demo"), "--out", str(tmp_path / "o"), "--threads", "0"])
     assert exit_info.value.code == 2
-    assert "--threads: must be an integer >= 1, got '0'" in capsys.readouterr().err
+    assert "--threads: must be an integer in [1, 65536], got '0'" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()

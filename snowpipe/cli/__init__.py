@@ -32,15 +32,20 @@ def run_guarded(body: Callable[[], int]) -> int:
     try:
         return body()
     except (SnowpipeError, FrameAbandoned) as exc:
-        print(f"snowpipe: error: {exc}", file=sys.stderr)
+        print(f"snowpipe: error: {one_line(str(exc))}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print("snowpipe: interrupted", file=sys.stderr)
         return 3
     except Exception as exc:  # noqa: BLE001 - the one place internal errors become exit 1
         log.debug("internal error", exc_info=True)
-        print(f"snowpipe: internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        print(f"snowpipe: internal error: {type(exc).__name__}: {one_line(str(exc))}", file=sys.stderr)
         return 1
+
+
+def one_line(text: str) -> str:
+    """``text`` on one line: USD's and the bindings' messages carry newlines and tabs."""
+    return " ".join(text.split())
 
 
 def _usage() -> str:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 
@@ -9,7 +10,7 @@ class _Parser(argparse.ArgumentParser):
     """argparse that reports usage errors as one line and exit code 2."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"snowpipe {self.prog.split()[-1]}: error: {message}\n")
+        self.exit(2, f"snowpipe: error: {self.prog.split()[-1]}: {message}\n")
 
 
 def make_parser(verb: str, description: str) -> argparse.ArgumentParser:
@@ -32,15 +33,29 @@ def add_overrides(parser: argparse.ArgumentParser, example: str = "", note: str 
                         help=f"override a shot.toml key{example} (repeatable){note}")
 
 
+#: The most threads (and other counts) a flag takes: well past any machine, inside the native
+#: core's 32-bit ints.
+MAX_COUNT = 65536
+
+
 def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1; argparse reports anything else as a usage error (exit 2)."""
+    """argparse type: an integer in [1, MAX_COUNT]; argparse reports anything else as a usage
+    error (exit 2)."""
     try:
         value = int(text)
     except ValueError:
         value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    if not 1 <= value <= MAX_COUNT:
+        raise argparse.ArgumentTypeError(f"must be an integer in [1, {MAX_COUNT}], got {text!r}")
     return value
+
+
+def path(text: str) -> Path:
+    """argparse type: a non-empty path (an empty one, say an unset variable on a farm, would
+    otherwise mean the working folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must be a path, got an empty string")
+    return Path(text)
 
 
 def add_threads(parser: argparse.ArgumentParser) -> None:

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import add_lock_wait, make_parser
+from snowpipe.cli.common import add_lock_wait, make_parser, path
 
 log = logging.getLogger(__name__)
 
@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = make_parser("dailies", __doc__.splitlines()[0])
     parser.add_argument("out_dirs", nargs="+", type=Path, metavar="OUT_DIR", help="published + rendered shot folders")
-    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="where index.html and media go")
+    parser.add_argument("--out", type=path, required=True, metavar="DIR", help="where index.html and media go")
     parser.add_argument("--compare", action="store_true",
                         help="compare exactly two outputs of one scene (A B) side by side")
     add_lock_wait(parser)

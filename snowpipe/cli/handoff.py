@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import make_parser
+from snowpipe.cli.common import make_parser, path
 
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -26,7 +26,7 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("out_dir", type=Path, metavar="OUT", help="the published output folder")
     parser.add_argument("--asset", type=Path, required=True, metavar="ASSET.usda",
                         help="the asset to put the snow on (its default prim gets the variant set)")
-    parser.add_argument("--out", type=Path, required=True, metavar="LAYER.usda", help="the layer to write")
+    parser.add_argument("--out", type=path, required=True, metavar="LAYER.usda", help="the layer to write")
     timing = parser.add_mutually_exclusive_group()
     timing.add_argument("--frame", type=int, default=None, metavar="N",
                         help="hand off frame N's snow (default: the last published frame)")

@@ -18,7 +18,7 @@ from typing import Any, Sequence
 
 from snowpipe.cli import run_guarded
 from snowpipe.cli.common import (add_lock_wait, add_overrides, add_shot, add_threads, make_parser,
-                                 parse_frame_range)
+                                 parse_frame_range, path)
 
 log = logging.getLogger(__name__)
 
@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = make_parser("render", __doc__.splitlines()[0])
     add_shot(parser)
-    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+    parser.add_argument("--out", type=path, default=None, metavar="DIR",
                         help="the published output folder (default: out/<shot name>)")
     parser.add_argument("--frames", type=parse_frame_range, default=None, metavar="A-B",
                         help="render only frames numbered A..B (buildup: sim frames; turntable: "

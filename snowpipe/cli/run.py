@@ -10,13 +10,13 @@ from pathlib import Path
 from typing import Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import add_lock_wait, add_overrides, add_scale_guards, add_shot, add_threads, make_parser
+from snowpipe.cli.common import add_lock_wait, add_overrides, add_scale_guards, add_shot, add_threads, make_parser, path
 
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = make_parser("run", __doc__.splitlines()[0])
     add_shot(parser)
-    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+    parser.add_argument("--out", type=path, default=None, metavar="DIR",
                         help="output folder (default: out/<shot name>)")
     add_overrides(parser)
     parser.add_argument("--preview", action="store_true",
@@ -54,11 +54,10 @@ def run_shot(shot: str | Path, out_dir: Path | None = None, overrides: Sequence[
     from snowpipe.plumbing.lock import EXCLUSIVE, output_lock
     from snowpipe.plumbing.log import progress_enabled
     from snowpipe.plumbing.signals import graceful_stop
-    from snowpipe.plumbing.outdir import prepare_out_dir
-    from snowpipe.simulate import run_simulation
+    from snowpipe.simulate import prepare_output, run_simulation
 
     cfg = load_shot(shot, overrides)
-    out = prepare_out_dir(Path(out_dir) if out_dir is not None else cfg.default_out_dir())
+    out = prepare_output(cfg, out_dir, restart)
     with output_lock(out, EXCLUSIVE, "run", wait_s):
         with graceful_stop() as stop:
             result = run_simulation(cfg, out_dir=out, threads=threads, restart=restart, stop=stop, force=force)

@@ -16,7 +16,7 @@ from typing import Sequence
 
 from snowpipe.cli import run_guarded
 from snowpipe.cli.common import (add_lock_wait, add_overrides, add_scale_guards, add_shot, add_threads,
-                                 make_parser, parse_frame_range)
+                                 make_parser, parse_frame_range, path)
 
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -24,7 +24,7 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     add_shot(parser)
     parser.add_argument("--frames", type=parse_frame_range, default=None, metavar="A-B",
                         help="publish only frames A..B (earlier frames are simulated, not published)")
-    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+    parser.add_argument("--out", type=path, default=None, metavar="DIR",
                         help="output folder (default: out/<shot name>)")
     add_overrides(parser, "grid.resolution=64")
     resume = parser.add_mutually_exclusive_group()

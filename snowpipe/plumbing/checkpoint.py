@@ -97,13 +97,10 @@ def sha256_file(path: Path) -> str:
     return digest.hexdigest()
 
 
-def scene_fingerprint(scene_path: Path) -> bytes:
-    """Bytes that change when the scene or any layer/asset it depends on changes.
-
-    The sha256 of the scene file and of every sublayer, reference and payload layer it
-    resolves (``UsdUtils.ComputeAllDependencies``), each as ``path\\0sha256\\n``. Call it after
-    the scene ingested cleanly; an unreadable dependency is fingerprinted by its path only.
-    """
+def scene_layer_paths(scene_path: Path) -> list[Path]:
+    """The scene file and every sublayer, reference and payload layer and asset it resolves
+    (``UsdUtils.ComputeAllDependencies``), absolute and sorted; only the scene file itself
+    when they cannot be computed (ingest reports why)."""
     scene_path = Path(scene_path).absolute()
     paths = [scene_path]
     try:
@@ -112,10 +109,19 @@ def scene_fingerprint(scene_path: Path) -> bytes:
         layers, assets, _unresolved = UsdUtils.ComputeAllDependencies(str(scene_path))
         paths += [Path(layer.realPath) for layer in layers if layer.realPath]
         paths += [Path(asset) for asset in assets]
-    except Exception as exc:  # noqa: BLE001 - a fingerprint of the top file still holds
+    except Exception as exc:  # noqa: BLE001 - the top file alone still identifies the scene
         log.debug("scene dependencies of %s not computed: %s", scene_path, exc)
+    return sorted(set(p.absolute() for p in paths))
+
+
+def scene_fingerprint(scene_path: Path) -> bytes:
+    """Bytes that change when the scene or any layer/asset it depends on changes.
+
+    The sha256 of each of ``scene_layer_paths``, as ``path\\0sha256\\n``. Call it after the scene
+    ingested cleanly; an unreadable dependency is fingerprinted by its path only.
+    """
     parts = []
-    for path in sorted(set(p.absolute() for p in paths)):
+    for path in scene_layer_paths(scene_path):
         try:
             digest = sha256_file(path)
         except OSError:

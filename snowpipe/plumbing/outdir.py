@@ -5,9 +5,57 @@ import re
 import shutil
 from pathlib import Path
 
+from typing import Iterable
+
 from snowpipe.exceptions import OutputError
-from snowpipe.plumbing.checkpoint import checkpoint_dir
-from snowpipe.publish.layout import FRAMES_DIR, VDB_DIR
+from snowpipe.plumbing.checkpoint import CHECKPOINT_DIR, checkpoint_dir, manifest_path
+from snowpipe.plumbing.lock import PUBLISHING_MARK
+from snowpipe.publish.layout import (DEPTH_DIR, DRIFT_DIR, FRAMES_DIR, SHOT_LAYER_NAME, SNOW_LAYER_NAME,
+                                     STATS_NAME, VDB_DIR, stats_path)
+
+#: What a sim writes at OUT's top level (snow.usda's value-clip layers beside it): a folder that
+#: holds any of these without snowpipe having written it is refused, not overwritten.
+PUBLISHED_NAMES: tuple[str, ...] = (
+    SNOW_LAYER_NAME, "snow.topology.usda", "snow.manifest.usda", SHOT_LAYER_NAME, STATS_NAME,
+    FRAMES_DIR, VDB_DIR, DEPTH_DIR, DRIFT_DIR, CHECKPOINT_DIR)
+
+
+def written_by_snowpipe(out_dir: Path) -> bool:
+    """Whether ``out_dir`` shows a sim's own marks: a checkpoint manifest, a stats.json naming
+    its snowpipe version, or the publishing mark a sim leaves from its first frame publish. (Not
+    the lock folder: any verb makes one, in any folder it is pointed at.)"""
+    out_dir = Path(out_dir)
+    if manifest_path(out_dir).is_file() or (out_dir / PUBLISHING_MARK).is_file():
+        return True
+    try:
+        return '"snowpipe_version"' in stats_path(out_dir).read_text(errors="replace")
+    except OSError:
+        return False
+
+
+def check_output_folder(out_dir: Path, scene_layers: Iterable[Path], restart: bool) -> None:
+    """Refuse (OutputError) an ``out_dir`` whose published names would overwrite what the user
+    has: a layer of the scene itself, files snowpipe did not write, or, without ``restart``,
+    frames published with no checkpoint left to tell their settings."""
+    out_dir = Path(out_dir).absolute()
+    if not out_dir.is_dir():
+        return
+    targets = [out_dir / name for name in PUBLISHED_NAMES]
+    for layer in scene_layers:
+        layer = Path(layer).absolute()
+        if any(layer == t or t in layer.parents for t in targets):
+            raise OutputError(f"{out_dir}: the output folder would overwrite {layer}, a layer of the scene; "
+                              f"choose another --out")
+    present = [t.name for t in targets if t.exists()]
+    if not present:
+        return
+    if not written_by_snowpipe(out_dir):
+        raise OutputError(f"{out_dir}: holds {', '.join(present)}, which snowpipe did not write; choose an "
+                          f"empty or new --out, or move them away")
+    if not restart and not manifest_path(out_dir).is_file() and any(
+            (out_dir / name).exists() for name in (FRAMES_DIR, SNOW_LAYER_NAME)):
+        raise OutputError(f"{out_dir}: holds published frames but no checkpoint to check their settings "
+                          f"against; rerun with --restart to replace them, or use another --out")
 
 
 def prepare_out_dir(out_dir: Path) -> Path:
