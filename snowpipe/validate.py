@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pxr import Tf, Usd, UsdGeom, UsdValidation, UsdVol
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdValidation, UsdVol
 
 from snowpipe.exceptions import OutputError
 from snowpipe.plumbing.lock import check_published
@@ -198,7 +198,11 @@ def usd_validation(stage: Usd.Stage, time_codes: list[Usd.TimeCode]) -> tuple[li
 
 
 def _run_usd_validators(stage: Usd.Stage, time_codes: list[Usd.TimeCode], report: ValidationReport) -> None:
-    errors, warnings = usd_validation(stage, time_codes)
+    try:
+        errors, warnings = usd_validation(stage, time_codes)
+    except Tf.ErrorException as exc:  # a layer it reaches is corrupt: a finding, not a crash
+        report._problem(f"{stage.GetRootLayer().realPath}: USD cannot read the stage: {' '.join(str(exc).split())}")
+        return
     for text in errors:
         report._problem(text)
     for text in warnings:
@@ -216,10 +220,15 @@ def _check_frame_layers(
     for frame in frames:
         path = frame_layer_path(out_dir, frame)
         report.frame_layers_checked += 1
-        if path.is_file():
-            present.add(frame)
-        else:
+        if not path.is_file():
             report._problem(f"frame {frame}: missing layer {path}")
+            continue
+        try:
+            Sdf.Layer.FindOrOpen(str(path))
+        except Tf.ErrorException as exc:
+            report._problem(f"frame {frame}: {path} is not a readable USD layer ({' '.join(str(exc).split())})")
+            continue
+        present.add(frame)
     if snow_stage is None:
         return present
     prim = snow_stage.GetPrimAtPath(SNOW_PRIM_PATH)
@@ -230,7 +239,7 @@ def _check_frame_layers(
     clip_times = {float(time) for time, _ in clips.GetClipActive()}
     for frame in frames:
         if float(frame) not in clip_times:
-            report._problem(f"frame {frame}: no clip in {snow_layer_path(out_dir)} (re-run assemble)")
+            report._problem(f"frame {frame}: no clip in {snow_layer_path(out_dir)} (rerun `snowpipe sim` to reassemble snow.usda)")
     for asset in clips.GetClipAssetPaths():
         path = (out_dir / asset.path).resolve()
         if not path.is_file():

@@ -77,6 +77,18 @@ def test02_deleted_frame_layer_is_reported(tmp_path: Path) -> None:
     assert problems_mentioning(report.problems, "frame 3", "missing layer", "snow.0003.usdc")
 
 
+def test02b_truncated_frame_layer_is_reported_not_a_crash(tmp_path: Path) -> None:
+    """A frame layer cut short (a full disk, a killed copy) is a finding of the report: USD's
+    validators raise on it, and so does opening the layer, and neither may end the check."""
+    out, _ = build_output(tmp_path, with_vdbs=False)
+    layer = frame_layer_path(out, 2)
+    layer.write_bytes(layer.read_bytes()[: layer.stat().st_size // 2])
+    report = validate_output(out)
+    assert not report.ok
+    assert problems_mentioning(report.problems, "frame 2", "snow.0002.usdc", "not a readable USD layer")
+    assert not problems_mentioning(report.problems, "frame 1", "not a readable")
+
+
 def _bad_index(mesh: UsdGeom.Mesh, time: Usd.TimeCode) -> None:
     indices = list(mesh.GetFaceVertexIndicesAttr().Get(time))
     indices[-1] = len(mesh.GetPointsAttr().Get(time))  # one past the last point
