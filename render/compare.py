@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from render import colormap, display, tonemap
-from render.dailies import (depth_plot_svg, key_numbers, page_html, read_stats, unique_slug,
-                            video_figure)
+from render.dailies import (check_page_folder, depth_plot_svg, key_numbers, page_html, read_stats,
+                            unique_slug, video_figure)
 from render.errors import RenderInputError
 from render.pipeline import RENDER_DIR, SEQUENCES, read_manifest, sequence_numbers
 from snowpipe.plumbing.fsutil import atomic_write_text as write_text
@@ -238,6 +238,7 @@ def write_compare(a_dir: Path, b_dir: Path, dest: Path) -> Path:
         log.warning("compare: A and B were rendered at different resolutions; the wipe scales B onto A")
     log.info("compare: shared exposure %.4g (A %.4g, B %.4g)", exposure.factor, a.exposure.factor, b.exposure.factor)
     dest = Path(dest)
+    check_page_folder(dest)
     dest.mkdir(parents=True, exist_ok=True)
     used: set[str] = set()
     media: dict[str, dict[str, str]] = {}

@@ -10,12 +10,14 @@ from __future__ import annotations
 import html
 import json
 import logging
+import re
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
 from render.pipeline import CONTACT_SHEET, RENDER_DIR, finish_shot, read_manifest
+from snowpipe.exceptions import OutputError
 from snowpipe.plumbing.fsutil import atomic_path
 from snowpipe.plumbing.fsutil import atomic_write_text as write_text
 from snowpipe.publish.layout import DEPTH_DIR, stats_path
@@ -30,6 +32,8 @@ DEPTH_COLOR = "#2b7bba"
 @dataclass
 class ShotCard:
     name: str
+    slug: str = ""  # the media folder's name and the card's id: unique on the page, URL-safe
+    folder: str = ""  # the output folder's own name, shown when it is not the shot's
     media: dict[str, str] = field(default_factory=dict)  # role -> path relative to index.html
     numbers: dict[str, str] = field(default_factory=dict)
     plot_svg: str = ""
@@ -156,7 +160,8 @@ def _card(out_dir: Path, dest: Path, slug: str) -> ShotCard:
     manifest = read_manifest(out_dir) or {}
     stats = read_stats(out_dir)
     finish_shot(out_dir)  # movies and sheet, if a farm rendered the frames in chunks
-    card = ShotCard(name=str(manifest.get("metadata", {}).get("snowpipe:shot", out_dir.name)))
+    card = ShotCard(name=str(manifest.get("metadata", {}).get("snowpipe:shot", out_dir.name)), slug=slug,
+                    folder=out_dir.name)
     media_dir = dest / slug
     render_dir = out_dir / RENDER_DIR
     for role, name in (("turntable", "turntable.mp4"), ("buildup", "buildup.mp4"), ("contact", CONTACT_SHEET)):
@@ -206,7 +211,10 @@ def video_figure(src: str, role: str, caption: str = "", extra: str = "") -> str
 
 def _card_html(card: ShotCard) -> str:
     name = html.escape(card.name)
-    parts = [f'<section class="card" id="{name}"><h2>{name}</h2><div class="media">']
+    # Several outputs of one shot (takes, wedges) are told apart by their folders.
+    folder = f' <small>{html.escape(card.folder)}</small>' if card.folder and card.folder != card.name else ""
+    parts = [f'<section class="card" id="{html.escape(card.slug or card.name)}"><h2>{name}{folder}</h2>'
+             '<div class="media">']
     for role in ("turntable", "buildup"):
         if role in card.media:
             parts.append(video_figure(card.media[role], role))
@@ -228,24 +236,47 @@ def _card_html(card: ShotCard) -> str:
 
 
 def unique_slug(out_dir: Path, used: set[str]) -> str:
-    """The media folder name for ``out_dir``: its own name, made unique on the page."""
-    slug = Path(out_dir).name or "shot"
+    """The media folder name for ``out_dir``: its own name with anything a relative URL would
+    read as syntax (``#``, ``?``, ``%``, spaces, markup) made ``_``, unique on the page."""
+    slug = re.sub(r"[^A-Za-z0-9_.-]", "_", Path(out_dir).name).strip(".") or "shot"
     while slug in used:  # two folders with one name keep separate media
         slug += "_"
     used.add(slug)
     return slug
 
 
+#: Marks a page as snowpipe's, so that a later page may replace it and nothing else.
+GENERATOR_META = '<meta name="generator" content="snowpipe">'
+
+
+def check_page_folder(dest: Path) -> None:
+    """OutputError when ``dest/index.html`` is a page snowpipe did not write (say, a team's own
+    page in a web folder), which a dailies or compare page would overwrite."""
+    index = Path(dest) / "index.html"
+    try:
+        head = index.read_text(errors="replace")[:4096]
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise OutputError(f"{index}: cannot read it to check it is an earlier snowpipe page ({exc.strerror})") from None
+    # Pages from before the generator tag carry snowpipe's own titles.
+    if GENERATOR_META not in head and "<title>snowpipe dailies</title>" not in head and "<title>compare: " not in head:
+        raise OutputError(f"{index}: exists and is not a page snowpipe wrote; choose another --out, or move it away")
+
+
 def page_html(title: str, body: str, script: str = "", style: str = "") -> str:
     """A whole dailies page: the shared style and load check, plus ``style``, ``script`` and ``body``."""
-    return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
+    return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">{GENERATOR_META}'
+            f'<title>{html.escape(title)}</title>'
             f"<style>{_STYLE}{style}</style><script>{_CHECK_SCRIPT}{script}</script></head>\n"
             f"<body><h1>{html.escape(title)}</h1>\n{body}\n</body></html>\n")
 
 
 def write_dailies(out_dirs: Sequence[Path], dest: Path) -> Path:
-    """Write ``dest/index.html`` with one card per output folder; returns its path."""
+    """Write ``dest/index.html`` with one card per output folder; returns its path. An
+    ``index.html`` there that snowpipe did not write is refused (``check_page_folder``)."""
     dest = Path(dest)
+    check_page_folder(dest)
     dest.mkdir(parents=True, exist_ok=True)
     cards: list[ShotCard] = []
     used: set[str] = set()

@@ -103,3 +103,56 @@ def test05_cli(shots: list[Path], tmp_path: Path) -> None:
                            str(tmp_path / "c"), "-q"], cwd=REPO, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().endswith("index.html")
+
+
+def test06_folder_names_that_are_url_syntax_still_link(shots: list[Path], tmp_path: Path) -> None:
+    """Output folders named like takes on a real show (``shot#2``, ``a?b``, ``50%25 snow``,
+    markup): the media folders are URL-safe, so every link is a plain relative path with no
+    query or fragment that resolves to its file, and the cards' ids are distinct."""
+    from urllib.parse import unquote, urlsplit
+
+    folders = []
+    for name in ("shot#2", "a?b", "50%25 snow", "<b>&\"'"):
+        folders.append(tmp_path / "takes" / name)
+        shutil.copytree(shots[0], folders[-1])
+    dest = tmp_path / "page"
+    page = write_dailies(folders, dest).read_text()
+    links = page_links(page)
+    assert len(links) >= 4 * 3
+    for link in links:
+        parts = urlsplit(link)
+        assert not parts.query and not parts.fragment and not parts.scheme, link
+        assert (dest / unquote(parts.path)).is_file(), link
+    ids = re.findall(r'<section class="card" id="([^"]*)"', page)
+    assert len(ids) == len(set(ids)) == 4
+    assert "shot#2" in page and "&lt;b&gt;&amp;" in page  # each card shows its folder's name
+
+
+def test07_a_page_snowpipe_did_not_write_is_not_overwritten(shots: list[Path], tmp_path: Path) -> None:
+    """--out a web folder holding the team's own index.html: refused (exit 2, one line), the page
+    unchanged; an earlier dailies page there is replaced."""
+    web = tmp_path / "www"
+    web.mkdir()
+    (web / "index.html").write_text("<html>my team page</html>")
+    proc = subprocess.run([sys.executable, "-m", "snowpipe.cli", "dailies", str(shots[0]), "--out", str(web), "-q"],
+                          cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "index.html" in proc.stderr and "not a page snowpipe wrote" in proc.stderr
+    assert (web / "index.html").read_text() == "<html>my team page</html>"
+    ours = tmp_path / "ours"
+    write_dailies(shots[:1], ours)
+    write_dailies(shots, ours)
+    assert ours.joinpath("index.html").read_text().count('class="card"') == 2
+
+
+def test08_an_output_path_that_cannot_be_a_folder_is_bad_input(shots: list[Path], tmp_path: Path) -> None:
+    """--out below a plain file, or under /proc: exit 2 and one 'cannot write' line, not an
+    internal error."""
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    for dest in (blocker, blocker / "page", Path("/proc/snowpipe-dailies")):
+        proc = subprocess.run([sys.executable, "-m", "snowpipe.cli", "dailies", str(shots[0]), "--out", str(dest),
+                               "-q"], cwd=REPO, capture_output=True, text=True)
+        assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+        assert str(dest) in proc.stderr
+    assert blocker.read_text() == "x"

@@ -46,7 +46,7 @@ def dailies_page(out_dirs: Sequence[Path], dest: Path, wait_s: float = 0.0, comp
     """
     from render.compare import write_compare
     from render.dailies import write_dailies
-    from snowpipe.exceptions import SceneError
+    from snowpipe.exceptions import OutputError, SceneError
     from snowpipe.plumbing.lock import EXCLUSIVE, SHARED, output_locks
 
     missing = [d for d in out_dirs if not Path(d).is_dir()]
@@ -54,7 +54,10 @@ def dailies_page(out_dirs: Sequence[Path], dest: Path, wait_s: float = 0.0, comp
         raise SceneError(f"{missing[0]}: output folder not found")
     dest = Path(dest)
     created = not dest.exists()
-    dest.mkdir(parents=True, exist_ok=True)
+    try:
+        dest.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{dest}: cannot write: {exc.strerror or exc}") from None
     try:
         with output_locks([(dest, EXCLUSIVE), *((Path(d), SHARED) for d in out_dirs)], "dailies", wait_s):
             if compare:

@@ -75,9 +75,9 @@ def atomic_path(final: Path | str, suffix: str | None = None) -> Iterator[Path]:
     On any exception the temporary file is removed and ``final`` is left untouched.
     """
     final = Path(final)
-    final.parent.mkdir(parents=True, exist_ok=True)
     ext = suffix if suffix is not None else "".join(final.suffixes[-1:])
     try:
+        final.parent.mkdir(parents=True, exist_ok=True)  # a file in the way, or /proc: bad input
         tmp, mode = create_temporary(final, ext)
     except OSError as exc:
         raise _write_error(final, exc) from exc
