@@ -223,10 +223,18 @@ def render_shot(out_dir: Path, settings: RenderSettings, metadata: Mapping[str, 
     stage = usdscene.open_published(out_dir)
     info = usdscene.stage_info(stage)
     render_dir = out_dir / RENDER_DIR
-    render_dir.mkdir(parents=True, exist_ok=True)
     every = full_frame_range(info, settings.turntable_frames)
     lo, hi = frames if frames is not None else every
     selected = [job for job in _jobs(info, settings.turntable_frames) if lo <= job.number <= hi]
+    if not selected:
+        raise RenderInputError(f"{out_dir}: --frames {lo}-{hi} selects no frame; this shot renders frames "
+                               f"{every[0]}-{every[1]}")
+    # A frame whose layer is gone would render without its snow, and a buildup would flicker.
+    missing = usdscene.missing_frame_layers(stage)
+    for frame in sorted({job.sim_frame for job in selected} & set(missing)):
+        raise RenderInputError(f"frame {frame}: missing layer {missing[frame]}; rerun `snowpipe sim` on "
+                               f"{out_dir} to publish it again")
+    render_dir.mkdir(parents=True, exist_ok=True)
     fingerprint = _input_fingerprint(out_dir)
     result = RenderResult(render_dir, variant="")
     todo: list[tuple[FrameJob, str]] = []

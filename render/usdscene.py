@@ -86,6 +86,26 @@ def open_published(out_dir: Path) -> Usd.Stage:
     return stage
 
 
+def missing_frame_layers(stage: Usd.Stage) -> dict[int, Path]:
+    """The frames whose value clip, on /Snow or a prim under it, names a layer that is not on
+    disk, with its path (a snow layer without clips has none missing)."""
+    root = stage.GetPrimAtPath(SNOW_ROOT)
+    missing: dict[int, Path] = {}
+    for prim in Usd.PrimRange(root) if root else []:
+        clips = Usd.ClipsAPI(prim)
+        assets = list(clips.GetClipAssetPaths() or [])
+        if not assets:
+            continue
+        # Relative clip paths resolve against the layer that authors them (snow.usda).
+        authored = next((spec.layer for spec in prim.GetPrimStack() if spec.HasInfo("clips")), None)
+        layer_dir = Path(authored.realPath).parent if authored is not None and authored.realPath else Path(".")
+        for time, index in clips.GetClipActive() or []:
+            asset = assets[int(index)] if 0 <= int(index) < len(assets) else None
+            if asset is not None and not asset.resolvedPath:
+                missing[int(round(time))] = (layer_dir / asset.path).resolve()
+    return missing
+
+
 def stage_info(stage: Usd.Stage) -> StageInfo:
     up = str(UsdGeom.GetStageUpAxis(stage))
     fps = stage.GetFramesPerSecond() if stage.HasAuthoredMetadata("framesPerSecond") \

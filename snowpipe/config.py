@@ -231,6 +231,15 @@ class ShotConfig:
         return _build(data, sources, self.path)
 
 
+    def override(self, key: str, value: Any, source: str) -> ShotConfig:
+        """A validated copy with ``key`` (``section.key``) set to ``value`` by a command-line flag;
+        an error names ``source`` (say ``--spp 0``) as ``--set`` names its text."""
+        data = self.to_dict()
+        sources: dict[str, str] = {}
+        _set_dotted(data, sources, key, _plain(value), source)
+        return _build(data, sources, self.path)
+
+
 def _plain(value: Any) -> Any:
     return list(value) if isinstance(value, tuple) else value
 

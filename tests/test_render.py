@@ -15,7 +15,7 @@ import OpenImageIO as oiio
 import pytest
 
 from render import backend, camera, display, images, tonemap, usdscene
-from render.errors import BackendError
+from render.errors import BackendError, RenderInputError
 from render.pipeline import FrameJob, ShotGeometry, camera_for, render_shot
 from render.settings import RenderSettings
 from snowpipe.geometry import tessellate
@@ -210,6 +210,23 @@ def test12_farm_chunks_compose(tmp_path: Path) -> None:
     exposures = {images.read_metadata(p)["snowpipe:exposure"] for p in render_dir.glob("*.[0-9][0-9][0-9][0-9].png")
                  if "_snowmatte" not in p.name}
     assert len(exposures) == 1, "one exposure for every frame of the shot"
+
+
+def test12b_a_missing_frame_layer_or_an_empty_selection_is_refused(tmp_path: Path) -> None:
+    """A frame whose layer was deleted would render as bare ground (the buildup would flicker),
+    and --frames outside the shot would render nothing yet rewrite render.json: both are bad
+    input naming the frame or range, and leave the render folder as it was."""
+    out = publish_fixture(tmp_path / "holes", clips=True)
+    settings = RenderSettings(resolution=(32, 32), spp=1, turntable_frames=2)
+    render_shot(out, settings, META, frames=(1, 1))
+    before = {p.name: p.read_bytes() for p in (out / "render").iterdir()}
+    with pytest.raises(RenderInputError, match=r"--frames 50-60 selects no frame; this shot renders frames 1-"):
+        render_shot(out, settings.replace(resolution=(16, 16)), META, frames=(50, 60))
+    (out / "clips" / "snow.0002.usda").unlink()
+    with pytest.raises(RenderInputError, match=r"frame 2: missing layer .*snow\.0002\.usda"):
+        render_shot(out, settings, META)
+    assert {p.name: p.read_bytes() for p in (out / "render").iterdir()} == before
+    render_shot(out, settings, META, frames=(1, 1))  # frames whose layers are there still render
 
 
 def test13_zup_centimetre_instanced_clips_render(tmp_path: Path) -> None:

@@ -39,12 +39,20 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     add_overrides(parser, "render.spp=16")
     add_threads(parser)
     add_lock_wait(parser)
-    args = parser.parse_args(argv)
-    for name in ("turntable", "res", "spp"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            parser.error(f"--{name} must be >= 1, got {value}")
-    return args
+    return parser.parse_args(argv)
+
+
+def with_render_flags(cfg: Any, width: int | None, spp: int | None, turntable: int | None) -> Any:
+    """``cfg`` with ``--res`` (the height keeps the aspect), ``--spp`` and ``--turntable`` set
+    through the schema, so that the flags have the ranges of their [render] keys."""
+    if width is not None:
+        w, h = cfg.render.resolution
+        cfg = cfg.override("render.resolution", [width, max(1, round(width * h / w))], f"--res {width}")
+    if spp is not None:
+        cfg = cfg.override("render.spp", spp, f"--spp {spp}")
+    if turntable is not None:
+        cfg = cfg.override("render.turntable_frames", turntable, f"--turntable {turntable}")
+    return cfg
 
 
 def settings_from_config(cfg: Any, width: int | None = None, spp: int | None = None,
@@ -111,10 +119,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from snowpipe.plumbing.log import progress_enabled, setup_logging
 
         setup_logging(args.verbose - args.quiet, args.log_json)
-        cfg = load_shot(args.shot, args.overrides)
+        cfg = with_render_flags(load_shot(args.shot, args.overrides), args.res, args.spp, args.turntable)
         out_dir = args.out or cfg.default_out_dir()
-        settings = settings_from_config(cfg, args.res, args.spp, args.variant)
-        result = render_published(out_dir, settings, args.frames, args.turntable, args.threads,
+        settings = settings_from_config(cfg, variant=args.variant)
+        result = render_published(out_dir, settings, args.frames, None, args.threads,
                                   progress_enabled(), args.wait)
         log.info("render: %d rendered, %d up to date, variant %s, %.1fs -> %s",
                  len(result.rendered), len(result.skipped), result.variant or "-", result.seconds,
