@@ -163,7 +163,7 @@ def write_handoff(out_dir: Path | str, asset: Path | str, layer: Path | str, fra
         with atomic_path(layer) as tmp:
             if not spec.Export(str(tmp)):
                 raise OutputError(f"{layer}: USD could not write the layer")
-            _validate(tmp, layer, snow_path, times)
+            _validate(tmp, layer, snow_path, times, out_dir)
     except Tf.ErrorException as exc:
         raise OutputError(f"{layer}: cannot write: {_last_line(exc)}") from None
     except OSError as exc:
@@ -298,16 +298,21 @@ def _author_variants(spec: Sdf.Layer, prim_path: Sdf.Path, variant_set: str, var
             snow.AddTransformOp().Set(transform)
 
 
-def _validate(tmp: Path, layer: Path, snow_path: Sdf.Path, times: list[Usd.TimeCode]) -> None:
+def _validate(tmp: Path, layer: Path, snow_path: Sdf.Path, times: list[Usd.TimeCode], out_dir: Path) -> None:
     """Open the written layer with the snow loaded; refuse it if the snow is missing or a
     validator reports an error. Only the default prim's branch is composed (population mask):
-    the asset's own other prims are not this layer's to judge."""
+    the asset's own other prims are not this layer's to judge, and neither are the asset's
+    unresolved files (a kit's missing textures): a dependency error counts only where it
+    names OUT's snow."""
     mask = Usd.StagePopulationMask([snow_path.GetParentPath()])
     stage = Usd.Stage.OpenMasked(str(tmp), mask, Usd.Stage.LoadAll)
     snow = stage.GetPrimAtPath(snow_path) if stage else None
     if not snow or not any(child.IsA(UsdGeom.Mesh) for child in snow.GetChildren()):
         raise OutputError(f"{layer}: the payload did not compose a snow mesh under {snow_path}")
     errors, _warnings = usd_validation(stage, times)
+    own = str(Path(out_dir).absolute())
+    errors = [e for e in errors if ": UnresolvableDependency: " not in e
+              or own in e.split(": UnresolvableDependency: ", 1)[1]]
     if errors:
         raise OutputError(f"{layer}: fails USD validation: {errors[0].replace(tmp.name, layer.name)}")
 

@@ -256,3 +256,32 @@ def test09_cli_in_process_and_subprocess(project: Path, tmp_path: Path, capsys: 
     both = subprocess.run([sys.executable, "-m", "snowpipe", "handoff", *argv[:5], "--frame", "2", "--animated"],
                           capture_output=True, text=True, env=env, timeout=120)
     assert both.returncode == 2 and "not allowed with argument" in both.stderr, both.stderr
+
+
+def test10_an_asset_with_its_own_missing_textures_is_handed_off(project: Path, tmp_path: Path) -> None:
+    """A real asset kit often ships without some textures. Those are the asset's, not this
+    layer's: the handoff still writes (the snow's own files are what it checks), and the
+    asset's many USD warnings reach the log as a few lines and a count, not one line each."""
+    from pxr import Sdf, UsdShade
+
+    from snowpipe.plumbing.log import USD_DIAGNOSTICS_SHOWN
+
+    out, original = project / "out" / "scene", project / "assets" / "scene.usda"
+    asset = tmp_path / "kit" / "scene.usda"
+    asset.parent.mkdir()
+    stage = Usd.Stage.Open(str(original))
+    stage.GetRootLayer().Export(str(asset))
+    stage = Usd.Stage.Open(str(asset))
+    for i in range(12):
+        shader = UsdShade.Shader.Define(stage, f"/World/Looks/Tex{i}")
+        shader.CreateIdAttr("UsdUVTexture")
+        shader.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(f"./tex/missing_{i}.png"))
+    stage.GetRootLayer().Save()
+    layer = tmp_path / "handoff.usda"
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    run = subprocess.run([sys.executable, "-m", "snowpipe", "handoff", str(out), "--asset", str(asset), "--out",
+                          str(layer), "--frame", "2"], capture_output=True, text=True, env=env, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert layer.is_file() and run.stdout.strip() == str(layer)
+    usd_lines = [line for line in run.stderr.splitlines() if "USD:" in line]
+    assert len(usd_lines) <= USD_DIAGNOSTICS_SHOWN + 1, run.stderr

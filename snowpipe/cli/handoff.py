@@ -11,6 +11,7 @@ asset without a default prim, LAYER that is not a handoff layer, bad names).
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -46,12 +47,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def body() -> int:
         from snowpipe.handoff import write_handoff
-        from snowpipe.plumbing.log import setup_logging
+        from snowpipe.plumbing.log import setup_logging, usd_diagnostics_as_log
 
         setup_logging(args.verbose - args.quiet, args.log_json)
-        result = write_handoff(args.out_dir, args.asset, args.out, frame=args.frame,
-                               variant_set=args.variant_set, variant=args.variant,
-                               animated=args.animated, prim_name=args.prim)
+        with usd_diagnostics_as_log(logging.getLogger("snowpipe.handoff")):
+            result = write_handoff(args.out_dir, args.asset, args.out, frame=args.frame,
+                                   variant_set=args.variant_set, variant=args.variant,
+                                   animated=args.animated, prim_name=args.prim)
         print(result.layer)
         return 0
 

@@ -85,6 +85,10 @@ def progress_enabled() -> bool:
     return sys.stderr.isatty()
 
 
+#: USD warnings logged one by one from a block; the rest are counted (and logged at debug).
+USD_DIAGNOSTICS_SHOWN = 5
+
+
 @contextmanager
 def usd_diagnostics_as_log(logger: logging.Logger) -> Iterator[None]:
     """Route USD's own warnings (printed to stderr by default) into ``logger``.
@@ -103,7 +107,13 @@ def usd_diagnostics_as_log(logger: logging.Logger) -> Iterator[None]:
         failed = True
         raise
     finally:
-        for diagnostic in delegate.TakeUncoalescedDiagnostics():
-            text = " ".join(str(diagnostic.commentary).split())
-            logger.log(logging.DEBUG if failed else logging.WARNING, "USD: %s", text)
+        texts = [" ".join(str(d.commentary).split()) for d in delegate.TakeUncoalescedDiagnostics()]
+        level = logging.DEBUG if failed else logging.WARNING
+        # An asset kit with a hundred unresolved textures is one fact, not a hundred log lines.
+        for text in texts[:USD_DIAGNOSTICS_SHOWN]:
+            logger.log(level, "USD: %s", text)
+        if len(texts) > USD_DIAGNOSTICS_SHOWN:
+            logger.log(level, "USD: %d more warnings like these (all of them with -v)", len(texts) - USD_DIAGNOSTICS_SHOWN)
+            for text in texts[USD_DIAGNOSTICS_SHOWN:]:
+                logger.debug("USD: %s", text)
         del delegate
