@@ -91,7 +91,8 @@ def missing_frame_layers(stage: Usd.Stage) -> dict[int, Path]:
     disk, with its path (a snow layer without clips has none missing)."""
     root = stage.GetPrimAtPath(SNOW_ROOT)
     missing: dict[int, Path] = {}
-    for prim in Usd.PrimRange(root) if root else []:
+    # snowpipe authors the clips on /Snow; a clip set on one of its prims (say /Snow/Mesh) counts too.
+    for prim in [root, *root.GetChildren()] if root else []:
         clips = Usd.ClipsAPI(prim)
         assets = list(clips.GetClipAssetPaths() or [])
         if not assets:

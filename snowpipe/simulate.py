@@ -107,7 +107,7 @@ def prepare_output(cfg: ShotConfig, out_dir: Path | None, restart: bool) -> Path
     """The shot's output folder (``out_dir``, or the shot's default), refused with OutputError
     where publishing would overwrite what the user has (``check_output_folder``), then created."""
     out_dir = Path(out_dir) if out_dir is not None else cfg.default_out_dir()
-    with usd_diagnostics_as_log(log):
+    with usd_diagnostics_as_log(log, quiet=True):  # ingest reports what is wrong with the scene
         check_output_folder(out_dir, checkpoint.scene_layer_paths(cfg.scene_path), restart)
     return prepare_out_dir(out_dir)
 

@@ -106,7 +106,9 @@ def test04_queue_on_and_off_write_the_same_bytes(tmp_path: Path) -> None:
 
 def test05_a_publish_error_ends_the_run_as_it_does_on_the_main_thread(tmp_path: Path) -> None:
     """A frame layer that cannot be written (OUT/frames is a file) is bad output: exit 2 and one
-    line naming the file, with the queue on (the CLI) as with it off, and no checkpoint."""
+    line naming the file, with the queue on (the CLI) as with it off, and no checkpoint. (OUT is
+    an earlier run's, by its stats.json, and --restart replaces it: a folder that is not
+    snowpipe's is refused before anything runs.)"""
     from snowpipe import _native
     from snowpipe.config import load_shot
     from snowpipe.simulate import run_simulation
@@ -114,15 +116,18 @@ def test05_a_publish_error_ends_the_run_as_it_does_on_the_main_thread(tmp_path: 
     on = tmp_path / "on" / "out"
     on.mkdir(parents=True)
     (on / "frames").write_text("not a folder")
-    run = sim(on)
+    (on / "stats.json").write_text('{"snowpipe_version": "0"}')
+    run = sim(on, "--restart")
     assert run.returncode == 2, run.stderr
     line = run.stderr.strip().splitlines()[-1]
     off = tmp_path / "off" / "out"
     off.mkdir(parents=True)
     (off / "frames").write_text("not a folder")
+    (off / "stats.json").write_text('{"snowpipe_version": "0"}')
     with pytest.raises(OutputError) as raised:
         try:
-            run_simulation(load_shot(DEMO, [SETTINGS[1], SETTINGS[3]]), out_dir=off, threads=2, overlap=False)
+            run_simulation(load_shot(DEMO, [SETTINGS[1], SETTINGS[3]]), out_dir=off, threads=2, overlap=False,
+                           restart=True)
         finally:
             _native.set_thread_count(0)
     assert line == f"snowpipe: error: {raised.value}".replace(str(off), str(on))

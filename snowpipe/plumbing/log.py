@@ -90,12 +90,13 @@ USD_DIAGNOSTICS_SHOWN = 5
 
 
 @contextmanager
-def usd_diagnostics_as_log(logger: logging.Logger) -> Iterator[None]:
+def usd_diagnostics_as_log(logger: logging.Logger, quiet: bool = False) -> Iterator[None]:
     """Route USD's own warnings (printed to stderr by default) into ``logger``.
 
     They become log warnings when the block succeeds; when it raises, the SnowpipeError says what
     failed and the USD diagnostics (usually the same fact, e.g. an unresolved reference) go to
-    the debug log only, so a bad input costs exactly one stderr line.
+    the debug log only, so a bad input costs exactly one stderr line. ``quiet`` keeps them at
+    debug either way (a look ahead whose findings a later step reports).
     """
     from pxr import UsdUtils
 
@@ -108,7 +109,7 @@ def usd_diagnostics_as_log(logger: logging.Logger) -> Iterator[None]:
         raise
     finally:
         texts = [" ".join(str(d.commentary).split()) for d in delegate.TakeUncoalescedDiagnostics()]
-        level = logging.DEBUG if failed else logging.WARNING
+        level = logging.DEBUG if failed or quiet else logging.WARNING
         # An asset kit with a hundred unresolved textures is one fact, not a hundred log lines.
         for text in texts[:USD_DIAGNOSTICS_SHOWN]:
             logger.log(level, "USD: %s", text)
