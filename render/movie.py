@@ -10,7 +10,7 @@ from typing import Iterable
 
 import numpy as np
 
-from render.errors import RenderError
+from render.errors import RenderError, RenderInputError
 from snowpipe.plumbing.fsutil import atomic_path
 
 log = logging.getLogger(__name__)
@@ -44,8 +44,9 @@ def make_movie(frames: Iterable[np.ndarray], fps: float, dest: Path, hold: int =
         try:
             for frame in itertools.chain([first], frames):
                 if frame.shape[:2] != (height, width):
-                    raise RenderError(f"{dest}: frame {count} is {frame.shape[1]}x{frame.shape[0]}, "
-                                      f"the movie is {width}x{height}")
+                    # The render folder holds frames of two resolutions (a later --res on some).
+                    raise RenderInputError(f"{dest}: frame {count} is {frame.shape[1]}x{frame.shape[0]}, the movie "
+                                           f"is {width}x{height}; render every frame at one resolution")
                 data = np.ascontiguousarray(frame[..., :3], np.uint8).tobytes()
                 for _ in range(max(1, int(hold))):
                     proc.stdin.write(data)

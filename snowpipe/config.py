@@ -54,7 +54,7 @@ class ShotSection:
     # output in out/ itself or in the working folder.
     name: str = spec_field(Text(pattern=r"[A-Za-z0-9_.-]*[A-Za-z0-9_-][A-Za-z0-9_.-]*",
                                 pattern_text="[A-Za-z0-9_.-]+, not only dots"))
-    scene: str = spec_field(Text(pattern=r".+", pattern_text="a non-empty path"))
+    scene: str = spec_field(Text(pattern=r"[^\x00]+", pattern_text="a non-empty path without NUL characters"))
     # Frames start at 0 or later: `--frames A-B` and farm frame ranges cannot spell negatives.
     # The native core counts frames in a 32-bit int; a million is far beyond any shot.
     frames: tuple[int, int] = spec_field(Array(length=2, item=integer(0, MAX_FRAME), ordered=True), (1, 24))

@@ -402,3 +402,10 @@ def test20_fuzz_raw_bytes_load_or_raise_config_error(tmp_path: Path, blob: bytes
         load_shot(tmp_path)
     except ConfigError as exc:
         assert "\n" not in str(exc)
+
+
+def test21_a_scene_path_with_a_nul_character_is_a_config_error(tmp_path: Path) -> None:
+    """No file system takes a NUL in a path; left to the OS it was an internal ValueError."""
+    shot = write_shot(tmp_path / "nul", MINIMAL.replace('"scene.usda"', '"scene.usda\\u0000x"'))
+    with pytest.raises(ConfigError, match=r"shot\.scene.*without NUL"):
+        load_shot(shot)

@@ -369,3 +369,14 @@ def test20_a_new_exposure_makes_the_pngs_stale(rendered: tuple[Path, object]) ->
     assert not display.display_png_stale(exr, png, exposure)
     other = tonemap.Exposure(exposure.factor * 1.5, exposure.metered_luminance / 1.5, "test")
     assert display.display_png_stale(exr, png, other)
+
+
+def test21_frames_of_two_resolutions_make_no_movie(tmp_path: Path) -> None:
+    """A render folder whose frames were rendered at two --res values cannot be one movie: that
+    is bad input (dailies exits 2 on it), and no half-written movie is left."""
+    from render.movie import make_movie
+
+    frames = [np.zeros((32, 32, 3), np.uint8), np.zeros((16, 16, 3), np.uint8)]
+    with pytest.raises(RenderInputError, match=r"frame 1 is 16x16, the movie is 32x32; render every frame"):
+        make_movie(frames, 24.0, tmp_path / "mixed.mp4")
+    assert list(tmp_path.iterdir()) == []
