@@ -77,8 +77,8 @@ def run_simulation(
     requested range is published. After every frame a checkpoint is written under
     ``OUT/checkpoint`` (``snowpipe.plumbing.checkpoint``); a later call with the same settings and scene
     resumes after the last complete frame, and does nothing when the range is published
-    already. ``restart`` discards the checkpoint once the scene and the guard rails pass. The scale guard rails
-    (``snowpipe.plumbing.resources.check_scale``) refuse a shot whose r_wp is under a quarter voxel (and warn under
+    already. ``restart`` discards the checkpoint once the scene and the guard rails pass. The
+    scale guard rails (``snowpipe.plumbing.resources.check_scale``) refuse a shot whose r_wp is under a quarter voxel (and warn under
     two), whose estimated work is absurd for one machine, or whose memory estimate exceeds
     ``max_memory_bytes`` or the machine's available memory; ``force`` goes ahead anyway. ``stop`` (``snowpipe.plumbing.signals.StopFlag``) is checked after each
     frame's checkpoint: when set, the run ends with ``Interrupted``. Each frame publishes while

@@ -1,10 +1,10 @@
-"""The output folder itself: make sure it can be written, and sweep what a killed run left."""
+"""The output folder itself: refuse one whose published names would overwrite what the user has,
+make sure it can be written, and sweep what a killed run left."""
 from __future__ import annotations
 
 import re
 import shutil
 from pathlib import Path
-
 from typing import Iterable
 
 from snowpipe.exceptions import OutputError
