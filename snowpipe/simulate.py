@@ -22,7 +22,7 @@ from snowpipe.ingest import SceneGeometry, load_scene
 from snowpipe.plumbing import checkpoint
 from snowpipe.plumbing.lock import EXCLUSIVE, Lease, clear_publishing, mark_publishing, output_lock
 from snowpipe.plumbing.log import log_context, progress_enabled, usd_diagnostics_as_log
-from snowpipe.plumbing.outdir import check_output_folder, prepare_out_dir, remove_temporaries
+from snowpipe.plumbing.outdir import check_output_folder, prepare_out_dir, remove_if_untouched, remove_temporaries
 from snowpipe.plumbing.resources import check_scale, estimate, voxel_size
 from snowpipe.plumbing.signals import kill_point, kill_point_armed
 from snowpipe.publish.depthmap import depth_map, depth_stats, ground_heights, open_ground_mask, write_frame_depth
@@ -97,10 +97,17 @@ def run_simulation(
     publish_from, publish_to = frames if frames is not None else (first, last)
     if publish_from < first or publish_to > last or publish_to < publish_from:
         raise SnowpipeError(f"--frames {publish_from}-{publish_to} is outside the shot's frames {first}-{last}")
+    out_dir = Path(out_dir) if out_dir is not None else cfg.default_out_dir()
+    created = not out_dir.exists()
     out_dir = prepare_output(cfg, out_dir, restart)
-    with output_lock(out_dir, EXCLUSIVE, "sim", lock_wait_s) as lease:
-        return _run_locked(cfg, out_dir, (publish_from, publish_to), threads, on_frame, restart,
-                           max_memory_bytes, stop, lease, force, overlap)
+    try:
+        with output_lock(out_dir, EXCLUSIVE, "sim", lock_wait_s) as lease:
+            return _run_locked(cfg, out_dir, (publish_from, publish_to), threads, on_frame, restart,
+                               max_memory_bytes, stop, lease, force, overlap)
+    except SnowpipeError:
+        if created:
+            remove_if_untouched(out_dir)
+        raise
 
 
 def prepare_output(cfg: ShotConfig, out_dir: Path | None, restart: bool) -> Path:

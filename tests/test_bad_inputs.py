@@ -113,7 +113,8 @@ def test02_committed_bad_input_is_one_line_exit_2_and_leaves_the_output(kind: st
 GENERATED_KINDS = ("output_is_a_file", "output_under_a_file", "output_in_proc", "output_read_only",
                    "truncated_checkpoint_vdb", "corrupt_checkpoint_manifest", "missing_checkpoint_file",
                    "truncated_usdc", "output_holds_the_scene", "output_holds_user_files",
-                   "frames_without_checkpoint", "refused_restart", "values_out_of_any_range")
+                   "frames_without_checkpoint", "refused_restart", "values_out_of_any_range",
+                   "refused_run_in_a_new_folder")
 
 
 def test03_generated_output_is_a_file(tmp_path: Path) -> None:
@@ -252,6 +253,19 @@ def test09f_generated_values_out_of_any_range(extra: tuple[str, ...], fragments:
     run = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=300)
     one_error_line(run, *fragments)
     assert list(tmp_path.iterdir()) == []
+
+
+def test09g_a_refused_run_leaves_no_new_output_folder(tmp_path: Path) -> None:
+    """A run refused after the folder was made (the scene is missing; a guard rail) removes the
+    empty folder it made, and leaves a folder that was there before."""
+    fresh = tmp_path / "fresh" / "out"
+    one_error_line(sim(CORPUS / "missing_scene", fresh), "missing.usda", "not found")
+    one_error_line(sim(GOOD, fresh, "--set", "snow.package_radius_m=0.0001"), "snow.package_radius_m")
+    assert not fresh.exists()
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    one_error_line(sim(CORPUS / "missing_scene", kept), "missing.usda")
+    assert kept.is_dir()
 
 
 # --- fuzz: mesh ingest and scan conversion -------------------------------------------------

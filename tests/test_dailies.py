@@ -156,3 +156,23 @@ def test08_an_output_path_that_cannot_be_a_folder_is_bad_input(shots: list[Path]
         assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
         assert str(dest) in proc.stderr
     assert blocker.read_text() == "x"
+
+
+def test09_a_folder_with_nothing_published_or_half_published_is_refused(shots: list[Path], tmp_path: Path) -> None:
+    """dailies of an empty folder, or of one a sim left half way (its publishing mark), would
+    make an empty or wrong card: exit 2 naming the folder, and no page, as --compare does."""
+    from snowpipe.plumbing.lock import PUBLISHING_MARK
+
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    half = tmp_path / "half"
+    shutil.copytree(shots[0], half)
+    (half / PUBLISHING_MARK).write_text('{"host": "h", "pid": 1, "token": "t", "verb": "sim", "mode": "exclusive", '
+                                        '"started": 0, "renewed": 0, "user": "u"}')
+    for bad, fragment in ((plain, "not a published snowpipe output"), (half, "half published")):
+        dest = tmp_path / f"page_{bad.name}"
+        proc = subprocess.run([sys.executable, "-m", "snowpipe.cli", "dailies", str(shots[0]), str(bad), "--out",
+                               str(dest), "-q"], cwd=REPO, capture_output=True, text=True)
+        assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+        assert str(bad) in proc.stderr and fragment in proc.stderr, proc.stderr
+        assert not dest.exists()

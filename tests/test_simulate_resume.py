@@ -252,7 +252,7 @@ def test08_memory_guard_refuses_before_any_work(tmp_path: Path) -> None:
     assert len(lines) == 1, run.stderr
     assert "estimated memory" in lines[0] and "--max-memory 64.0 MiB" in lines[0]
     assert "lower grid.resolution (now 24)" in lines[0] and "snow.package_radius_m (now 0.1)" in lines[0]
-    assert sorted(p.name for p in out.iterdir()) == []
+    assert not out.exists()  # the folder the refused run made is gone again
     run = sim(out, "--max-memory", "lots")
     assert run.returncode == 2 and "--max-memory 'lots' is not a size" in run.stderr
     run = sim(out, "--max-memory", "16G", "--frames", "1")

@@ -47,11 +47,19 @@ def dailies_page(out_dirs: Sequence[Path], dest: Path, wait_s: float = 0.0, comp
     from render.compare import write_compare
     from render.dailies import write_dailies
     from snowpipe.exceptions import OutputError, SceneError
-    from snowpipe.plumbing.lock import EXCLUSIVE, SHARED, output_locks
+    from snowpipe.plumbing.lock import EXCLUSIVE, SHARED, check_published, output_locks
+    from snowpipe.publish.layout import shot_layer_path
 
     missing = [d for d in out_dirs if not Path(d).is_dir()]
     if missing:
         raise SceneError(f"{missing[0]}: output folder not found")
+    # A card for a folder with nothing published, or one a sim left half way, is an empty or
+    # wrong card: bad input, as for --compare.
+    for d in out_dirs:
+        if not shot_layer_path(d).is_file():
+            raise SceneError(f"{d}: not a published snowpipe output (no {shot_layer_path(d).name}); "
+                             f"run `snowpipe sim` into it first")
+        check_published(d)
     dest = Path(dest)
     created = not dest.exists()
     try:

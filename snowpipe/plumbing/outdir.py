@@ -9,7 +9,7 @@ from typing import Iterable
 
 from snowpipe.exceptions import OutputError
 from snowpipe.plumbing.checkpoint import CHECKPOINT_DIR, checkpoint_dir, manifest_path
-from snowpipe.plumbing.lock import PUBLISHING_MARK
+from snowpipe.plumbing.lock import LOCK_DIR, PUBLISHING_MARK
 from snowpipe.publish.layout import (DEPTH_DIR, DRIFT_DIR, FRAMES_DIR, SHOT_LAYER_NAME, SNOW_LAYER_NAME,
                                      STATS_NAME, VDB_DIR, stats_path)
 
@@ -71,6 +71,18 @@ def prepare_out_dir(out_dir: Path) -> Path:
     except OSError as exc:
         raise OutputError(f"{out_dir}: the output folder cannot be written ({exc.strerror})") from None
     return out_dir
+
+
+def remove_if_untouched(out_dir: Path) -> None:
+    """Remove ``out_dir`` if it holds nothing but the lock folder: a run refused before it wrote
+    anything leaves no empty output folder behind."""
+    out_dir = Path(out_dir)
+    try:
+        entries = list(out_dir.iterdir())
+    except OSError:
+        return
+    if all(entry.name == LOCK_DIR and entry.is_dir() for entry in entries):
+        shutil.rmtree(out_dir, ignore_errors=True)
 
 
 def remove_temporaries(out_dir: Path) -> None:
