@@ -88,6 +88,15 @@ def test06_run_without_render_stops_at_the_published_usd(tmp_path: Path) -> None
     assert (out / "shot_snow.usda").is_file() and not (out / "render").exists()
 
 
+def test06b_a_refused_run_leaves_no_new_output_folder(tmp_path: Path) -> None:
+    """`run` refused by a guard rail, after it made its folder, removes the empty folder, as
+    `sim` does (test_bad_inputs test09g)."""
+    out = tmp_path / "refused"
+    assert main(["run", str(REPO / "shots/demo"), "--out", str(out), "-q",
+                 "--set", "snow.package_radius_m=0.0001"]) == 2
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("verb", ["sim", "run", "render", "farm"])
 def test07_threads_below_one_is_a_usage_error(verb: str, tmp_path: Path,
                                               capsys: pytest.CaptureFixture[str]) -> None:
