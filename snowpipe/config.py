@@ -224,19 +224,18 @@ class ShotConfig:
 
     def replace(self, **dotted: Any) -> ShotConfig:
         """A validated copy with ``section.key`` values changed: ``cfg.replace(**{'grid.resolution': 64})``."""
-        data = self.to_dict()
-        sources: dict[str, str] = {}
-        for key, value in dotted.items():
-            _set_dotted(data, sources, key, _plain(value), f"replace({key}={value!r})")
-        return _build(data, sources, self.path)
-
+        return self._changed([(key, value, f"replace({key}={value!r})") for key, value in dotted.items()])
 
     def override(self, key: str, value: Any, source: str) -> ShotConfig:
         """A validated copy with ``key`` (``section.key``) set to ``value`` by a command-line flag;
         an error names ``source`` (say ``--spp 0``) as ``--set`` names its text."""
+        return self._changed([(key, value, source)])
+
+    def _changed(self, changes: list[tuple[str, Any, str]]) -> ShotConfig:
         data = self.to_dict()
         sources: dict[str, str] = {}
-        _set_dotted(data, sources, key, _plain(value), source)
+        for key, value, source in changes:
+            _set_dotted(data, sources, key, _plain(value), source)
         return _build(data, sources, self.path)
 
 

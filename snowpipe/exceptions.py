@@ -51,3 +51,9 @@ class FrameAbandoned(BaseException):
     """
 
     exit_code = 3
+
+
+def one_line(text: str) -> str:
+    """``text`` on one line: USD's and the bindings' messages carry newlines and tabs, and an
+    error is one stderr line."""
+    return " ".join(text.split())

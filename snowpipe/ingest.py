@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Pcp, Sdf, Tf, Usd, UsdGeom
 
-from snowpipe.exceptions import SceneError
+from snowpipe.exceptions import SceneError, one_line
 from snowpipe.geometry.walker import Walk, place_copies, walk_gprims
 from snowpipe.units import sim_to_stage, stage_to_sim
 
@@ -89,10 +89,10 @@ def open_stage(path: Path) -> Usd.Stage:
     fatal = [error for error in errors if isinstance(error, _FATAL_COMPOSITION_ERRORS)]
     for error in errors:
         if error not in fatal:
-            log.warning("%s: composition: %s", path, _one_line(str(error)))
+            log.warning("%s: composition: %s", path, one_line(str(error)))
     if fatal:
         more = f" (and {len(fatal) - 1} more)" if len(fatal) > 1 else ""
-        raise SceneError(f"{path}: unresolved asset: {_one_line(str(fatal[0]))}{more}")
+        raise SceneError(f"{path}: unresolved asset: {one_line(str(fatal[0]))}{more}")
     for problem in layer_unit_mismatches(stage, path):
         log.warning("%s", problem)
     return stage
@@ -171,13 +171,9 @@ def scene_summary(path: Path) -> dict:
 # @cond internals
 
 
-def _one_line(text: str) -> str:
-    return " ".join(text.split())
-
-
 def _tf_message(exc: Tf.ErrorException) -> str:
     """The human part of a Tf error ("... in file x.cpp : 'message'") on one line."""
-    text = _one_line(str(exc))
+    text = one_line(str(exc))
     match = re.search(r" : '(.*)'$", text)
     return match.group(1) if match else text
 

@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import logging
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -97,26 +98,28 @@ def run_simulation(
     publish_from, publish_to = frames if frames is not None else (first, last)
     if publish_from < first or publish_to > last or publish_to < publish_from:
         raise SnowpipeError(f"--frames {publish_from}-{publish_to} is outside the shot's frames {first}-{last}")
-    out_dir = Path(out_dir) if out_dir is not None else cfg.default_out_dir()
-    created = not out_dir.exists()
-    out_dir = prepare_output(cfg, out_dir, restart)
-    try:
+    with output_folder(cfg, out_dir, restart) as out_dir:
         with output_lock(out_dir, EXCLUSIVE, "sim", lock_wait_s) as lease:
             return _run_locked(cfg, out_dir, (publish_from, publish_to), threads, on_frame, restart,
                                max_memory_bytes, stop, lease, force, overlap)
+
+
+@contextmanager
+def output_folder(cfg: ShotConfig, out_dir: Path | None, restart: bool) -> Iterator[Path]:
+    """The shot's output folder (``out_dir``, or the shot's default), refused with OutputError
+    where publishing would overwrite what the user has (``check_output_folder``), then created.
+    A folder made here is removed again if the block is refused before it wrote anything."""
+    out_dir = Path(out_dir) if out_dir is not None else cfg.default_out_dir()
+    with usd_diagnostics_as_log(log, quiet=True):  # ingest reports what is wrong with the scene
+        check_output_folder(out_dir, checkpoint.scene_layer_paths(cfg.scene_path), restart)
+    created = not out_dir.exists()
+    prepare_out_dir(out_dir)
+    try:
+        yield out_dir
     except SnowpipeError:
         if created:
             remove_if_untouched(out_dir)
         raise
-
-
-def prepare_output(cfg: ShotConfig, out_dir: Path | None, restart: bool) -> Path:
-    """The shot's output folder (``out_dir``, or the shot's default), refused with OutputError
-    where publishing would overwrite what the user has (``check_output_folder``), then created."""
-    out_dir = Path(out_dir) if out_dir is not None else cfg.default_out_dir()
-    with usd_diagnostics_as_log(log, quiet=True):  # ingest reports what is wrong with the scene
-        check_output_folder(out_dir, checkpoint.scene_layer_paths(cfg.scene_path), restart)
-    return prepare_out_dir(out_dir)
 
 
 def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads: int | None,

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdValidation, UsdVol
 
-from snowpipe.exceptions import OutputError
+from snowpipe.exceptions import OutputError, one_line
 from snowpipe.plumbing.lock import check_published
 from snowpipe.publish.layout import FIELD_NAMES, FRAMES_DIR, frame_layer_path, shot_layer_path, snow_layer_path
 from snowpipe.publish.usd import SNOW_PRIM_PATH, mesh_problems, reload_layers_under
@@ -201,7 +201,7 @@ def _run_usd_validators(stage: Usd.Stage, time_codes: list[Usd.TimeCode], report
     try:
         errors, warnings = usd_validation(stage, time_codes)
     except Tf.ErrorException as exc:  # a layer it reaches is corrupt: a finding, not a crash
-        report._problem(f"{stage.GetRootLayer().realPath}: USD cannot read the stage: {' '.join(str(exc).split())}")
+        report._problem(f"{stage.GetRootLayer().realPath}: USD cannot read the stage: {one_line(str(exc))}")
         return
     for text in errors:
         report._problem(text)
@@ -226,7 +226,7 @@ def _check_frame_layers(
         try:
             Sdf.Layer.FindOrOpen(str(path))
         except Tf.ErrorException as exc:
-            report._problem(f"frame {frame}: {path} is not a readable USD layer ({' '.join(str(exc).split())})")
+            report._problem(f"frame {frame}: {path} is not a readable USD layer ({one_line(str(exc))})")
             continue
         present.add(frame)
     if snow_stage is None:

@@ -11,7 +11,7 @@ import os
 import sys
 from typing import Callable, Sequence
 
-from snowpipe.exceptions import FrameAbandoned, SnowpipeError
+from snowpipe.exceptions import FrameAbandoned, SnowpipeError, one_line
 
 VERBS: dict[str, str] = {
     "sim": "Simulate snow buildup for a shot and publish USD + VDB per frame",
@@ -41,11 +41,6 @@ def run_guarded(body: Callable[[], int]) -> int:
         log.debug("internal error", exc_info=True)
         print(f"snowpipe: internal error: {type(exc).__name__}: {one_line(str(exc))}", file=sys.stderr)
         return 1
-
-
-def one_line(text: str) -> str:
-    """``text`` on one line: USD's and the bindings' messages carry newlines and tabs."""
-    return " ".join(text.split())
 
 
 def _usage() -> str:

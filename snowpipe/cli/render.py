@@ -55,17 +55,15 @@ def with_render_flags(cfg: Any, width: int | None, spp: int | None, turntable: i
     return cfg
 
 
-def settings_from_config(cfg: Any, width: int | None = None, spp: int | None = None,
-                         variant: str | None = None) -> Any:
-    """RenderSettings from a ShotConfig's [render] section plus command-line overrides."""
+def settings_from_config(cfg: Any, variant: str | None = None) -> Any:
+    """RenderSettings from a ShotConfig's [render] section (``with_render_flags`` applies
+    ``--res``, ``--spp`` and ``--turntable``) and ``--variant``."""
     from render.settings import RenderSettings
 
     section = cfg.render
     w, h = section.resolution
-    if width is not None:
-        w, h = width, max(1, round(width * h / w))
     return RenderSettings(
-        resolution=(w, h), spp=spp or section.spp, turntable_frames=section.turntable_frames,
+        resolution=(w, h), spp=section.spp, turntable_frames=section.turntable_frames,
         sun_elevation_deg=section.sun_elevation_deg, sun_azimuth_deg=section.sun_azimuth_deg,
         sun_irradiance=section.sun_irradiance, sky_radiance=section.sky_radiance, camera=section.camera,
         camera_elevation_deg=section.camera_elevation_deg, variant=variant or section.variant,

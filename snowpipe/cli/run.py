@@ -54,28 +54,17 @@ def run_shot(shot: str | Path, out_dir: Path | None = None, overrides: Sequence[
     from snowpipe.plumbing.lock import EXCLUSIVE, output_lock
     from snowpipe.plumbing.log import progress_enabled
     from snowpipe.plumbing.signals import graceful_stop
-    from snowpipe.exceptions import SnowpipeError
-    from snowpipe.plumbing.outdir import remove_if_untouched
-    from snowpipe.simulate import prepare_output, run_simulation
+    from snowpipe.simulate import output_folder, run_simulation
 
     cfg = load_shot(shot, overrides)
-    target = Path(out_dir) if out_dir is not None else cfg.default_out_dir()
-    created = not target.exists()
-    out = prepare_output(cfg, target, restart)
-    try:
-        with output_lock(out, EXCLUSIVE, "run", wait_s):
-            with graceful_stop() as stop:
-                result = run_simulation(cfg, out_dir=out, threads=threads, restart=restart, stop=stop,
-                                        force=force)
-            if not render:
-                return result.shot_layer
-            render_published(out, settings_from_config(cfg), threads=threads,
-                             progress=progress_enabled())
-            return dailies_page([out], out / "dailies")
-    except SnowpipeError:
-        if created:
-            remove_if_untouched(out)  # refused before anything was written: no empty folder left
-        raise
+    with output_folder(cfg, out_dir, restart) as out, output_lock(out, EXCLUSIVE, "run", wait_s):
+        with graceful_stop() as stop:
+            result = run_simulation(cfg, out_dir=out, threads=threads, restart=restart, stop=stop, force=force)
+        if not render:
+            return result.shot_layer
+        render_published(out, settings_from_config(cfg), threads=threads,
+                         progress=progress_enabled())
+        return dailies_page([out], out / "dailies")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

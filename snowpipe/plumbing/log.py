@@ -9,6 +9,8 @@ import time
 from contextlib import contextmanager
 from typing import Iterator
 
+from snowpipe.exceptions import one_line
+
 # Per thread: the publish thread tags its lines with the frame it writes while the main thread
 # simulates the next one (snowpipe.publish.queue).
 _local = threading.local()
@@ -108,7 +110,7 @@ def usd_diagnostics_as_log(logger: logging.Logger, quiet: bool = False) -> Itera
         failed = True
         raise
     finally:
-        texts = [" ".join(str(d.commentary).split()) for d in delegate.TakeUncoalescedDiagnostics()]
+        texts = [one_line(str(d.commentary)) for d in delegate.TakeUncoalescedDiagnostics()]
         level = logging.DEBUG if failed or quiet else logging.WARNING
         # An asset kit with a hundred unresolved textures is one fact, not a hundred log lines.
         for text in texts[:USD_DIAGNOSTICS_SHOWN]:
