@@ -25,7 +25,11 @@ MATTE_CHANNEL = "snow.A"
 
 def write_pixels(path: Path, pixels: np.ndarray, spec: oiio.ImageSpec) -> None:
     """``pixels`` as described by ``spec``, written atomically (the format from the extension).
+    An EXR gets no capture date unless ``spec`` names one, so that rendering the same published
+    frame again writes the same bytes (OpenEXR's writer otherwise stamps the clock).
     @throw RenderError naming ``path`` when OpenImageIO cannot write it."""
+    if not spec.getattribute("DateTime"):
+        spec.attribute("DateTime", "")
     with atomic_path(path) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None or not out.open(str(tmp), spec):

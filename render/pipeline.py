@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import re
 import sys
 import time
 from dataclasses import dataclass, field
@@ -249,7 +250,8 @@ def render_shot(out_dir: Path, settings: RenderSettings, metadata: Mapping[str, 
     todo.sort(key=lambda item: item[0] != metering)
     log.info("%s: %d frames selected, %d up to date, %d to render",
              out_dir, len(selected), len(result.skipped), len(todo))
-    _write_manifest(render_dir, settings, metadata, info)
+    manifest = _write_manifest(render_dir, settings, metadata, info)
+    remove_stale_frames(render_dir, sequence_numbers(manifest))
     exposure = None
     if _is_done(render_dir, metering, _job_hash(metering, settings, metadata, fingerprint)):
         exposure = display.exposure_of(render_dir, read_manifest(out_dir) or {})
@@ -299,12 +301,13 @@ def _render_jobs(todo: list[tuple[FrameJob, str]], stage: Any, info: usdscene.St
 
 
 def _write_manifest(render_dir: Path, settings: RenderSettings, metadata: Mapping[str, Any],
-                    info: usdscene.StageInfo) -> None:
+                    info: usdscene.StageInfo) -> dict[str, Any]:
     manifest = {"settings": {**settings.pixel_fields(), "fps": settings.fps},
                 "metadata": {str(k): v for k, v in metadata.items()},
                 "first_frame": info.first_frame, "last_frame": info.last_frame,
                 "turntable_frames": settings.turntable_frames}
     write_text(render_dir / MANIFEST, json.dumps(manifest, indent=2, sort_keys=True, default=str) + "\n")
+    return manifest
 
 
 def read_manifest(out_dir: Path) -> dict[str, Any] | None:
@@ -319,6 +322,26 @@ def sequence_numbers(manifest: Mapping[str, Any]) -> dict[str, list[int]]:
     first, last = int(manifest["first_frame"]), int(manifest["last_frame"])
     return {"turntable": list(range(first, first + int(manifest["turntable_frames"]))),
             "buildup": list(range(first, last + 1))}
+
+
+_FRAME_FILE = re.compile(r"(?P<sequence>[a-z]+)(?:_snowmatte)?\.(?P<number>-?\d{4,})\.(?:exr|png|json)")
+
+
+def remove_stale_frames(render_dir: Path, numbers: Mapping[str, list[int]]) -> list[Path]:
+    """Delete the frame files (EXR, PNG, matte, sidecar) of ``render_dir`` that ``numbers`` no
+    longer has: a shorter turntable or a shot simulated again with fewer frames leaves them,
+    and a reader listing the folder would take them for frames of this render. Returns them."""
+    removed = []
+    for path in sorted(Path(render_dir).iterdir()):
+        match = _FRAME_FILE.fullmatch(path.name)
+        if (match and match["sequence"] in numbers and path.is_file()
+                and int(match["number"]) not in numbers[match["sequence"]]):
+            path.unlink()
+            removed.append(path)
+    if removed:
+        log.info("%s: removed %d files of frames this render no longer has (first %s)",
+                 render_dir, len(removed), removed[0].name)
+    return removed
 
 
 def _stale(dest: Path, sources: list[Path]) -> bool:

@@ -141,13 +141,19 @@ def test07_snow_is_brighter_than_ground_where_it_lies(rendered: tuple[Path, obje
     assert _window(last, snow_px) > 1.3 * _window(first, snow_px)
 
 
-def test08_same_seed_same_image(rendered: tuple[Path, object], tmp_path: Path) -> None:
+def test08_same_seed_same_bytes(rendered: tuple[Path, object], tmp_path: Path) -> None:
+    """Rendering the same published frame again writes the same files, so a farm's re-run or a
+    cache keyed on file hashes sees no change: no capture date stamped into the EXR header."""
     out, _ = rendered
     again = tmp_path / "again"
     shutil.copytree(out, again, ignore=shutil.ignore_patterns("render"))
     render_shot(again, SMALL, META, frames=(3, 3))
-    for name in ("turntable.0003.exr", "buildup.0003.exr"):
-        assert np.array_equal(_pixels(out / "render" / name), _pixels(again / "render" / name)), name
+    for name in ("turntable.0003.exr", "buildup.0003.exr", "turntable.0003.png"):
+        first, second = out / "render" / name, again / "render" / name
+        assert first.read_bytes() == second.read_bytes(), name
+    image = oiio.ImageInput.open(str(again / "render" / "turntable.0003.exr"))
+    assert image.spec().getattribute("DateTime") is None
+    image.close()
 
 
 def test09_exr_metadata_round_trips(rendered: tuple[Path, object]) -> None:
@@ -380,3 +386,22 @@ def test21_frames_of_two_resolutions_make_no_movie(tmp_path: Path) -> None:
     with pytest.raises(RenderInputError, match=r"frame 1 is 16x16, the movie is 32x32; render every frame"):
         make_movie(frames, 24.0, tmp_path / "mixed.mp4")
     assert list(tmp_path.iterdir()) == []
+
+
+def test22_a_shorter_turntable_leaves_no_frames_of_the_longer_one(rendered: tuple[Path, object],
+                                                                    tmp_path: Path) -> None:
+    """turntable.0003/0004 of a 4-frame turntable show angles a 2-frame one does not have; left in
+    the folder, a reader listing it (a compositor's read node, rsync to review) takes them for this
+    render. The buildup frames and the user's own files stay."""
+    out, _ = rendered
+    again = tmp_path / "again"
+    shutil.copytree(out, again)
+    (again / "render" / "notes.txt").write_text("mine\n")
+    shorter = render_shot(again, SMALL, META, turntable=2)
+    names = {p.name for p in (again / "render").iterdir()}
+    for n in (3, 4):
+        for name in (f"turntable.{n:04d}.exr", f"turntable.{n:04d}.png", f"turntable.{n:04d}.json",
+                     f"turntable_snowmatte.{n:04d}.png"):
+            assert name not in names, name
+    assert {f"turntable.{n:04d}.exr" for n in (1, 2)} | {f"buildup.{n:04d}.exr" for n in (1, 2, 3)} <= names
+    assert "notes.txt" in names and len(shorter.movies) == 2

@@ -167,7 +167,6 @@ def write_depth_exr(depth: np.ndarray, path: Path | str, geometry: Any, frame: i
     spec.attribute("snowpipe:footprint_m", f"{lo[0]:.9g} {lo[1]:.9g} {hi[0]:.9g} {hi[1]:.9g}")
     spec.attribute("snowpipe:frame", int(frame))
     spec.attribute("snowpipe:units", "m")
-    spec.attribute("DateTime", "")  # no capDate: the same sim writes the same bytes (resume tests)
     final = Path(path)
     try:
         write_pixels(final, d, spec)
