@@ -456,7 +456,7 @@ def parse_override(text: str) -> tuple[str, Any]:
 
 def _read_toml(path: Path) -> dict[str, Any]:
     try:
-        text = path.read_bytes().decode("utf-8")
+        text = path.read_bytes().decode("utf-8-sig")  # Windows editors start UTF-8 with a BOM
     except FileNotFoundError:
         raise ConfigError(f"{path}: shot config not found") from None
     except UnicodeDecodeError as exc:

@@ -181,12 +181,17 @@ def write_handoff(out_dir: Path | str, asset: Path | str, layer: Path | str, fra
 
 
 def _default_variant(out_dir: Path) -> str:
-    """The shot's name (from stats.json, else the folder's), made a valid variant name."""
+    """The shot's name (from stats.json, else the folder's), made a valid variant name that is
+    not the snow-off variant's: a shot may be called ``none`` or ``-x``, and the user gave no
+    --variant to blame."""
     try:
         name = str(json.loads((out_dir / STATS_NAME).read_text()).get("shot") or "")
     except (OSError, ValueError, AttributeError):
         name = ""
-    return re.sub(r"[^A-Za-z0-9_-]", "_", name or out_dir.name) or "snow"
+    name = re.sub(r"[^A-Za-z0-9_-]", "_", name or out_dir.name) or "snow"
+    if not _VARIANT_NAME.fullmatch(name):
+        name = f"_{name}"
+    return f"{name}_snow" if name == OFF_VARIANT else name
 
 
 def _check_names(variant_set: str, variant: str, prim_name: str) -> None:

@@ -409,3 +409,13 @@ def test21_a_scene_path_with_a_nul_character_is_a_config_error(tmp_path: Path) -
     shot = write_shot(tmp_path / "nul", MINIMAL.replace('"scene.usda"', '"scene.usda\\u0000x"'))
     with pytest.raises(ConfigError, match=r"shot\.scene.*without NUL"):
         load_shot(shot)
+
+
+def test22_a_byte_order_mark_is_read_as_the_same_shot(tmp_path: Path) -> None:
+    """Notepad and other Windows editors save UTF-8 with a BOM; the shot must read the same as
+    without it, not fail with a syntax error at 1:1."""
+    plain = load_shot(write_shot(tmp_path / "plain", MINIMAL + "[snow]\ntemperature_c = -8.0\n"))
+    marked = tmp_path / "bom" / "shot.toml"
+    marked.parent.mkdir()
+    marked.write_bytes(b"\xef\xbb\xbf" + (MINIMAL + "[snow]\ntemperature_c = -8.0\n").encode())
+    assert load_shot(marked).to_dict() == plain.to_dict()

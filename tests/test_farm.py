@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -142,7 +143,10 @@ def test04c_guard_rails_warn_under_two_voxels(cube: ShotConfig) -> None:
 
 
 def test05_a_bound_with_no_footprint_is_a_scene_error(cube: ShotConfig) -> None:
-    with pytest.raises(SceneError, match="no horizontal"):
+    """The one line names the scene file and its size, in the stage's terms (across the ground,
+    tall), not the sim frame's x/y/z, which a Y-up stage does not have."""
+    with pytest.raises(SceneError, match=re.escape(f"{cube.scene_path}: the colliding geometry is 0 x 0 m "
+                                                   "across the ground and 5 m tall")):
         estimate(cube, (0, 0, 0), (0, 0, 5), 1.0)
 
 

@@ -10,6 +10,7 @@ float32 roundings at the set's 2 m size (points are float32; transforms are doub
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
 import subprocess
@@ -25,6 +26,7 @@ from snowpipe.config import load_shot
 from snowpipe.exceptions import OutputError, SceneError
 from snowpipe.handoff import OFF_VARIANT, write_handoff
 from snowpipe.plumbing.lock import PUBLISHING_MARK
+from snowpipe.publish.layout import STATS_NAME
 from snowpipe.simulate import run_simulation
 from snowpipe.validate import usd_validation
 
@@ -238,6 +240,23 @@ def test08_refusals_name_the_problem_and_write_nothing(project: Path, tmp_path: 
     assert not any((tmp_path / f"{c}.usda").exists() for c in "abcd")
     first = write_handoff(out, asset, tmp_path / "again.usda", frame=2)
     assert write_handoff(out, asset, first.layer).frame == 3, "a handoff layer may be rewritten"
+
+
+@pytest.mark.parametrize(("shot", "variant"), [("none", "none_snow"), ("-x", "_-x"), ("fig 10", "fig_10")])
+def test08b_a_shot_name_that_is_no_variant_name_still_gets_a_variant(project: Path, tmp_path: Path,
+                                                                    shot: str, variant: str) -> None:
+    """With no --variant, the variant is the shot's name; a shot called ``none`` (the snow-off
+    variant) or ``-x`` (no USD variant name) must not be refused as a bad --variant the user
+    never gave."""
+    out = tmp_path / "out"
+    shutil.copytree(project / "out" / "scene", out)
+    stats = json.loads((out / STATS_NAME).read_text())
+    (out / STATS_NAME).write_text(json.dumps({**stats, "shot": shot}))
+    result = write_handoff(out, project / "assets" / "scene.usda", tmp_path / "snow.usda")
+    assert result.variant == variant
+    stage = Usd.Stage.Open(str(result.layer))
+    names = stage.GetPrimAtPath("/World").GetVariantSet("snow").GetVariantNames()
+    assert sorted(names) == sorted([variant, OFF_VARIANT])
 
 
 def test09_cli_in_process_and_subprocess(project: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

@@ -272,6 +272,14 @@ def test09_parse_memory_size_units() -> None:
             parse_memory_size(bad)
 
 
+def test09b_a_small_limit_is_not_printed_as_zero() -> None:
+    """`--max-memory 1K` was reported as "0.0 MiB", which reads as a limit of nothing."""
+    from snowpipe.plumbing.resources import format_bytes
+
+    assert format_bytes(1024) == "1.0 KiB" and format_bytes(512) == "512 B"
+    assert format_bytes(512 * 1024**2) == "512.0 MiB" and format_bytes(3 * 1024**3 // 2) == "1.50 GiB"
+
+
 def test10_checkpoint_phi_round_trips_exactly(tmp_path: Path) -> None:
     """The checkpoint VDB (identity matrix, scale 1) gives back phi_dynamic voxel for voxel."""
     from snowpipe import _native

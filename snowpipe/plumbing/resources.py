@@ -87,7 +87,7 @@ def voxel_size(cfg: ShotConfig, bounds_min_m: Sequence[float], bounds_max_m: Seq
     """
     if cfg.grid.voxel_size_m is not None:
         return cfg.grid.voxel_size_m
-    extent = _horizontal_extent(bounds_min_m, bounds_max_m)
+    extent = _horizontal_extent(cfg, bounds_min_m, bounds_max_m)
     assert cfg.grid.resolution is not None  # config guarantees one of the two
     return extent / cfg.grid.resolution
 
@@ -104,7 +104,7 @@ def estimate(cfg: ShotConfig, bounds_min_m: Sequence[float], bounds_max_m: Seque
     from snowpipe import core
     from snowpipe.wind import global_wind_sim
 
-    _horizontal_extent(bounds_min_m, bounds_max_m)  # SceneError: no footprint to fall on
+    _horizontal_extent(cfg, bounds_min_m, bounds_max_m)  # SceneError: no footprint to fall on
     voxel = voxel_size(cfg, bounds_min_m, bounds_max_m)
     plan = core.plan_emission(cfg, voxel, bounds_min_m, bounds_max_m, global_wind_sim(cfg, up_axis))
     exposure = cfg.snow.method == "exposure"
@@ -128,12 +128,13 @@ def estimate(cfg: ShotConfig, bounds_min_m: Sequence[float], bounds_max_m: Seque
     return result
 
 
-def _horizontal_extent(bounds_min_m: Sequence[float], bounds_max_m: Sequence[float]) -> float:
+def _horizontal_extent(cfg: ShotConfig, bounds_min_m: Sequence[float], bounds_max_m: Sequence[float]) -> float:
     lo, hi = np.asarray(bounds_min_m, dtype=float), np.asarray(bounds_max_m, dtype=float)
     extent = float(max(hi[0] - lo[0], hi[1] - lo[1]))
     if not math.isfinite(extent) or extent <= 0.0:
-        raise SceneError(f"scene bound {lo.tolist()} .. {hi.tolist()} m has no horizontal (x/y) extent; "
-                         f"snow needs a footprint to fall on")
+        size = (hi - lo).tolist()
+        raise SceneError(f"{cfg.scene_path}: the colliding geometry is {size[0]:g} x {size[1]:g} m across the "
+                         f"ground and {size[2]:g} m tall; snow needs a footprint to fall on")
     return extent
 
 
@@ -249,5 +250,9 @@ def _coarser_grid(cfg: ShotConfig) -> str:
 
 
 def format_bytes(n: int) -> str:
-    """``1.50 GiB`` or ``512.0 MiB``."""
-    return f"{n / 1024**3:.2f} GiB" if n >= 1024**3 else f"{n / 1024**2:.1f} MiB"
+    """``1.50 GiB``, ``512.0 MiB``, ``1.0 KiB`` or ``512 B``: never a size that reads as zero."""
+    if n >= 1024**3:
+        return f"{n / 1024**3:.2f} GiB"
+    if n >= 1024**2:
+        return f"{n / 1024**2:.1f} MiB"
+    return f"{n / 1024:.1f} KiB" if n >= 1024 else f"{n} B"
