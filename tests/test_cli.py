@@ -105,3 +105,14 @@ def test07_threads_below_one_is_a_usage_error(verb: str, tmp_path: Path,
     assert exit_info.value.code == 2
     assert "--threads: must be an integer in [1, 65536], got '0'" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("verb", ["sim", "info", "validate", "render", "dailies", "run", "farm", "handoff"])
+def test08_help_reads_as_plain_text(verb: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """`--help` describes the verb in plain words: the module docstrings it comes from quote
+    names in RST (``snowpipe sim SHOT``), which a terminal shows as literal backticks."""
+    with pytest.raises(SystemExit) as exit_info:
+        main([verb, "--help"])
+    out = capsys.readouterr().out
+    assert exit_info.value.code == 0 and f"usage: snowpipe {verb}" in out
+    assert "``" not in out

@@ -14,7 +14,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def make_parser(verb: str, description: str) -> argparse.ArgumentParser:
-    parser = _Parser(prog=f"snowpipe {verb}", description=description)
+    # Descriptions are the verbs' module docstrings, written for the API docs: no RST quotes on a terminal.
+    parser = _Parser(prog=f"snowpipe {verb}", description=description.replace("``", ""))
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     parser.add_argument("-q", "--quiet", action="count", default=0, help="less log output")
     parser.add_argument("--log-json", action="store_true", help="log JSON lines for log shippers")
