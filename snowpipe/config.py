@@ -474,6 +474,9 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: TOML syntax error: {message}") from None
 
 
+_USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
+
+
 def shot_file(path: Path | str) -> Path:
     """The absolute shot.toml for a shot folder or a shot.toml path."""
     path = Path(path)
@@ -490,6 +493,9 @@ def load_shot(path: Path | str, overrides: Sequence[str] = ()) -> ShotConfig:
     if isinstance(overrides, str):  # a lone "a.b=c" would otherwise be read letter by letter
         raise TypeError("overrides must be a sequence of 'section.key=value' strings, not one string")
     toml_path = shot_file(path)
+    if toml_path.suffix.lower() in _USD_SUFFIXES:
+        raise ConfigError(f"{toml_path}: a USD scene, not a shot; give the shot folder or its {SHOT_FILE}, whose "
+                          f"[shot] scene names this file")
     if not toml_path.is_file():
         raise ConfigError(f"{toml_path}: shot config not found (give a shot folder or its {SHOT_FILE})")
     raw = _upgrade(_read_toml(toml_path), str(toml_path))

@@ -27,7 +27,7 @@ A payload cannot pick a time, so a static handoff points at one frame's layer (b
 the last published frame); ``animated`` points at ``snow.usda`` and its value clips. The snow
 is published in the sim scene's world space, in its units and up axis. Under the asset's
 default prim it would pick up that prim's transform, so the variant's ``xformOp:transform``
-undoes the default prim's pose (at the time the sim reads a scene, ``ingest.scene_time_code``)
+undoes the default prim's pose (at the time the sim read its scene, from stats.json)
 and converts the snow's units and axes to the asset's. The snow then follows the asset
 wherever it is placed. The layer is validated (UsdCore, UsdGeom, UsdUtils) before it is
 renamed into place. The sim scene's world space is assumed to be the asset's: hand off onto
@@ -145,7 +145,7 @@ def write_handoff(out_dir: Path | str, asset: Path | str, layer: Path | str, fra
     if (snow_up, snow_mpu) != (asset_up, asset_mpu):
         log.info("%s is %s-up in %g m units, the snow %s-up in %g m: the variant converts the snow",
                  asset, asset_up, asset_mpu, snow_up, snow_mpu)
-    pose = UsdGeom.Xformable(default_prim).ComputeLocalToWorldTransform(scene_time_code(asset_stage)) \
+    pose = UsdGeom.Xformable(default_prim).ComputeLocalToWorldTransform(_sim_time_code(out_dir, asset_stage)) \
         if default_prim.IsA(UsdGeom.Xformable) else Gf.Matrix4d(1.0)
     transform = snow_to_asset_matrix(snow_up, snow_mpu, asset_up, asset_mpu) * pose.GetInverse()
 
@@ -192,6 +192,19 @@ def _default_variant(out_dir: Path) -> str:
     if not _VARIANT_NAME.fullmatch(name):
         name = f"_{name}"
     return f"{name}_snow" if name == OFF_VARIANT else name
+
+
+def _sim_time_code(out_dir: Path, asset_stage: Usd.Stage) -> Usd.TimeCode:
+    """The time the sim read its scene at (stats.json's ``scene.time_code``, None for the
+    Default time); for output from before it was recorded, the rule the sim then used."""
+    try:
+        scene = json.loads((out_dir / STATS_NAME).read_text()).get("scene") or {}
+    except (OSError, ValueError, AttributeError):
+        scene = {}
+    if not isinstance(scene, dict) or "time_code" not in scene:
+        return scene_time_code(asset_stage)
+    value = scene["time_code"]
+    return Usd.TimeCode.Default() if value is None else Usd.TimeCode(float(value))
 
 
 def _check_names(variant_set: str, variant: str, prim_name: str) -> None:

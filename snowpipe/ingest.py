@@ -123,8 +123,10 @@ def layer_unit_mismatches(stage: Usd.Stage, path: Path) -> list[str]:
 def load_scene(path: Path, time_code: float | None = None) -> SceneGeometry:
     """Collect the scene's collision triangles at ``time_code``.
 
-    ``time_code`` None samples the stage's startTimeCode, or the Default time when the stage
-    authors no time range.
+    The simulation passes the shot's first frame: the time at which its own published stage
+    (``shot_snow.usda``, which sublayers the scene) shows the first snow. ``time_code`` None
+    samples the stage's startTimeCode, or the Default time when the stage authors no time range.
+    Prims that move or change shape are read at that time and logged in one warning.
 
     @throw SceneError when the file cannot be opened or nothing in it collides;
     MeshError naming the prim for broken geometry or PointInstancer data.
@@ -134,17 +136,19 @@ def load_scene(path: Path, time_code: float | None = None) -> SceneGeometry:
     return _collect(stage, path, scene_time_code(stage, time_code))[1]
 
 
-def scene_summary(path: Path) -> dict:
-    """Facts for ``snowpipe info``, JSON-ready.
+def scene_summary(path: Path, time_code: float | None = None) -> dict:
+    """Facts for ``snowpipe info``, JSON-ready, with the scene read at ``time_code`` as
+    :func:`load_scene` reads it.
 
-    Keys: source, up_axis, meters_per_unit, time_code, prims (collected gprim instances),
+    Keys: source, up_axis, meters_per_unit, time_code (None for the Default time), animated
+    (paths of the prims that move or change over time), prims (collected gprim instances),
     prims_by_type, point_instances, triangles, non_receiving_triangles, points,
     bounds_stage / bounds_m ({'min': [x,y,z], 'max': [...]}; stage units and axes / sim metres),
     size_m, surface_area_m2, skipped ({reason: count of prims where a skip began}).
     """
     path = Path(path)
     stage = open_stage(path)
-    walk, geometry = _collect(stage, path, scene_time_code(stage, None))
+    walk, geometry = _collect(stage, path, scene_time_code(stage, time_code))
     low, high = geometry.bounds()
     # The stage<->sim rotation only permutes and negates axes, so corners map to corners.
     stage_corners = sim_to_stage(np.stack([low, high]), geometry.up_axis, geometry.meters_per_unit)
@@ -152,7 +156,8 @@ def scene_summary(path: Path) -> dict:
         "source": str(path),
         "up_axis": geometry.up_axis,
         "meters_per_unit": geometry.meters_per_unit,
-        "time_code": geometry.time_code,
+        "time_code": None if np.isnan(geometry.time_code) else geometry.time_code,  # JSON has no NaN
+        "animated": walk.animated,
         "prims": len(geometry.prim_paths),
         "prims_by_type": dict(sorted(walk.prim_types.items())),
         "point_instances": walk.point_instances,
@@ -241,6 +246,10 @@ def _geometry(walk: Walk, path: Path, up_axis: str, meters_per_unit: float, time
     )
     for array in (geometry.points, geometry.triangles, geometry.receive, geometry.triangle_prim):
         array.flags.writeable = False
+    if walk.animated:
+        when = "the default time" if time.IsDefault() else f"time {time.GetValue():g}"
+        log.warning("%s: %d colliding prims move or change over time (first %s); the snow builds on the scene "
+                    "as it is at %s and does not follow them", path, len(walk.animated), walk.animated[0], when)
     log.info(
         "%s: %d prims, %d triangles, %d points (skipped: %s)", path, len(walk.prim_paths),
         geometry.triangles.shape[0], points.shape[0], dict(walk.skipped),

@@ -140,7 +140,7 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
     with log_context(phase="ingest"):
         t0 = time.perf_counter()
         with usd_diagnostics_as_log(log):
-            geometry = load_scene(cfg.scene_path)
+            geometry = load_scene(cfg.scene_path, cfg.shot.frames[0])
         lo, hi = geometry.bounds()
         scale_warnings = check_scale(cfg, estimate(cfg, lo, hi, geometry.surface_area(), geometry.up_axis),
                                      max_memory_bytes, force=force)

@@ -419,3 +419,12 @@ def test22_a_byte_order_mark_is_read_as_the_same_shot(tmp_path: Path) -> None:
     marked.parent.mkdir()
     marked.write_bytes(b"\xef\xbb\xbf" + (MINIMAL + "[snow]\ntemperature_c = -8.0\n").encode())
     assert load_shot(marked).to_dict() == plain.to_dict()
+
+
+def test23_a_scene_given_for_the_shot_is_named_as_such(tmp_path: Path) -> None:
+    """`snowpipe sim scene.usda` is an easy slip; a "TOML syntax error at 1:1" in a USD file
+    would send the user looking for a typo."""
+    scene = tmp_path / "scene.usda"
+    scene.write_text("#usda 1.0\\n")
+    with pytest.raises(ConfigError, match=re.escape(f"{scene}: a USD scene, not a shot; give the shot folder")):
+        load_shot(scene)

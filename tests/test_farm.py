@@ -127,6 +127,18 @@ def test04b_guard_rails_refuse_scale_mistakes_with_what_to_change(cube: ShotConf
     assert any("propagations" in p and "snow.snowfall_depth_m" in p for p in resources.scale_refusals(huge, est))
 
 
+def test04b2_the_advice_stays_inside_the_schema(cube: ShotConfig) -> None:
+    """A voxel of 100 m (a scene read in the wrong units) would need r_wp of 25 m, past the
+    schema's 10 m: the refusal must not advise a value the schema refuses in turn."""
+    wrong_units = cube.replace(**{"grid.voxel_size_m": 100.0, "snow.package_radius_m": 0.1})
+    problems = resources.scale_refusals(wrong_units, estimate(wrong_units, (-500, -500, 0), (500, 500, 10), 1e6))
+    assert any("under 0.25; make the grid finer" in p for p in problems), problems
+    assert not any("raise it" in p for p in problems)
+    fixable = cube.replace(**{"grid.voxel_size_m": 1.0, "snow.package_radius_m": 0.1})
+    problems = resources.scale_refusals(fixable, estimate(fixable, (-5, -5, 0), (5, 5, 1), 100.0))
+    assert any("raise it to at least 0.25 m or make the grid finer" in p for p in problems), problems
+
+
 def test04c_guard_rails_warn_under_two_voxels(cube: ShotConfig) -> None:
     """Issue 13's two-voxel threshold for r_wp: fig12_buildings' paper settings (r_wp 0.1 m on a
     128 grid over 10 m, 1.28 voxels) pass the checks, which return one warning naming the key and
@@ -140,6 +152,18 @@ def test04c_guard_rails_warn_under_two_voxels(cube: ShotConfig) -> None:
     assert "0.05 m" in warnings[0]  # 0.1 m / 2 voxels
     fine = coarse.replace(**{"grid.voxel_size_m": 0.05})
     assert resources.scale_warnings(fine, estimate(fine, (-5, -5, 0), (5, 5, 2), 100.0)) == []
+
+
+def test04d_a_snowfall_thinner_than_a_voxel_is_named(cube: ShotConfig) -> None:
+    """The mesh gives every layer at least MESH_COVER_VOXELS (1) voxel of thickness, so 0.25 m of
+    snowfall on 0.5 m voxels publishes snow twice as deep as fell: warned, naming the key and the
+    voxel that resolves it. At one voxel there is no warning."""
+    thin = cube.replace(**{"grid.voxel_size_m": 0.5, "snow.package_radius_m": 2.0, "snow.snowfall_depth_m": 0.25})
+    warnings = resources.scale_warnings(thin, estimate(thin, (-5, -5, 0), (5, 5, 2), 100.0))
+    assert len(warnings) == 1 and "snow.snowfall_depth_m = 0.25 is thinner than a voxel of 0.5 m" in warnings[0]
+    assert "at most 0.25 m" in warnings[0]
+    even = thin.replace(**{"grid.voxel_size_m": 0.25, "snow.package_radius_m": 1.0})
+    assert resources.scale_warnings(even, estimate(even, (-5, -5, 0), (5, 5, 2), 100.0)) == []
 
 
 def test05_a_bound_with_no_footprint_is_a_scene_error(cube: ShotConfig) -> None:

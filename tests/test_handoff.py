@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import shutil
 import subprocess
@@ -304,3 +305,22 @@ def test10_an_asset_with_its_own_missing_textures_is_handed_off(project: Path, t
     assert layer.is_file() and run.stdout.strip() == str(layer)
     usd_lines = [line for line in run.stderr.splitlines() if "USD:" in line]
     assert len(usd_lines) <= USD_DIAGNOSTICS_SHOWN + 1, run.stderr
+
+
+@pytest.mark.parametrize("verbose", [False, True])
+def test10b_the_count_of_usd_warnings_points_to_them(verbose: bool, caplog: pytest.LogCaptureFixture) -> None:
+    """Past the first few, USD warnings are counted: the count says -v shows them all, but under
+    -v they follow it, and the hint would send the user to the flag already given."""
+    from pxr import Tf
+
+    from snowpipe.plumbing.log import USD_DIAGNOSTICS_SHOWN, usd_diagnostics_as_log
+
+    logger = logging.getLogger("snowpipe.test10b")
+    with caplog.at_level(logging.DEBUG if verbose else logging.WARNING, logger=logger.name):
+        with usd_diagnostics_as_log(logger):
+            for i in range(USD_DIAGNOSTICS_SHOWN + 3):
+                Tf.Warn(f"texture {i} is missing")
+    lines = [r.getMessage() for r in caplog.records]
+    count = next(line for line in lines if "3 more warnings like these" in line)
+    assert ("with -v" in count) != verbose, count
+    assert len(lines) == (USD_DIAGNOSTICS_SHOWN + 4 if verbose else USD_DIAGNOSTICS_SHOWN + 1), lines

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from typing import Any, Sequence
 
 from snowpipe.cli import run_guarded
 from snowpipe.cli.common import add_overrides, add_scale_guards, add_shot, make_parser
+
+log = logging.getLogger(__name__)
 
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -27,9 +30,11 @@ def shot_info(cfg: Any, max_memory_bytes: int | None = None, force: bool = False
     """
     from snowpipe.core import angle_of_repose
     from snowpipe.ingest import scene_summary
+    from snowpipe.plumbing.log import usd_diagnostics_as_log
     from snowpipe.plumbing.resources import check_scale, estimate
 
-    summary = scene_summary(cfg.scene_path)
+    with usd_diagnostics_as_log(log):  # USD's own warnings as log lines, as in sim
+        summary = scene_summary(cfg.scene_path, cfg.shot.frames[0])
     lo, hi = summary["bounds_m"]["min"], summary["bounds_m"]["max"]
     est = estimate(cfg, lo, hi, summary["surface_area_m2"], summary["up_axis"])
     warnings = check_scale(cfg, est, max_memory_bytes, force=force)
@@ -56,6 +61,9 @@ def _text(info: dict[str, Any]) -> str:
         f"shot        {info['shot']}  frames {info['frames'][0]}-{info['frames'][1]}",
         f"scene       {s['source']}",
         f"units       upAxis {s['up_axis']}, metersPerUnit {s['meters_per_unit']:g}",
+        "read at     " + ("the default time" if s["time_code"] is None else f"time {s['time_code']:g}")
+        + (f"; {len(s['animated'])} prims move or change over time (first {s['animated'][0]})"
+           if s["animated"] else "; nothing animated"),
         f"prims       {s['prims']} collected " + ", ".join(f"{k} {v}" for k, v in sorted(s["prims_by_type"].items())),
         f"triangles   {s['triangles']:,} ({s['non_receiving_triangles']:,} not receiving snow)",
         "bound (m)   " + " .. ".join("(" + ", ".join(f"{c:.3f}" for c in v) + ")" for v in (lo, hi)) + "  [sim frame, Z up]",

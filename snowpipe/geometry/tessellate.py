@@ -36,6 +36,13 @@ Shape = tuple[np.ndarray, np.ndarray]
 _FROM_Z_AXIS = {"X": [2, 0, 1], "Y": [1, 2, 0], "Z": [0, 1, 2]}
 
 
+def distinct_corners(triangles: np.ndarray) -> np.ndarray:
+    """(T,) bool: the triangles whose three corners are three different points (a face that
+    names a point twice, such as ``[0, 1, 1]``, fans into triangles without area)."""
+    t = np.asarray(triangles)
+    return (t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 0] != t[:, 2])
+
+
 def triangulate_polygons(
     face_vertex_counts: Sequence[int] | np.ndarray,
     face_vertex_indices: Sequence[int] | np.ndarray,
@@ -244,6 +251,13 @@ def _mesh(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Shape:
         counts if counts is not None else [], indices if indices is not None else [], points.shape[0],
         holes if holes is not None else [], where,
     )
+    distinct = distinct_corners(triangles)
+    if not distinct.all():
+        # No area and nothing drawn (Hydra skips them), but the level set would grow a sliver
+        # of solid round each, which gathers snow where nothing shows.
+        log.warning("%s: %d of %d triangles repeat a corner point and are dropped", where,
+                    int((~distinct).sum()), triangles.shape[0])
+        triangles = triangles[distinct]
     scheme = mesh.GetSubdivisionSchemeAttr().Get(time)
     if scheme and scheme != UsdGeom.Tokens.none:
         # The limit surface stays within the cage's hull; at snow voxel sizes the cage is close.
@@ -432,6 +446,7 @@ def _authored_mesh_normals(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> np
     # is slot slots[t, c], which names its point, its face and its faceVarying value.
     slots = triangulate_polygons(counts, np.arange(indices.size), indices.size,
                                  holes if holes is not None else [], where)
+    slots = slots[distinct_corners(indices[slots])]  # the triangles _mesh keeps
     if mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded:
         slots = slots[:, ::-1]
     lookup = {

@@ -28,7 +28,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
-from pxr import Usd, UsdGeom
+from pxr import Sdf, Usd, UsdGeom
 
 from snowpipe.exceptions import MeshError, SceneError
 from snowpipe.geometry.tessellate import is_surface_gprim, shading_normals, tessellate_gprim
@@ -87,6 +87,8 @@ class Walk:
     prim_types: Counter[str]  #: copies per gprim type name
     skipped: Counter[str]  #: prims where a skip began, by reason
     point_instances: int  #: PointInstancer copies walked (nested levels multiply)
+    #: Placed prims (paths, first visit) whose shape, pose or instancing may change over time.
+    animated: list[str] = field(default_factory=list)
 
 
 def walk_gprims(stage: Usd.Stage, time: Usd.TimeCode, label: str, *, prune_non_colliders: bool,
@@ -102,8 +104,9 @@ def walk_gprims(stage: Usd.Stage, time: Usd.TimeCode, label: str, *, prune_non_c
     """
     walker = _Walker(stage, time, label, prune_non_colliders, frozenset(skip_paths), shading)
     walker.walk_children(stage.GetPseudoRoot(), _Frame(None, np.eye(4)[None], ("",)), _Inherited())
-    return Walk(label, list(walker.placements.values()), walker.prim_paths, walker.prim_types,
-                walker.skipped, walker.point_instances)
+    placed = [placement for placement in walker.placements.values() if placement.matrices]
+    return Walk(label, placed, walker.prim_paths, walker.prim_types,
+                walker.skipped, walker.point_instances, list(walker.animated))
 
 
 def place_copies(points: np.ndarray, triangles: np.ndarray, matrices: np.ndarray,
@@ -156,6 +159,20 @@ def display_color(prim: Usd.Prim, time: Usd.TimeCode) -> Color:
 # --------------------------------------------------------------------------------------------
 # @cond internals
 
+#: Attributes that shape a surface gprim (Mesh and the implicit gprims).
+_SHAPE_ATTRS = ("points", "faceVertexCounts", "faceVertexIndices", "holeIndices", "orientation", "size",
+                "radius", "radiusTop", "radiusBottom", "height", "axis", "width", "length")
+_INSTANCING_ATTRS = ("positions", "orientations", "orientationsf", "scales", "protoIndices", "invisibleIds")
+
+
+def _varies(prim: Usd.Prim, names: tuple[str, ...]) -> bool:
+    """Whether any of ``prim``'s attributes ``names`` has more than one time sample (or clips)."""
+    for name in names:
+        attr = prim.GetAttribute(name)
+        if attr and attr.ValueMightBeTimeVarying():
+            return True
+    return False
+
 
 def _int_array(value: object) -> np.ndarray:
     return np.asarray(value if value is not None else [], dtype=np.int64).ravel()
@@ -192,6 +209,9 @@ class _Walker:
         self.prim_types: Counter[str] = Counter()
         self.skipped: Counter[str] = Counter()
         self.point_instances = 0
+        self.animated: dict[str, None] = {}  # ordered set
+        self._moving: dict[Sdf.Path, bool] = {}  # prim -> whether its pose may change over time
+        self._expanding: list[Sdf.Path] = []  # the PointInstancers being expanded, outermost first
         # Over-only prims are not drawn; the per-prim specifier test (not PrimIsDefined) lets a
         # PointInstancer prototype authored as `over` still be walked from its root.
         self.predicate = Usd.TraverseInstanceProxies(
@@ -252,6 +272,19 @@ class _Walker:
             raise SceneError(f"{self.where(prim)}: {name} = {value!r}; allowed a bool (true or false)")
         return bool(value)
 
+    def moves(self, prim: Usd.Prim) -> bool:
+        """Whether ``prim``'s world pose may change over time: a time-varying transform or
+        visibility on it or on any ancestor (cached per prim)."""
+        path = prim.GetPath()
+        if path not in self._moving:
+            parent = prim.GetParent()
+            xformable = UsdGeom.Xformable(prim)
+            self._moving[path] = bool(
+                (xformable and xformable.TransformMightBeTimeVarying())
+                or _varies(prim, (UsdGeom.Tokens.visibility,))
+                or (parent and not parent.IsPseudoRoot() and self.moves(parent)))
+        return self._moving[path]
+
     def relative_matrix(self, prim: Usd.Prim, frame: _Frame) -> np.ndarray:
         if frame.root is None:
             return np.array(self.xforms.GetLocalToWorldTransform(prim))
@@ -270,11 +303,17 @@ class _Walker:
         if placement is None:
             where = self.where(prim)
             points, triangles = tessellate_gprim(prim, self.time, where)
-            normals = shading_normals(prim, self.time, points, triangles, where) if self.shading else None
+            normals = shading_normals(prim, self.time, points, triangles, where) \
+                if self.shading and triangles.shape[0] else None
             placement = self.placements[key] = Placement(points, triangles, normals)
+        if placement.triangles.shape[0] == 0:  # every face without area: nothing to collide or draw
+            self.skipped["no_area"] += len(frame.suffixes)
+            return
         matrices = self.relative_matrix(prim, frame) @ frame.to_world
         first = len(self.prim_paths)
         path = str(prim.GetPath())
+        if path not in self.animated and (self.moves(prim) or _varies(prim, _SHAPE_ATTRS)):
+            self.animated[path] = None
         self.prim_paths.extend(path + suffix for suffix in frame.suffixes)
         self.prim_types[prim.GetTypeName()] += len(frame.suffixes)
         placement.matrices.append(matrices)
@@ -291,9 +330,18 @@ class _Walker:
         where = self.where(prim)
         targets = instancer.GetPrototypesRel().GetForwardedTargets()
         prototypes = [self.stage.GetPrimAtPath(target) for target in targets]
+        prim_path = prim.GetPath()
         for target, proto in zip(targets, prototypes):
+            if target.IsPropertyPath():
+                raise MeshError(f"{where}: prototypes target {target} is a property, not a prim; target the prim "
+                                f"{target.GetPrimPath()}")
             if not proto:
                 raise MeshError(f"{where}: prototypes target {target} does not exist; targets must be prims")
+            # A prototype holding an instancer being expanded would instance itself without end.
+            inside = next((p for p in (*self._expanding, prim_path) if p.HasPrefix(target)), None)
+            if inside is not None:
+                raise MeshError(f"{where}: prototype {target} contains the PointInstancer {inside}, so it would "
+                                f"instance itself; move the prototypes out from under it")
         proto_indices = _int_array(instancer.GetProtoIndicesAttr().Get(self.time))
         bad = np.flatnonzero((proto_indices < 0) | (proto_indices >= len(prototypes)))
         if bad.size:
@@ -301,7 +349,6 @@ class _Walker:
                 f"{where}: protoIndices[{int(bad[0])}] = {int(proto_indices[bad[0]])} is out of range; "
                 f"allowed 0..{len(prototypes) - 1} ({len(prototypes)} prototypes)"
             )
-        prim_path = prim.GetPath()
         beneath = sum(proto.GetPath().HasPrefix(prim_path) for proto in prototypes)
         if beneath:
             self.skipped["pointinstancer_prototype"] += beneath * len(frame.suffixes)
@@ -325,6 +372,18 @@ class _Walker:
             self.skipped["pointinstancer_masked"] += int((~mask).sum()) * len(frame.suffixes)
         # Instances live in the instancer's space, which sits in the walk's frame.
         instancer_to_world = self.relative_matrix(prim, frame) @ frame.to_world  # (K,4,4)
+        if str(prim_path) not in self.animated and (self.moves(prim) or _varies(prim, _INSTANCING_ATTRS)):
+            self.animated[str(prim_path)] = None
+        self._expanding.append(prim_path)
+        try:
+            self.expand_prototypes(prototypes, proto_indices, mask, instance_matrices, instancer_to_world,
+                                   frame, state)
+        finally:
+            self._expanding.pop()
+
+    def expand_prototypes(self, prototypes: list[Usd.Prim], proto_indices: np.ndarray, mask: np.ndarray,
+                          instance_matrices: np.ndarray, instancer_to_world: np.ndarray, frame: _Frame,
+                          state: _Inherited) -> None:
         for proto_index, proto in enumerate(prototypes):
             chosen = np.flatnonzero((proto_indices == proto_index) & mask)
             if chosen.size == 0:

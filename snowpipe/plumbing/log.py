@@ -116,7 +116,8 @@ def usd_diagnostics_as_log(logger: logging.Logger, quiet: bool = False) -> Itera
         for text in texts[:USD_DIAGNOSTICS_SHOWN]:
             logger.log(level, "USD: %s", text)
         if len(texts) > USD_DIAGNOSTICS_SHOWN:
-            logger.log(level, "USD: %d more warnings like these (all of them with -v)", len(texts) - USD_DIAGNOSTICS_SHOWN)
+            hint = ", below" if logger.isEnabledFor(logging.DEBUG) else " (all of them with -v)"
+            logger.log(level, "USD: %d more warnings like these%s", len(texts) - USD_DIAGNOSTICS_SHOWN, hint)
             for text in texts[USD_DIAGNOSTICS_SHOWN:]:
                 logger.debug("USD: %s", text)
         del delegate

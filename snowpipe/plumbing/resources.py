@@ -12,12 +12,13 @@ import logging
 import math
 import os
 import re
+import dataclasses
 from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 
-from snowpipe.config import ShotConfig
+from snowpipe.config import ShotConfig, SnowSection
 from snowpipe.exceptions import ResourceError, SceneError
 
 log = logging.getLogger(__name__)
@@ -180,11 +181,13 @@ def scale_refusals(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int
     radius_voxels = _package_radius_voxels(cfg, est)
     if radius_voxels is not None:
         if radius_voxels < MIN_PACKAGE_RADIUS_VOXELS:
+            needed = MIN_PACKAGE_RADIUS_VOXELS * est.voxel_size_m
+            raise_it = (f"raise it to at least {needed:.4g} m or " if needed <= _largest_package_radius_m()
+                        else "")  # past the schema's limit: the advice would be refused in turn
             problems.append(
                 f"{cfg.path}: snow.package_radius_m = {cfg.snow.package_radius_m:g} is {radius_voxels:.3g} voxels of "
-                f"{est.voxel_size_m:.4g} m, under {MIN_PACKAGE_RADIUS_VOXELS:g}; raise it to at least "
-                f"{MIN_PACKAGE_RADIUS_VOXELS * est.voxel_size_m:.4g} m or make the grid finer (or check the "
-                f"scene's metersPerUnit)")
+                f"{est.voxel_size_m:.4g} m, under {MIN_PACKAGE_RADIUS_VOXELS:g}; {raise_it}make the grid finer (or "
+                f"check the scene's metersPerUnit)")
     if est.propagations > MAX_PROPAGATIONS:
         problems.append(
             f"{cfg.path}: about {est.propagations:.3g} propagations ({est.packages:,} packages) is more than "
@@ -210,16 +213,29 @@ def scale_refusals(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int
 
 def scale_warnings(cfg: ShotConfig, est: ResourceEstimate) -> list[str]:
     """What runs but is coarser than it should be, one line each saying what to change: r_wp
-    between MIN_PACKAGE_RADIUS_VOXELS and RESOLVED_PACKAGE_RADIUS_VOXELS voxels."""
+    between MIN_PACKAGE_RADIUS_VOXELS and RESOLVED_PACKAGE_RADIUS_VOXELS voxels; a snowfall
+    thinner than the mesh's least cover (``MESH_COVER_VOXELS``), so that the published mesh is
+    thicker than the snow that fell everywhere it lies."""
+    from snowpipe.publish.vdb import MESH_COVER_VOXELS
+
+    warnings = []
     radius_voxels = _package_radius_voxels(cfg, est)
-    if radius_voxels is None or not MIN_PACKAGE_RADIUS_VOXELS <= radius_voxels < RESOLVED_PACKAGE_RADIUS_VOXELS:
-        return []
-    finer = est.voxel_size_m * radius_voxels / RESOLVED_PACKAGE_RADIUS_VOXELS
-    return [f"{cfg.path}: snow.package_radius_m = {cfg.snow.package_radius_m:g} is {radius_voxels:.3g} voxels of "
+    if radius_voxels is not None and MIN_PACKAGE_RADIUS_VOXELS <= radius_voxels < RESOLVED_PACKAGE_RADIUS_VOXELS:
+        finer = est.voxel_size_m * radius_voxels / RESOLVED_PACKAGE_RADIUS_VOXELS
+        warnings.append(
+            f"{cfg.path}: snow.package_radius_m = {cfg.snow.package_radius_m:g} is {radius_voxels:.3g} voxels of "
             f"{est.voxel_size_m:.4g} m, under {RESOLVED_PACKAGE_RADIUS_VOXELS:g}: the deposits' footprint is "
             f"coarsely resolved and the buildup depends on the grid; a voxel of at most {finer:.4g} m (a finer "
             f"grid) or snow.package_radius_m of at least {RESOLVED_PACKAGE_RADIUS_VOXELS * est.voxel_size_m:.4g} "
-            f"m resolves it"]
+            f"m resolves it")
+    cover_m = MESH_COVER_VOXELS * est.voxel_size_m
+    if cfg.snow.snowfall_depth_m < cover_m:
+        warnings.append(
+            f"{cfg.path}: snow.snowfall_depth_m = {cfg.snow.snowfall_depth_m:g} is thinner than a voxel of "
+            f"{est.voxel_size_m:.4g} m: the published mesh shows every layer at least {cover_m:.4g} m thick, "
+            f"so the snow looks deeper than it fell; a voxel of at most {cfg.snow.snowfall_depth_m:.4g} m (a "
+            f"finer grid) resolves it")
+    return warnings
 
 
 def check_scale(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int | None = None, *,
@@ -247,6 +263,12 @@ def _coarser_grid(cfg: ShotConfig) -> str:
     if cfg.grid.voxel_size_m is not None:
         return f"raise grid.voxel_size_m (now {cfg.grid.voxel_size_m:g})"
     return f"lower grid.resolution (now {cfg.grid.resolution}) or give a coarser grid.voxel_size_m"
+
+
+def _largest_package_radius_m() -> float:
+    """The schema's upper bound on snow.package_radius_m."""
+    spec = next(f for f in dataclasses.fields(SnowSection) if f.name == "package_radius_m").metadata["spec"]
+    return float(spec.hi)
 
 
 def format_bytes(n: int) -> str:

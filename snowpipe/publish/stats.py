@@ -6,6 +6,7 @@ both snow methods where the quantity exists for both (``volume_m3``, ``depth_m``
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -56,11 +57,13 @@ def published_metadata(out_dir: Path) -> dict[str, Any]:
 
 
 def scene_record(geometry: Any) -> dict[str, Any]:
-    """``stats.json``'s ``scene``: units and bound, so two outputs can be checked comparable.
+    """``stats.json``'s ``scene``: units, bound and the time code the scene was read at (handoff
+    poses the asset at it), so two outputs can be checked comparable.
     ``geometry``: the ingested ``SceneGeometry``."""
     low, high = geometry.bounds()
+    time_code = None if math.isnan(geometry.time_code) else geometry.time_code
     return {"up_axis": geometry.up_axis, "meters_per_unit": geometry.meters_per_unit,
-            "bounds_m": {"min": low.tolist(), "max": high.tolist()}}
+            "bounds_m": {"min": low.tolist(), "max": high.tolist()}, "time_code": time_code}
 
 
 def frame_record(frame: int, sim: Any, timings: dict[str, float]) -> dict[str, Any]:
