@@ -9,6 +9,7 @@
 
 #include <tbb/parallel_for.h>
 
+#include <algorithm>
 #include <cmath>
 #include <numeric>
 #include <stdexcept>
@@ -30,18 +31,33 @@ struct Components {
     size_t count = 0;
 };
 
+struct Cell {
+    int64_t x, y, z;
+    bool operator==(const Cell& o) const { return x == o.x && y == o.y && z == o.z; }
+};
+
+struct CellHash {
+    size_t operator()(const Cell& c) const
+    {
+        uint64_t h = 1469598103934665603ULL;  // FNV-1a over the three coordinates' bytes
+        for (const int64_t v : {c.x, c.y, c.z})
+            for (int byte = 0; byte < 8; ++byte) h = (h ^ ((uint64_t(v) >> (8 * byte)) & 0xffu)) * 1099511628211ULL;
+        return size_t(h);
+    }
+};
+
 Components connected_components(const std::vector<Vec3d>& points, const std::vector<Vec3I>& tris,
                                 double weld_tolerance)
 {
     // Weld by quantized position so unwelded seams (duplicate vertices) join their component.
+    // The map compares whole cells: a hash of the cell alone welded the eight corners of a box
+    // centred on the origin into two points (their +-q products XOR to two values).
     std::vector<uint32_t> welded(points.size());
-    std::unordered_map<uint64_t, uint32_t> cell_to_vertex;
+    std::unordered_map<Cell, uint32_t, CellHash> cell_to_vertex;
     cell_to_vertex.reserve(points.size());
     for (size_t i = 0; i < points.size(); ++i) {
         const auto q = [&](int a) { return static_cast<int64_t>(std::llround(points[i][a] / weld_tolerance)); };
-        const uint64_t key = (uint64_t(q(0)) * 73856093ULL) ^ (uint64_t(q(1)) * 19349663ULL) ^
-                             (uint64_t(q(2)) * 83492791ULL);
-        auto [it, inserted] = cell_to_vertex.emplace(key, static_cast<uint32_t>(i));
+        auto [it, inserted] = cell_to_vertex.emplace(Cell{q(0), q(1), q(2)}, static_cast<uint32_t>(i));
         welded[i] = inserted ? static_cast<uint32_t>(i) : it->second;
     }
     std::vector<uint32_t> parent(points.size());
@@ -91,6 +107,77 @@ bool is_closed(const std::vector<Vec3I>& tris, const std::vector<uint32_t>& memb
     for (const auto& [key, count] : uses)
         if (count != 2 || balance[key] != 0) return false;
     return true;
+}
+
+// A closed component whose triangles disagree on their winding (a face flipped in a DCC export)
+// reads to the winding number as an open shell, and would collide as a hollow sheet. When every
+// welded edge is shared by exactly two triangles, the winding the neighbours agree on is
+// unambiguous: walk the edges from a seed, turning each triangle to cross its shared edges
+// against its neighbour, and keep the assignment that turns fewer triangles. Returns the
+// triangles turned (none for an open, non-manifold or non-orientable component).
+std::vector<uint32_t> orient_consistently(std::vector<Vec3I>& tris, const std::vector<uint32_t>& members,
+                                          const std::vector<uint32_t>& welded)
+{
+    // One entry per triangle side, sorted by edge: a closed manifold pairs them up, so the
+    // side across an edge from entry k is entry k ^ 1.
+    struct Side { uint64_t edge; uint32_t slot; int8_t corner, forward; };  // forward: runs min -> max
+    std::vector<Side> sides;
+    sides.reserve(3 * members.size());
+    for (uint32_t slot = 0; slot < members.size(); ++slot) {
+        const Vec3I& t = tris[members[slot]];
+        const uint32_t v[3] = {welded[t[0]], welded[t[1]], welded[t[2]]};
+        if (v[0] == v[1] || v[1] == v[2] || v[2] == v[0]) return {};
+        for (int8_t e = 0; e < 3; ++e) {
+            const uint32_t a = v[e], b = v[(e + 1) % 3];
+            sides.push_back({(uint64_t(std::min(a, b)) << 32) | std::max(a, b), slot, e, int8_t(a < b ? 1 : -1)});
+        }
+    }
+    std::sort(sides.begin(), sides.end(), [](const Side& x, const Side& y) {
+        return x.edge != y.edge ? x.edge < y.edge : x.slot < y.slot;
+    });
+    bool consistent = true;
+    for (size_t k = 0; k < sides.size(); k += 2) {
+        const bool paired = k + 1 < sides.size() && sides[k + 1].edge == sides[k].edge &&
+                            (k + 2 >= sides.size() || sides[k + 2].edge != sides[k].edge);
+        if (!paired) return {};  // open or non-manifold: no winding is implied
+        consistent = consistent && sides[k].forward != sides[k + 1].forward;
+    }
+    if (consistent) return {};
+    std::vector<uint32_t> side_of(3 * members.size());
+    for (uint32_t k = 0; k < sides.size(); ++k) side_of[3 * sides[k].slot + sides[k].corner] = k;
+    std::vector<int8_t> sign(members.size(), 0);  // +1 keep, -1 turn, 0 not reached yet
+    std::vector<uint32_t> queue;
+    for (uint32_t seed = 0; seed < members.size(); ++seed) {
+        if (sign[seed] != 0) continue;
+        sign[seed] = 1;
+        queue.assign(1, seed);
+        while (!queue.empty()) {
+            const uint32_t slot = queue.back();
+            queue.pop_back();
+            for (int e = 0; e < 3; ++e) {
+                const uint32_t k = side_of[3 * slot + e];
+                const Side& other = sides[k ^ 1u];
+                const int8_t wanted = int8_t(-sides[k].forward * sign[slot] * other.forward);
+                if (sign[other.slot] == 0) {
+                    sign[other.slot] = wanted;
+                    queue.push_back(other.slot);
+                } else if (sign[other.slot] != wanted) {
+                    return {};  // non-orientable (a Moebius-like surface): no winding agrees everywhere
+                }
+            }
+        }
+    }
+    // Each edge-connected piece took its seed's winding; turn whichever set is smaller.
+    const size_t marked = size_t(std::count(sign.begin(), sign.end(), int8_t(-1)));
+    const int8_t turn = marked * 2 <= members.size() ? int8_t(-1) : int8_t(1);
+    std::vector<uint32_t> result;
+    for (uint32_t slot = 0; slot < members.size(); ++slot) {
+        if (sign[slot] != turn) continue;
+        Vec3I& t = tris[members[slot]];
+        std::swap(t[1], t[2]);
+        result.push_back(members[slot]);
+    }
+    return result;
 }
 
 // Mean of w(just inside) + w(just outside) over sample triangles: 1 for a surface that encloses
@@ -197,14 +284,15 @@ void merge_closer(openvdb::FloatGrid& phi, openvdb::Int32Grid& closest,
 
 } // namespace
 
-ScanConversion scan_convert(const std::vector<Vec3d>& points_m, const std::vector<Vec3I>& triangles,
+ScanConversion scan_convert(const std::vector<Vec3d>& points_m, const std::vector<Vec3I>& input_triangles,
                             double voxel_size_m, int half_width_voxels, double sheet_half_thickness_m)
 {
-    if (triangles.empty()) throw std::invalid_argument("scan_convert: the mesh has no triangles");
-    for (const Vec3I& t : triangles)
+    if (input_triangles.empty()) throw std::invalid_argument("scan_convert: the mesh has no triangles");
+    for (const Vec3I& t : input_triangles)
         for (int k = 0; k < 3; ++k)
             if (t[k] >= points_m.size())
                 throw std::invalid_argument("scan_convert: triangle index out of range");
+    std::vector<Vec3I> triangles = input_triangles;  // a closed component's stray windings get turned
 
     const openvdb::math::Transform::Ptr xform = make_transform(voxel_size_m);
     const float background = static_cast<float>(half_width_voxels * voxel_size_m);
@@ -226,6 +314,8 @@ ScanConversion scan_convert(const std::vector<Vec3d>& points_m, const std::vecto
     ScanConversion result;
     const double probe_offset = 0.05 * voxel_size_m;
     for (const auto& group : members) {
+        const std::vector<uint32_t> turned = orient_consistently(triangles, group, components.welded);
+        result.reoriented_triangles.insert(result.reoriented_triangles.end(), turned.begin(), turned.end());
         detail::WindingNumber wn(points_m, triangles, group);
         const double c = closedness(wn, points_m, triangles, group, probe_offset);
         // Clearly closed (|c| near 1, holes and cracks allowed) or a sheet. An open dome sits

@@ -7,6 +7,8 @@
 /// (a one-quad ground plane, billboards) become thin solids a few voxels thick. When every
 /// volume is closed (each welded edge shared by two triangles in opposite directions), OpenVDB's
 /// signed meshToVolume signs them instead: the same inside, without a winding number per voxel.
+/// A closed component with a few triangles wound against their neighbours is first made
+/// consistent (the fewer triangles turned), so that one flipped face does not open it.
 #pragma once
 
 #include <openvdb/openvdb.h>
@@ -21,6 +23,9 @@ struct ScanConversion {
     openvdb::Int32Grid::Ptr closest_triangle; ///< nearest input triangle per band voxel
     size_t volume_components = 0;             ///< components that enclose volume (signed)
     size_t sheet_components = 0;              ///< open components thickened into sheets
+    /// Input triangles turned to wind as their neighbours do, in closed components where a few
+    /// disagreed (a flipped face); ascending within each component.
+    std::vector<uint32_t> reoriented_triangles;
 };
 
 /// Convert a triangle mesh to a narrow-band signed distance field.

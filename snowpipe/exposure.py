@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 
 #: What ExposurePreview reads straight from the native ExposureSnow.
 _PASS_THROUGH = ("phi_dynamic", "phi_static", "frames_done", "angle_of_repose_deg", "half_width_voxels",
-                 "volume_components", "sheet_components")
+                 "volume_components", "sheet_components", "reoriented_triangles")
 
 #: The level sets' narrow band, voxels: no package radius to hold, only the renormalization's
 #: stencil (3) and a margin, so the band stays thin at any resolution.

@@ -182,6 +182,7 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
         log.info("voxel %.4g m, band %d voxels, theta_AOR %.3f deg, %d volume / %d sheet components (%.2fs)",
                  dx, sim.half_width_voxels, sim.angle_of_repose_deg, sim.volume_components,
                  sim.sheet_components, scan_s)
+        _report_reoriented(geometry, sim.reoriented_triangles)
     result.simulation = sim
 
     needed = [f for f in range(publish_from, publish_to + 1) if ckpt is None or f not in ckpt.published]
@@ -321,6 +322,16 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
         clear_publishing(out_dir)
     result.stats = stats
     return result
+
+
+def _report_reoriented(geometry: SceneGeometry, triangles: list[int]) -> None:
+    """One warning naming the prims whose faces the scan conversion turned to match their
+    closed surface (a DCC export's flipped faces): the snow is right, the asset still wants a fix."""
+    if not triangles:
+        return
+    prims = sorted({geometry.prim_paths[i] for i in np.unique(geometry.triangle_prim[np.asarray(triangles)])})
+    log.warning("%s: %d triangles of %d prims (first %s) are wound against the rest of their closed surface; "
+                "they collide turned to match it", geometry.source, len(triangles), len(prims), prims[0])
 
 
 def _frame_summary(record: dict[str, Any]) -> str:

@@ -33,7 +33,7 @@ def sphere_level_set(radius: float, voxel_size: float, half_width: int = 3) -> A
     from snowpipe.geometry.tessellate import sphere
 
     points, triangles = sphere(radius, 256, 128)
-    phi, _, _ = _native.scan_convert(np.ascontiguousarray(points, np.float64),
+    phi, *_ = _native.scan_convert(np.ascontiguousarray(points, np.float64),
                                      np.ascontiguousarray(triangles, np.int32), voxel_size, half_width,
                                      1.5 * voxel_size)
     return phi

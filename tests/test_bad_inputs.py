@@ -339,7 +339,7 @@ def test10_fuzz_mesh_ingest_and_scan_conversion(tmp_path: Path) -> None:
         assert geometry.triangles.max() < len(geometry.points)
         lo, hi = geometry.bounds()
         voxel = max(float(np.max(hi - lo)) / 8.0, 0.05)
-        phi, _, _ = _native.scan_convert(
+        phi, *_ = _native.scan_convert(
             np.ascontiguousarray(geometry.points, dtype=np.float64),
             np.ascontiguousarray(geometry.triangles, dtype=np.int32), voxel, 3, 0.5 * voxel)
         event("scan-converted")

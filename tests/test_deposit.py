@@ -100,7 +100,7 @@ def _deposition(radius: float, height: float, aor: float = 15.378, alpha: float 
 
 def _level_set(points: np.ndarray, triangles: np.ndarray, voxel: float, radius: float):
     half_width = _native.narrow_band_half_width(radius, voxel)
-    phi, _, _ = _native.scan_convert(np.ascontiguousarray(points, np.float64),
+    phi, *_ = _native.scan_convert(np.ascontiguousarray(points, np.float64),
                                      np.ascontiguousarray(triangles, np.int32), voxel, half_width, 1.5 * voxel)
     return phi
 

@@ -15,9 +15,14 @@ VOXEL = 0.02
 HALF_WIDTH = 4
 
 
-def _scan(points: np.ndarray, triangles: np.ndarray, voxel: float = VOXEL, sheet: float = 1.5 * VOXEL):
+def _scan_with_turns(points: np.ndarray, triangles: np.ndarray, voxel: float = VOXEL, sheet: float = 1.5 * VOXEL):
+    """(phi_static, volume components, sheet components, reoriented triangles)."""
     return _native.scan_convert(np.ascontiguousarray(points, np.float64),
                                 np.ascontiguousarray(triangles, np.int32), voxel, HALF_WIDTH, sheet)
+
+
+def _scan(points: np.ndarray, triangles: np.ndarray, voxel: float = VOXEL, sheet: float = 1.5 * VOXEL):
+    return _scan_with_turns(points, triangles, voxel, sheet)[:3]
 
 
 def _shell_points(rng: np.random.Generator, radius: float, spread: float, n: int = 2000) -> np.ndarray:
@@ -71,6 +76,41 @@ def test04_inverted_box_is_flipped_not_hollowed() -> None:
     assert volumes == 1
     assert phi.sample(np.array([[0.0, 0.0, 0.0]]))[0] < 0
     assert phi.sample(np.array([[0.0, 0.0, 0.4]]))[0] > 0
+
+
+def test04b_a_flipped_face_does_not_open_a_closed_box() -> None:
+    """One quad of a closed box wound the wrong way (a common DCC export fault) made the winding
+    number read it as open, so it collided as a hollow sheet. Its edges still pair up, so the
+    winding its neighbours agree on is unambiguous: the two triangles are turned, the box is one
+    signed volume, and phi matches the clean box's to float precision. An open mesh with a
+    flipped face is left as it is (no edge pairing implies a winding there)."""
+    points, triangles = box_mesh([-0.3, -0.3, -0.3], [0.3, 0.3, 0.3])
+    top = np.flatnonzero(points[triangles][:, :, 2].min(axis=1) > 0.29)
+    assert top.size == 2
+    flipped = triangles.copy()
+    flipped[top] = flipped[top][:, ::-1]
+    clean_phi, *_ = _scan(points, triangles)
+    phi, volumes, sheets, turned = _scan_with_turns(points, flipped)
+    assert (volumes, sheets) == (1, 0) and sorted(turned) == sorted(top.tolist())
+    probes = np.random.default_rng(4).uniform(-0.4, 0.4, size=(500, 3))
+    np.testing.assert_allclose(phi.sample(probes), clean_phi.sample(probes), atol=1e-6)
+    *_, untouched = _scan_with_turns(points, triangles)
+    assert untouched == []
+    open_box = np.delete(flipped, np.flatnonzero(points[flipped][:, :, 2].max(axis=1) < -0.29), axis=0)
+    assert _scan_with_turns(points, open_box)[3] == []
+
+
+def test04c_welding_keeps_mirrored_corners_apart() -> None:
+    """Welding by a hash of the quantized position alone made (x, y, z) and (x, -y, -z) one
+    point, so a box and its mirror image through the x axis were one component (and every box
+    centred on the origin lost its closedness). Two separate boxes are two volumes."""
+    a_points, a_tris = box_mesh([0.3, 0.2, 0.2], [0.5, 0.4, 0.4])
+    b_points, b_tris = box_mesh([0.3, -0.4, -0.4], [0.5, -0.2, -0.2])
+    points = np.vstack([a_points, b_points])
+    triangles = np.vstack([a_tris, b_tris + len(a_points)])
+    phi, volumes, sheets = _scan(points, triangles)
+    assert (volumes, sheets) == (2, 0)
+    assert phi.sample(np.array([[0.4, 0.3, 0.3], [0.4, -0.3, -0.3]])).max() < 0
 
 
 def _usd_mesh(path) -> tuple[np.ndarray, np.ndarray]:

@@ -491,3 +491,26 @@ def test15_a_full_disk_says_so_and_resume_after_freeing_space_is_identical(refer
         assert_same_outputs(reference, out)
     finally:
         subprocess.run(["umount", "-l", str(out)], check=False)
+
+
+def test26_a_box_with_a_flipped_face_is_named_and_collides_closed(tmp_path: Path) -> None:
+    """The scan conversion turns a closed box's wrongly wound quad to match the rest (the native
+    core's own test checks phi); the sim names the prim, so the asset can be fixed at its source,
+    and the snow on the box equals the clean box's."""
+    box = ("def Mesh \"box\" {\n  int[] faceVertexCounts = [4, 4, 4, 4, 4, 4]\n"
+           "  int[] faceVertexIndices = [0, 3, 2, 1, {top}, 0, 1, 5, 4, 1, 2, 6, 5, 2, 3, 7, 6, 3, 0, 4, 7]\n"
+           "  point3f[] points = [(-0.25,-0.25,0), (0.25,-0.25,0), (0.25,0.25,0), (-0.25,0.25,0),\n"
+           "                      (-0.25,-0.25,0.5), (0.25,-0.25,0.5), (0.25,0.25,0.5), (-0.25,0.25,0.5)]\n}\n")
+    ground = ("def Mesh \"ground\" {\n  int[] faceVertexCounts = [4]\n  int[] faceVertexIndices = [0, 1, 2, 3]\n"
+              "  point3f[] points = [(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)]\n}\n")
+    outputs = {}
+    for name, top in (("clean", "4, 5, 6, 7"), ("flipped", "7, 6, 5, 4")):
+        scene = tmp_path / f"{name}.usda"
+        scene.write_text('#usda 1.0\n(\n  metersPerUnit = 1\n  upAxis = "Z"\n)\n' + ground + box.replace("{top}", top))
+        run = sim(tmp_path / name, shot=DEMO, settings=[*SETTINGS, "--set", f"shot.scene='{scene}'"])
+        assert run.returncode == 0, run.stderr
+        outputs[name] = json.loads((tmp_path / name / "stats.json").read_text())["frames"][-1]["volume_m3"]
+        turned = [line for line in run.stderr.splitlines() if "wound against the rest" in line]
+        assert len(turned) == (name == "flipped"), run.stderr
+    assert "2 triangles of 1 prims (first /box)" in turned[0]
+    assert outputs["flipped"]["measured"] == pytest.approx(outputs["clean"]["measured"], rel=1e-9)

@@ -209,9 +209,9 @@ void bind_levelset(nb::module_& m)
             scan = scan_convert(xs, tris, voxel_size_m, half_width_voxels, sheet_half_thickness_m);
         }
         return nb::make_tuple(std::shared_ptr<openvdb::FloatGrid>(scan.phi_static),
-                              scan.volume_components, scan.sheet_components);
+                              scan.volume_components, scan.sheet_components, scan.reoriented_triangles);
     }, "points"_a, "triangles"_a, "voxel_size_m"_a, "half_width_voxels"_a, "sheet_half_thickness_m"_a,
-       "Mesh -> (phi_static, volume_components, sheet_components)");
+       "Mesh -> (phi_static, volume_components, sheet_components, reoriented_triangles)");
 
     // A frame's wind, taken when the frame ends: the publish of frame i runs while frame i + 1
     // re-solves the fluid, so it writes this copy, not the live solver.

@@ -5,6 +5,7 @@
 
 #include <nanobind/nanobind.h>
 #include <nanobind/stl/shared_ptr.h>
+#include <nanobind/stl/vector.h>
 #include <openvdb/openvdb.h>
 
 #include <memory>
@@ -14,7 +15,8 @@ namespace snowpipe::py {
 namespace nb = nanobind;
 
 /// Adds phi_static, phi_dynamic (a copy), phi_snow(), snow_volume(), frames_done,
-/// angle_of_repose_deg, half_width_voxels, volume_components and sheet_components to @a cls.
+/// angle_of_repose_deg, half_width_voxels, volume_components, sheet_components and
+/// reoriented_triangles to @a cls.
 /// @a Snow needs scan(), phi_dynamic(), phi_snow(), snow_volume(), frames_done(),
 /// angle_of_repose_deg() and half_width_voxels().
 template <typename Snow, typename Class>
@@ -25,6 +27,8 @@ Class& bind_snow_grids(Class& cls)
         .def_prop_ro("half_width_voxels", &Snow::half_width_voxels)
         .def_prop_ro("volume_components", [](const Snow& s) { return s.scan().volume_components; })
         .def_prop_ro("sheet_components", [](const Snow& s) { return s.scan().sheet_components; })
+        .def_prop_ro("reoriented_triangles", [](const Snow& s) { return s.scan().reoriented_triangles; },
+                     "Input triangles turned to wind as their closed component's others do")
         .def_prop_ro("phi_static", [](const Snow& s) {
             return std::const_pointer_cast<openvdb::FloatGrid>(s.scan().phi_static);
         })
