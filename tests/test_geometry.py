@@ -7,6 +7,7 @@ cylinder's cap normal is its axis and its side normal is radial.
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -288,21 +289,33 @@ def test07_snow_is_shaded_by_its_published_normals(tmp_path: Path) -> None:
     assert np.abs(normals - tilted).max() < SAME_NORMAL
 
 
-@pytest.mark.parametrize("bottom,top,height", [(0.5, 0.5, 1.0), (0.3, 0.6, 2.0), (0.4, 0.6, 0.0)])
+@pytest.mark.parametrize("bottom,top,height", [(0.5, 0.5, 1.0), (0.3, 0.6, 2.0), (0.4, 0.6, 0.0), (0.2, 0.1, 0.3)])
 def test08_capsule_normals_point_from_each_cap_centre(bottom: float, top: float, height: float) -> None:
-    """Hemisphere corners' normals point from their cap's centre (+-height/2 on the axis);
-    the band between the equators is a frustum side, radial when the radii are equal."""
+    """Cap corners lie on their cap's sphere and their normals point from its centre; the band
+    between the rims is a frustum side, radial when the radii are equal. USD's own extent for
+    a Capsule_1 (UsdGeom's ComputeExtent, the schema's tangent caps) bounds the tessellation
+    exactly at the poles and to the facets' sag around the axis."""
     points, triangles = tessellate.capsule(bottom, top, height, "Z")
     normals = tessellate.capsule_normals(points, triangles, bottom, top, height, "Z")
     corners = points[triangles]
     assert np.allclose(np.linalg.norm(normals, axis=2), 1.0)
-    # The band's corners all lie on the two equators, |z| = height/2 (up to rounding); each
-    # hemisphere triangle has a corner beyond them.
+    # The band's corners all lie on the two rims, |z| = height/2 (up to rounding); each cap
+    # triangle has a corner beyond them.
     band = (np.abs(np.abs(corners[..., 2]) - height / 2) < 1e-12).all(axis=1)
-    for part, centre, radius in ((~band & (corners[..., 2].mean(axis=1) < 0), -height / 2, bottom),
-                                 (~band & (corners[..., 2].mean(axis=1) > 0), height / 2, top)):
+    (bottom_centre, bottom_radius), (top_centre, top_radius), _ = tessellate.capsule_caps(bottom, top, height)
+    for part, centre, radius in ((~band & (corners[..., 2].mean(axis=1) < 0), bottom_centre, bottom_radius),
+                                 (~band & (corners[..., 2].mean(axis=1) > 0), top_centre, top_radius)):
         offset = corners[part] - np.array([0.0, 0.0, centre])
+        assert np.allclose(np.linalg.norm(offset, axis=2), radius, atol=1e-12)
         assert np.allclose(normals[part], offset / radius, atol=1e-12)
+    stage = Usd.Stage.CreateInMemory()
+    prim = UsdGeom.Capsule_1.Define(stage, "/capsule")
+    for name, value in (("radiusBottom", bottom), ("radiusTop", top), ("height", height), ("axis", "Z")):
+        prim.GetPrim().GetAttribute(name).Set(value)
+    low, high = (np.array(v, float) for v in UsdGeom.Boundable.ComputeExtentFromPlugins(prim, Usd.TimeCode.Default()))
+    assert points[:, 2].min() == pytest.approx(low[2], abs=1e-6) and points[:, 2].max() == pytest.approx(high[2], abs=1e-6)
+    sag = 1.0 - math.cos(math.pi / tessellate.SEGMENTS)
+    assert high[0] * (1 - sag) - 1e-6 <= np.abs(points[:, :2]).max() <= high[0] + 1e-6
     side = np.array([height, bottom - top]) / np.hypot(height, bottom - top)
     assert np.allclose(np.hypot(normals[band][..., 0], normals[band][..., 1]), side[0])
     assert np.allclose(normals[band][..., 2], side[1])

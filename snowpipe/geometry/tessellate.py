@@ -13,6 +13,7 @@ divergence-theorem volume of a closed shape is positive.
 from __future__ import annotations
 
 import logging
+import math
 from typing import Callable, Sequence
 
 import numpy as np
@@ -198,15 +199,37 @@ def capsule(radius_bottom: float, radius_top: float, height: float, axis: str,
             segments: int = SEGMENTS, rings: int = RINGS) -> Shape:
     """Cylinder of length ``height`` capped by hemispheres; total length ``height + rb + rt``.
 
-    ``2 * segments * rings`` triangles (4096 for 64 x 32). Unequal radii (UsdGeomCapsule_1)
-    are approximated by two hemispheres joined by a cone frustum. Facet error as for ``sphere``.
+    ``2 * segments * rings`` triangles (4096 for 64 x 32). Unequal radii (UsdGeomCapsule_1): a
+    cone frustum from ``rb`` at ``-height/2`` to ``rt`` at ``+height/2``, capped by the spheres
+    tangent to it there (the schema's C1 caps), as :func:`capsule_caps` places them; with
+    ``height`` 0 the hemispheres. Facet error as for ``sphere``.
     """
-    half = height / 2.0
+    (bottom_centre, bottom_radius), (top_centre, top_radius), tangent = capsule_caps(radius_bottom, radius_top, height)
     bottom, top = _latitudes(0, rings // 2, rings), _latitudes(rings // 2, rings, rings)
-    radii = np.concatenate([radius_bottom * np.sin(bottom), radius_top * np.sin(top)])
-    heights = np.concatenate([-half - radius_bottom * np.cos(bottom), half - radius_top * np.cos(top)])
+    if tangent:  # the caps meet the frustum at latitude `tangent`, not at their equators
+        bottom = bottom * (np.pi / 2.0 + tangent) / (np.pi / 2.0)
+        top = np.pi - (np.pi - top) * (np.pi / 2.0 - tangent) / (np.pi / 2.0)
+    radii = np.concatenate([bottom_radius * np.sin(bottom), top_radius * np.sin(top)])
+    heights = np.concatenate([bottom_centre - bottom_radius * np.cos(bottom), top_centre - top_radius * np.cos(top)])
     radii[[0, -1]] = 0.0
     return surface_of_revolution(radii, heights, axis, segments)
+
+
+def capsule_caps(radius_bottom: float, radius_top: float,
+                 height: float) -> tuple[tuple[float, float], tuple[float, float], float]:
+    """((bottom centre, radius), (top centre, radius), tangent latitude) of a capsule's caps,
+    centres on the axis. The frustum's side leans by a = atan((rb - rt) / height); a sphere
+    tangent to it along the rim of radius r has radius r / cos a and its centre r tan a further
+    down the axis, so the rim is at latitude a on both caps (0 for equal radii: hemispheres).
+    USD's extent for Capsule_1 agrees (tests/test_geometry). With ``height`` 0 the side has no
+    lean to follow: hemispheres."""
+    half = height / 2.0
+    if radius_bottom == radius_top or height <= 0.0:
+        return (-half, radius_bottom), (half, radius_top), 0.0
+    lean = math.atan((radius_bottom - radius_top) / height)
+    stretch = 1.0 / math.cos(lean)
+    return ((-half - radius_bottom * math.tan(lean), radius_bottom * stretch),
+            (half - radius_top * math.tan(lean), radius_top * stretch), lean)
 
 
 # --------------------------------------------------------------------------------------------
@@ -405,19 +428,21 @@ def frustum_normals(points: np.ndarray, triangles: np.ndarray, radius_bottom: fl
 
 def capsule_normals(points: np.ndarray, triangles: np.ndarray, radius_bottom: float, radius_top: float,
                     height: float, axis: str) -> np.ndarray:
-    """Corner normals (T,3,3) of ``capsule``'s triangles: each hemisphere's from its centre
-    (+-height/2 on the axis), the band between the two equators a frustum's side. A triangle
-    belongs to the part its centroid lies in, so the equator rings, shared by a hemisphere and
-    the band, keep both normals (equal when the radii are, a crease when they differ)."""
+    """Corner normals (T,3,3) of ``capsule``'s triangles: each cap's from its centre
+    (:func:`capsule_caps`), the band between the two rims a frustum's side. A triangle
+    belongs to the part its centroid lies in, so the rim rings, shared by a cap and the band,
+    keep both normals (equal, since the caps are tangent to the band; a crease only for unequal
+    radii at height 0)."""
     along = "XYZ".index(axis)
     corners = points[triangles]
     centroid_height = corners[..., along].mean(axis=1)
-    half = np.zeros(3)
-    half[along] = height / 2.0
-    bottom, top = _unit(corners + half), _unit(corners - half)
+    (bottom_centre, _), (top_centre, _), _ = capsule_caps(radius_bottom, radius_top, height)
+    centres = np.zeros((2, 3))
+    centres[:, along] = (bottom_centre, top_centre)
+    bottom, top = _unit(corners - centres[0]), _unit(corners - centres[1])
     band = _frustum_side_normals(corners, axis, radius_bottom, radius_top, height)
-    # The equator rings' heights carry cos(pi/2) = 6e-17 of rounding; a hemisphere's triangles
-    # lie at least r (1 - cos(pi / RINGS)) / 3 beyond them, far more than this slack.
+    # The rim rings' heights carry about 1e-16 of rounding; a cap's triangles lie at least
+    # r (1 - cos(pi / RINGS)) / 3 beyond them, far more than this slack.
     slack = 1e-9 * (radius_bottom + radius_top)
     part = np.where(centroid_height < -height / 2.0 - slack, 0, np.where(centroid_height > height / 2.0 + slack, 2, 1))
     return np.choose(part[:, None, None], [bottom, band, top])
