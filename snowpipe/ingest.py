@@ -141,7 +141,8 @@ def scene_summary(path: Path, time_code: float | None = None) -> dict:
     :func:`load_scene` reads it.
 
     Keys: source, up_axis, meters_per_unit, time_code (None for the Default time), animated
-    (paths of the prims that move or change over time), prims (collected gprim instances),
+    (paths of the prims that move or change over time), subdivision_cages (Meshes collided as
+    their control cages), prims (collected gprim instances),
     prims_by_type, point_instances, triangles, non_receiving_triangles, points,
     bounds_stage / bounds_m ({'min': [x,y,z], 'max': [...]}; stage units and axes / sim metres),
     size_m, surface_area_m2, skipped ({reason: count of prims where a skip began}).
@@ -158,6 +159,7 @@ def scene_summary(path: Path, time_code: float | None = None) -> dict:
         "meters_per_unit": geometry.meters_per_unit,
         "time_code": None if np.isnan(geometry.time_code) else geometry.time_code,  # JSON has no NaN
         "animated": walk.animated,
+        "subdivision_cages": walk.subdivision_cages,
         "prims": len(geometry.prim_paths),
         "prims_by_type": dict(sorted(walk.prim_types.items())),
         "point_instances": walk.point_instances,
@@ -246,6 +248,10 @@ def _geometry(walk: Walk, path: Path, up_axis: str, meters_per_unit: float, time
     )
     for array in (geometry.points, geometry.triangles, geometry.receive, geometry.triangle_prim):
         array.flags.writeable = False
+    if walk.subdivision_cages:
+        log.warning("%s: %d colliding Mesh prims are subdivision surfaces (first %s); the snow lies on their control "
+                    "cages, which renderers smooth, so it may float off a coarse cage's drawn surface", path,
+                    len(walk.subdivision_cages), walk.subdivision_cages[0])
     if walk.animated:
         when = "the default time" if time.IsDefault() else f"time {time.GetValue():g}"
         log.warning("%s: %d colliding prims move or change over time (first %s); the snow builds on the scene "

@@ -729,3 +729,20 @@ def test28_faces_that_repeat_a_point_collide_as_nothing(tmp_path: Path, caplog: 
     walk = walk_gprims(open_stage(scene), Usd.TimeCode.Default(), "t", prune_non_colliders=False, shading=True)
     quad_placement = next(p for p in walk.placements if p.triangles.shape[0] == 1)
     assert quad_placement.corner_normals.shape[0] == 1
+
+
+def test29_a_subdivision_cage_is_named(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """The sim collides with a catmullClark Mesh's control cage while renderers draw its limit
+    surface (a unit cube's top sinks to 0.42 of its half-size 0.5): one warning names it, and a
+    Mesh with subdivisionScheme none is not named."""
+    stage = new_stage(tmp_path / "cage.usda")
+    quads = [0, 1, 3, 2, 4, 6, 7, 5, 0, 4, 5, 1, 2, 3, 7, 6, 0, 2, 6, 4, 1, 5, 7, 3]
+    corners = [(x, y, z) for z in (0, 1) for y in (0, 1) for x in (0, 1)]
+    mesh(stage, "/World/cage", corners, [4] * 6, quads).CreateSubdivisionSchemeAttr(UsdGeom.Tokens.catmullClark)
+    mesh(stage, "/World/plain", [(p[0] + 3, p[1], p[2]) for p in corners], [4] * 6, quads)
+    scene = save(stage)
+    with caplog.at_level("WARNING", logger="snowpipe.ingest"):
+        load_scene(scene)
+    named = [r.getMessage() for r in caplog.records if "subdivision surfaces" in r.getMessage()]
+    assert len(named) == 1 and "1 colliding Mesh prims" in named[0] and "/World/cage" in named[0]
+    assert scene_summary(scene)["subdivision_cages"] == ["/World/cage"]

@@ -281,10 +281,7 @@ def _mesh(prim: Usd.Prim, time: Usd.TimeCode, where: str) -> Shape:
         log.warning("%s: %d of %d triangles repeat a corner point and are dropped", where,
                     int((~distinct).sum()), triangles.shape[0])
         triangles = triangles[distinct]
-    scheme = mesh.GetSubdivisionSchemeAttr().Get(time)
-    if scheme and scheme != UsdGeom.Tokens.none:
-        # The limit surface stays within the cage's hull; at snow voxel sizes the cage is close.
-        log.debug("%s: subdivisionScheme %s: using the control cage", where, scheme)
+    # A subdivision surface is taken as its control cage (the walk lists them; ingest warns).
     return compact_vertices(points, triangles)
 
 

@@ -89,6 +89,9 @@ class Walk:
     point_instances: int  #: PointInstancer copies walked (nested levels multiply)
     #: Placed prims (paths, first visit) whose shape, pose or instancing may change over time.
     animated: list[str] = field(default_factory=list)
+    #: Placed Meshes (paths, first visit) whose subdivisionScheme is not none: they are walked as
+    #: their control cages, which renderers smooth.
+    subdivision_cages: list[str] = field(default_factory=list)
 
 
 def walk_gprims(stage: Usd.Stage, time: Usd.TimeCode, label: str, *, prune_non_colliders: bool,
@@ -106,7 +109,7 @@ def walk_gprims(stage: Usd.Stage, time: Usd.TimeCode, label: str, *, prune_non_c
     walker.walk_children(stage.GetPseudoRoot(), _Frame(None, np.eye(4)[None], ("",)), _Inherited())
     placed = [placement for placement in walker.placements.values() if placement.matrices]
     return Walk(label, placed, walker.prim_paths, walker.prim_types,
-                walker.skipped, walker.point_instances, list(walker.animated))
+                walker.skipped, walker.point_instances, list(walker.animated), list(walker.cages))
 
 
 def place_copies(points: np.ndarray, triangles: np.ndarray, matrices: np.ndarray,
@@ -210,6 +213,7 @@ class _Walker:
         self.skipped: Counter[str] = Counter()
         self.point_instances = 0
         self.animated: dict[str, None] = {}  # ordered set
+        self.cages: dict[str, None] = {}
         self._moving: dict[Sdf.Path, bool] = {}  # prim -> whether its pose may change over time
         self._expanding: list[Sdf.Path] = []  # the PointInstancers being expanded, outermost first
         # Over-only prims are not drawn; the per-prim specifier test (not PrimIsDefined) lets a
@@ -314,6 +318,9 @@ class _Walker:
         path = str(prim.GetPath())
         if path not in self.animated and (self.moves(prim) or _varies(prim, _SHAPE_ATTRS)):
             self.animated[path] = None
+        if prim.IsA(UsdGeom.Mesh) and UsdGeom.Mesh(prim).GetSubdivisionSchemeAttr().Get(self.time) not in (
+                None, UsdGeom.Tokens.none):
+            self.cages[path] = None
         self.prim_paths.extend(path + suffix for suffix in frame.suffixes)
         self.prim_types[prim.GetTypeName()] += len(frame.suffixes)
         placement.matrices.append(matrices)
