@@ -191,7 +191,8 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
     start = first
     ground: np.ndarray | None = None  # the depth maps' bare-scene heights, once per shot
     open_mask: np.ndarray | None = None  # and their open ground
-    if ckpt is not None and (not needed or needed[0] > ckpt.last_frame_done):
+    resumed = ckpt is not None and (not needed or needed[0] > ckpt.last_frame_done)
+    if resumed:
         with log_context(phase="resume"):
             checkpoint.restore(sim, ckpt, out_dir, wind)
             records = list(ckpt.records)
@@ -205,12 +206,18 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
     elif ckpt is not None:
         log.info("frame %d is not published and lies before the checkpoint (frame %d): simulating "
                  "from frame %d", needed[0], ckpt.last_frame_done, first)
+    # A resume starts from the checkpoint's own state: when no frame is left to simulate (a kill
+    # or a full disk after the last frame's checkpoint), the assembly writes this manifest as it is.
     state = checkpoint.Checkpoint(
-        config_hash=fingerprint, settings=hashed_settings(cfg), frames=[first, last], frames_done=0,
-        next_package_id=0, voxel_size_m=float(dx), accounting={}, records=records,
+        config_hash=fingerprint, settings=hashed_settings(cfg), frames=[first, last],
+        frames_done=ckpt.frames_done if resumed else 0,
+        next_package_id=int(ckpt.next_package_id) if resumed else 0, voxel_size_m=float(dx),
+        accounting=dict(ckpt.accounting) if resumed else {}, records=records,
         published=sorted(published), assembled=list(ckpt.assembled) if ckpt is not None else [],
         version=__version__,
     )
+    if resumed:
+        state.files = dict(ckpt.files)
     stats: dict[str, Any] = {
         "shot": cfg.shot.name,
         "snowpipe_version": __version__,

@@ -125,6 +125,13 @@ def test01_sigkill_then_resume_equals_an_uninterrupted_run(reference: Path, tmp_
         assert f"resuming after frame {expect_done}" in resumed.stderr
     assert not temporaries(out), "the resumed run leaves no temporary left by the killed one"
     assert_same_outputs(reference, out)
+    # The resumed run's checkpoint is the uninterrupted run's: a farm's retry of the same command
+    # finds nothing to do (a resume that only assembled once wrote a manifest of 0 frames done).
+    assert checkpoint.load(out).frames_done == 3
+    assert sorted(p.name for p in (out / "checkpoint").iterdir()) == \
+        sorted(p.name for p in (reference / "checkpoint").iterdir())
+    again = sim(out)
+    assert again.returncode == 0 and "nothing to do" in again.stderr, again.stderr
 
 
 def test02_sigkill_from_outside_mid_run_then_resume(reference: Path, tmp_path: Path) -> None:
