@@ -27,7 +27,7 @@ from snowpipe.plumbing.outdir import check_output_folder, prepare_out_dir, remov
 from snowpipe.plumbing.resources import check_scale, estimate, voxel_size
 from snowpipe.plumbing.signals import kill_point, kill_point_armed
 from snowpipe.publish.depthmap import depth_map, depth_stats, ground_heights, open_ground_mask, write_frame_depth
-from snowpipe.publish.layout import frame_published, published_frames, shot_layer_path
+from snowpipe.publish.layout import frame_published, published_frame_files, published_frames, shot_layer_path
 from snowpipe.publish.stats import frame_record, read_stats, scene_record, write_stats
 from snowpipe.publish.usd import StageInfo, assemble, publish_frame
 from snowpipe.publish.queue import FrameSnapshot, PublishQueue, take_snapshot
@@ -156,7 +156,15 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
             f"with --restart to discard it, or use another --out")
     if restart:
         checkpoint.discard(out_dir)
-        log.info("--restart: discarded any checkpoint under %s", checkpoint.checkpoint_dir(out_dir))
+        # The discarded run's frames go too: one outside the new range (a shorter shot) or outside
+        # --frames would otherwise be assembled beside frames simulated with other settings.
+        stale = published_frame_files(out_dir)
+        if stale:
+            mark_publishing(out_dir, lease)
+            for path in stale:
+                path.unlink()
+        log.info("--restart: discarded any checkpoint under %s and %d published frame files",
+                 checkpoint.checkpoint_dir(out_dir), len(stale))
     for warning in scale_warnings:
         log.warning("%s", warning)
     info = stage_info(cfg, geometry)

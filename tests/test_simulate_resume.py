@@ -187,6 +187,27 @@ def test04_restart_discards_the_checkpoint_and_simulates_again(reference: Path, 
     assert_same_outputs(reference, out)
 
 
+def test04b_restart_leaves_no_frame_of_the_discarded_run(reference: Path, tmp_path: Path) -> None:
+    """--restart on a shorter shot, or with --frames, must not leave the discarded run's frames
+    beside the new ones: a File SOP on vdb/snow.$F4.vdb, the assembly and the dailies' last depth
+    map would show frames simulated with other settings."""
+    from snowpipe.publish.layout import published_frame_files
+
+    out = copy_of(reference, tmp_path)
+    run = sim(out, "--restart", settings=["--set", "grid.resolution=24", "--set", "shot.frames=[1,2]"])
+    assert run.returncode == 0, run.stderr
+    names = {p.relative_to(out).as_posix() for p in published_frame_files(out)}
+    assert not any(".0003." in name for name in names), names
+    assert {"frames/snow.0002.usdc", "vdb/snow.0002.vdb", "depth/depth.0002.png"} <= names
+    run = sim(out, "--restart", "--frames", "2", "--set", "snow.seed=5",
+              settings=["--set", "grid.resolution=24", "--set", "shot.frames=[1,2]"])
+    assert run.returncode == 0, run.stderr
+    assert not (out / "frames/snow.0001.usdc").exists() and not (out / "vdb/snow.0001.vdb").exists()
+    stage = Usd.Stage.Open(str(out / "snow.usda"))
+    active = stage.GetPrimAtPath("/Snow").GetMetadata("clips")["default"]["active"]
+    assert [tuple(pair) for pair in active] == [(2.0, 0.0)], "the assembly holds only the new run's frame"
+
+
 def test05_rerun_of_a_finished_sim_does_nothing(reference: Path, tmp_path: Path) -> None:
     out = copy_of(reference, tmp_path)
     before = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.rglob("*") if p.is_file()}

@@ -15,6 +15,7 @@ This module imports nothing of the simulation or of USD: ``render/``, ``validate
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 #: Volume field relationship name == OpenVDBAsset prim name == VDB grid name.
@@ -76,3 +77,20 @@ def frame_published(out_dir: Path | str, frame: int) -> bool:
 def published_frames(out_dir: Path | str, first: int, last: int) -> list[int]:
     """The frames of ``first..last`` that have a USD layer."""
     return [f for f in range(first, last + 1) if frame_layer_path(out_dir, f).exists()]
+
+
+#: (folder, file name pattern) of every per-frame file a sim publishes.
+_FRAME_FILES: tuple[tuple[str, re.Pattern[str]], ...] = (
+    (FRAMES_DIR, re.compile(r"snow\.-?\d{4,}\.usdc")), (VDB_DIR, re.compile(r"snow\.-?\d{4,}\.vdb")),
+    (DEPTH_DIR, re.compile(r"depth\.-?\d{4,}\.(png|exr)")), (DRIFT_DIR, re.compile(r"drift\.-?\d{4,}\.png")))
+
+
+def published_frame_files(out_dir: Path | str) -> list[Path]:
+    """Every per-frame file of ``OUT`` (layers, VDBs, depth and drift maps), by its name alone:
+    what ``--restart`` replaces, so that no frame of the discarded run is left beside new ones."""
+    found = []
+    for folder, pattern in _FRAME_FILES:
+        path = Path(out_dir) / folder
+        if path.is_dir():
+            found += sorted(p for p in path.iterdir() if pattern.fullmatch(p.name) and p.is_file())
+    return found
