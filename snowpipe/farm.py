@@ -285,18 +285,28 @@ def estimate_for_shot(cfg: ShotConfig) -> ResourceEstimate:
     return estimate(cfg, lo, hi, scene.surface_area(), scene.up_axis)
 
 
+#: The job file suffixes each engine's format is written under (an OpenJD template is YAML or
+#: JSON by suffix; a Cue spec is XML), so a job file's name says what it holds.
+JOB_SUFFIXES: dict[str, tuple[str, ...]] = {"openjd": (".yaml", ".yml", ".json"), "opencue": (".xml",)}
+
+
 def write_job(job: FarmJob, engine: str, path: Path) -> Path:
     """Write ``job`` for ``engine`` (``openjd`` or ``opencue``) to ``path``."""
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
-    path = check_job_path(path)
+    path = check_job_path(path, engine)
     return write_openjd(job, path) if engine == "openjd" else write_opencue(job, path)
 
 
-def check_job_path(path: Path) -> Path:
-    """``path`` if a job file may be written there: OutputError for a folder, or for a file that
-    is not an earlier job of ours (a shot.toml, a scene, anything the user had)."""
+def check_job_path(path: Path, engine: str | None = None) -> Path:
+    """``path`` if a job file may be written there: OutputError for a folder, for a file that
+    is not an earlier job of ours (a shot.toml, a scene, anything the user had), or for a suffix
+    that is not ``engine``'s (:data:`JOB_SUFFIXES`)."""
     path = Path(path)
+    allowed = JOB_SUFFIXES.get(engine or "", ())
+    if engine is not None and path.suffix.lower() not in allowed:
+        raise OutputError(f"{path}: --engine {engine} writes {' or '.join(allowed)} files, not "
+                          f"{path.suffix or 'a name without a suffix'}; name the job file accordingly")
     if path.is_dir():
         raise OutputError(f"{path}: is a folder; --out names the job file to write")
     if path.exists() and not is_snowpipe_job(path):

@@ -116,3 +116,17 @@ def test08_help_reads_as_plain_text(verb: str, capsys: pytest.CaptureFixture[str
     out = capsys.readouterr().out
     assert exit_info.value.code == 0 and f"usage: snowpipe {verb}" in out
     assert "``" not in out
+
+
+def test09_a_reader_that_stops_early_is_not_an_error() -> None:
+    """`snowpipe info SHOT | head -1` closes the pipe before info has written its report: that is
+    the reader's choice, not an internal error (it was exit 1 with a BrokenPipeError)."""
+    import os
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # nobody will read: the first write fails with EPIPE
+    run = subprocess.run([sys.executable, "-m", "snowpipe", "info", str(REPO / "shots/demo"), "--json"],
+                         stdout=write_end, stderr=subprocess.PIPE, text=True, timeout=120,
+                         env={**os.environ, "PYTHONPATH": str(REPO)})
+    os.close(write_end)
+    assert run.returncode == 0 and "internal error" not in run.stderr, run.stderr

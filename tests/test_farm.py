@@ -347,6 +347,18 @@ def test12_farm_verb_in_process(cube: ShotConfig, tmp_path: Path, capsys: pytest
     assert farm_cli.main([str(tmp_path / "nope"), "--engine", "openjd", "--out", str(out)]) == 2
 
 
+@pytest.mark.parametrize(("engine", "name"), [("openjd", "job.xml"), ("opencue", "job.yaml"), ("opencue", "job.json"),
+                                              ("openjd", "job")])
+def test12b_a_job_file_named_for_the_other_format_is_refused(cube: ShotConfig, tmp_path: Path, engine: str,
+                                                            name: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """A YAML template in job.xml (or a Cue spec in job.yaml) goes to the wrong submitter and
+    fails there: exit 2 naming the suffixes the engine writes, before the scene is read."""
+    assert farm_cli.main([str(cube.shot_dir), "--engine", engine, "--out", str(tmp_path / name)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"--engine {engine} writes" in err, err
+    assert not (tmp_path / name).exists()
+
+
 def test13_farm_verb_subprocess_exit_codes(cube: ShotConfig, tmp_path: Path) -> None:
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     base = [sys.executable, "-m", "snowpipe.cli", "farm", str(cube.shot_dir), "--engine", "openjd"]

@@ -37,6 +37,12 @@ def run_guarded(body: Callable[[], int]) -> int:
     except KeyboardInterrupt:
         print("snowpipe: interrupted", file=sys.stderr)
         return 3
+    except BrokenPipeError:
+        # The reader of stdout went away (`snowpipe info | head -1`): what it read was its choice,
+        # not an error. Point stdout at /dev/null so the interpreter's last flush does not fail too.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
     except Exception as exc:  # noqa: BLE001 - the one place internal errors become exit 1
         log.debug("internal error", exc_info=True)
         print(f"snowpipe: internal error: {type(exc).__name__}: {one_line(str(exc))}", file=sys.stderr)

@@ -43,7 +43,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from snowpipe.config import load_shot
         from snowpipe.farm import FarmJob, check_job_path, estimate_for_shot, write_job
 
-        check_job_path(args.out)  # before the scene is read for the estimate
+        check_job_path(args.out, args.engine)  # before the scene is read for the estimate
         cfg = load_shot(args.shot, args.overrides)
         out_dir = (args.sim_out or cfg.default_out_dir()).absolute()
         job = FarmJob(cfg=cfg, out_dir=out_dir, chunk=args.chunk, threads=args.threads,

@@ -67,7 +67,7 @@ def graceful_stop() -> Iterator[StopFlag]:
         name = signal.Signals(signum).name
         if flag:
             raise FrameAbandoned(f"{name} again: abandoned the current frame; the last checkpoint is intact, "
-                              f"rerun the same command to resume")
+                              f"rerun the same command (without --restart) to resume")
         flag.signal_name = name
         # Logged from a thread: the handler may run in the middle of the main thread's own log
         # write, and a nested write to the same stream fails ("reentrant call").
