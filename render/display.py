@@ -73,9 +73,15 @@ def display_png_stale(exr: Path, png: Path, exposure: tonemap.Exposure) -> bool:
 
 def write_display_png(exr: Path, png: Path, exposure: tonemap.Exposure,
                       linear: np.ndarray | None = None) -> Path:
-    """``png``: the tone-mapped sRGB preview of ``exr`` (or of ``linear``, its pixels in memory)."""
+    """``png``: the tone-mapped sRGB preview of ``exr`` (or of ``linear``, its pixels in memory).
+
+    ``linear`` is first rounded to the EXR's half floats, so that a PNG made as its frame renders
+    and one made later from the EXR (another render chunk, a new exposure) are the same bytes.
+    """
     if linear is None:
         linear, _ = images.read_exr(exr)
+    else:
+        linear = np.asarray(linear, np.float32)[..., :3].astype(np.float16).astype(np.float32)
     attributes = {k: str(v) for k, v in exposure.attributes().items()}
     images.write_uint8(png, tonemap.to_display(linear, exposure.factor), attributes)
     return png

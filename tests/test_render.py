@@ -405,3 +405,16 @@ def test22_a_shorter_turntable_leaves_no_frames_of_the_longer_one(rendered: tupl
             assert name not in names, name
     assert {f"turntable.{n:04d}.exr" for n in (1, 2)} | {f"buildup.{n:04d}.exr" for n in (1, 2, 3)} <= names
     assert "notes.txt" in names and len(shorter.movies) == 2
+
+
+def test23_a_png_from_memory_equals_one_from_its_exr(tmp_path: Path) -> None:
+    """A chunked or resumed render tone-maps some PNGs from the EXR on disk (half floats) and
+    others from the frame in memory (float32); they differed by one 8-bit level. The same frame
+    gives the same PNG bytes either way."""
+    linear = np.random.default_rng(3).gamma(2.0, 0.2, size=(32, 48, 3)).astype(np.float32)
+    exr = tmp_path / "frame.exr"
+    images.write_exr(exr, linear, {})
+    exposure = tonemap.Exposure(factor=1.7, metered_luminance=0.3, source="test")
+    display.write_display_png(exr, tmp_path / "memory.png", exposure, linear)
+    display.write_display_png(exr, tmp_path / "disk.png", exposure)
+    assert (tmp_path / "memory.png").read_bytes() == (tmp_path / "disk.png").read_bytes()
