@@ -22,7 +22,7 @@ from snowpipe.exceptions import CheckpointError, Interrupted, SnowpipeError
 from snowpipe.ingest import SceneGeometry, load_scene
 from snowpipe.plumbing import checkpoint
 from snowpipe.plumbing.lock import EXCLUSIVE, Lease, clear_publishing, mark_publishing, output_lock
-from snowpipe.plumbing.log import log_context, progress_enabled, usd_diagnostics_as_log
+from snowpipe.plumbing.log import held_warnings, log_context, progress_enabled, usd_diagnostics_as_log
 from snowpipe.plumbing.outdir import check_output_folder, prepare_out_dir, remove_if_untouched, remove_temporaries
 from snowpipe.plumbing.resources import check_scale, estimate, voxel_size
 from snowpipe.plumbing.signals import kill_point, kill_point_armed
@@ -139,7 +139,8 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
 
     with log_context(phase="ingest"):
         t0 = time.perf_counter()
-        with usd_diagnostics_as_log(log):
+        # What ingest finds (animated prims, dropped faces, cages) waits for the checks below.
+        with usd_diagnostics_as_log(log), held_warnings("snowpipe.ingest", "snowpipe.geometry") as findings:
             geometry = load_scene(cfg.scene_path, cfg.shot.frames[0])
         lo, hi = geometry.bounds()
         scale_warnings = check_scale(cfg, estimate(cfg, lo, hi, geometry.surface_area(), geometry.up_axis),
@@ -165,6 +166,7 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
                 path.unlink()
         log.info("--restart: discarded any checkpoint under %s and %d published frame files",
                  checkpoint.checkpoint_dir(out_dir), len(stale))
+    findings.emit_held()
     for warning in scale_warnings:
         log.warning("%s", warning)
     info = stage_info(cfg, geometry)

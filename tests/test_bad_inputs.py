@@ -312,9 +312,10 @@ def _write_mesh(folder: Path, points: list, counts: list[int], indices: list[int
 
 def test10_fuzz_mesh_ingest_and_scan_conversion(tmp_path: Path) -> None:
     """Ingest either refuses a mesh with a one-line SnowpipeError naming the file, or gives finite
-    points and in-range triangles that the native scan conversion takes. A well-formed mesh must
-    take the second way and a non-finite point the first (the strategy's own definitions), so
-    neither branch can go unexercised."""
+    points and in-range triangles that the native scan conversion takes. A well-formed mesh with
+    a face of three different points must take the second way (faces that repeat a point have no
+    area and are dropped, so a mesh of only those has nothing to collide with), and a non-finite
+    point the first (the strategy's own definitions), so neither branch can go unexercised."""
     from snowpipe import _native
     from snowpipe.exceptions import SnowpipeError
     from snowpipe.ingest import load_scene
@@ -326,11 +327,15 @@ def test10_fuzz_mesh_ingest_and_scan_conversion(tmp_path: Path) -> None:
     def case(mesh: tuple, up: str) -> None:
         kind, points, counts, indices = mesh
         path = _write_mesh(tmp_path, points, counts, indices, up)
+        starts = np.cumsum([0, *counts])[:-1]
+        has_area = kind == "valid" and any(  # the fan (c0, ck, ck+1) of each face
+            len({indices[start], indices[start + k], indices[start + k + 1]}) == 3
+            for start, count in zip(starts, counts) for k in range(1, count - 1))
         try:
             geometry = load_scene(path)
         except SnowpipeError as exc:
             assert str(path) in str(exc) and "\n" not in str(exc)
-            assert kind != "valid", f"a well-formed mesh was refused: {exc}"
+            assert not has_area, f"a well-formed mesh was refused: {exc}"
             seen["refused"].add(kind)
             return
         assert kind != "nonfinite", "a mesh with a non-finite point was accepted"

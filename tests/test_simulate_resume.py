@@ -335,7 +335,10 @@ def test11_edited_scene_is_refused_until_restart(tmp_path: Path) -> None:
     settings = ["--threads", "2"]
     assert sim(out, shot=shot, settings=settings).returncode == 0
     scene = shot / "scene.usda"
-    scene.write_text(scene.read_text().replace("(0.5, 0.5, 1)", "(0.5, 0.5, 1.5)"))
+    # The edit also gives ingest a finding to report (a subdivision cage): a refused run still
+    # prints its one line, and the finding waits for a run that goes ahead.
+    scene.write_text(scene.read_text().replace("(0.5, 0.5, 1)", "(0.5, 0.5, 1.5)").replace(
+        'def Mesh "Ground"\n{', 'def Mesh "Ground"\n{\n    uniform token subdivisionScheme = "catmullClark"'))
     before = published_files(out)
     run = sim(out, "-q", shot=shot, settings=settings)
     assert run.returncode == 2
@@ -343,6 +346,7 @@ def test11_edited_scene_is_refused_until_restart(tmp_path: Path) -> None:
     assert published_files(out) == before
     run = sim(out, "--restart", shot=shot, settings=settings)
     assert run.returncode == 0, run.stderr
+    assert "subdivision surfaces (first /World/Ground)" in run.stderr
     assert published_files(out)["frames/snow.0002.usdc"] != before["frames/snow.0002.usdc"]
 
 

@@ -89,8 +89,8 @@ class Walk:
     point_instances: int  #: PointInstancer copies walked (nested levels multiply)
     #: Placed prims (paths, first visit) whose shape, pose or instancing may change over time.
     animated: list[str] = field(default_factory=list)
-    #: Placed Meshes (paths, first visit) whose subdivisionScheme is not none: they are walked as
-    #: their control cages, which renderers smooth.
+    #: Placed Meshes (paths, first visit) with an authored subdivisionScheme other than none:
+    #: they are walked as their control cages, which renderers smooth.
     subdivision_cages: list[str] = field(default_factory=list)
 
 
@@ -318,9 +318,12 @@ class _Walker:
         path = str(prim.GetPath())
         if path not in self.animated and (self.moves(prim) or _varies(prim, _SHAPE_ATTRS)):
             self.animated[path] = None
-        if prim.IsA(UsdGeom.Mesh) and UsdGeom.Mesh(prim).GetSubdivisionSchemeAttr().Get(self.time) not in (
-                None, UsdGeom.Tokens.none):
-            self.cages[path] = None
+        if prim.IsA(UsdGeom.Mesh):
+            # Only an authored scheme: USD's fallback is catmullClark, which exporters that mean
+            # polygons often leave unwritten, and usdview draws those as their cages.
+            scheme = UsdGeom.Mesh(prim).GetSubdivisionSchemeAttr()
+            if scheme.HasAuthoredValue() and scheme.Get(self.time) != UsdGeom.Tokens.none:
+                self.cages[path] = None
         self.prim_paths.extend(path + suffix for suffix in frame.suffixes)
         self.prim_types[prim.GetTypeName()] += len(frame.suffixes)
         placement.matrices.append(matrices)

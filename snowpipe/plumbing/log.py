@@ -121,3 +121,40 @@ def usd_diagnostics_as_log(logger: logging.Logger, quiet: bool = False) -> Itera
             for text in texts[USD_DIAGNOSTICS_SHOWN:]:
                 logger.debug("USD: %s", text)
         del delegate
+
+
+class HeldRecords(logging.Handler):
+    """The records :func:`held_warnings` kept back, to be emitted by :meth:`emit_held`."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.DEBUG)
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+    def emit_held(self) -> None:
+        """Emit the held records through their loggers' handlers, in the order they came.
+        (Not ``release``: logging.Handler's own lock release has that name.)"""
+        for record in self.records:
+            logging.getLogger(record.name).handle(record)
+        self.records.clear()
+
+
+@contextmanager
+def held_warnings(*names: str) -> Iterator[HeldRecords]:
+    """Keep back what loggers ``names`` (and their children) log inside the block, so that a run
+    refused by a later check prints only its one error line; the caller emits them (``emit_held``) once
+    its checks have passed (the sim's ingest findings, e.g. animated prims or flipped faces)."""
+    held = HeldRecords()
+    loggers = [logging.getLogger(name) for name in names]
+    saved = [logger.propagate for logger in loggers]
+    for logger in loggers:
+        logger.addHandler(held)
+        logger.propagate = False
+    try:
+        yield held
+    finally:
+        for logger, propagate in zip(loggers, saved):
+            logger.removeHandler(held)
+            logger.propagate = propagate
