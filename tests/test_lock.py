@@ -352,3 +352,42 @@ def test17_an_unreadable_lease_counts_as_live_until_its_mtime_is_a_ttl_old(tmp_p
     os.utime(path, (old, old))
     with output_lock(tmp_path, EXCLUSIVE, "sim") as lease:
         assert lock.holders(tmp_path)[0].token == lease.holder.token
+
+
+def test18_the_last_holder_sweeps_a_dead_shared_lease(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """A render chunk killed on this host leaves its shared lease; the next chunk to finish
+    removes it, so a finished folder has no lock folder and a sim elsewhere need not wait out the
+    TTL. A live holder's lease stays."""
+    dead = exited_pid()
+    forge_lease(tmp_path, "shared.0123456789abcdef.json", pid=dead, pid_start=None, token="0123456789abcdef")
+    with caplog.at_level(logging.WARNING, logger="snowpipe.plumbing.lock"):
+        with output_lock(tmp_path, SHARED, "render"):
+            pass
+    assert not lock.lock_dir(tmp_path).exists()
+    assert any(f"pid {dead}" in r.getMessage() for r in caplog.records)
+    done, thread = held_in_thread(tmp_path, SHARED)
+    try:
+        with output_lock(tmp_path, SHARED, "render"):
+            pass
+        assert len(list(lock.lock_dir(tmp_path).glob("shared.*.json"))) == 1, "the live lease stays"
+    finally:
+        done.set()
+        thread.join()
+
+
+def test19_sigterm_stops_a_render_with_exit_3_and_releases_its_lease(reference: Path, tmp_path: Path) -> None:
+    """A farm preempts a render chunk with SIGTERM: it unwinds like Ctrl-C, exit 3 naming the
+    signal, and leaves no lease (it died on the signal, lease and all)."""
+    out = tmp_path / "out"
+    shutil.copytree(reference, out)
+    proc = subprocess.Popen([sys.executable, "-m", "snowpipe", "render", str(DEMO), "--out", str(out), *SETTINGS,
+                             "--res", "64", "--spp", "16", "--turntable", "24"], cwd=REPO, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while not list((out / "render").glob("*.exr")) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert proc.poll() is None, "the render ended before it could be stopped"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 3 and "interrupted by SIGTERM" in err, err
+    assert not lock.lock_dir(out).exists()

@@ -29,13 +29,16 @@ log = logging.getLogger("snowpipe")
 
 def run_guarded(body: Callable[[], int]) -> int:
     """Run a verb body and turn errors into one stderr line plus the documented exit code."""
+    from snowpipe.plumbing.signals import terminate_as_interrupt
+
     try:
-        return body()
+        with terminate_as_interrupt():
+            return body()
     except (SnowpipeError, FrameAbandoned) as exc:
         print(f"snowpipe: error: {one_line(str(exc))}", file=sys.stderr)
         return exc.exit_code
-    except KeyboardInterrupt:
-        print("snowpipe: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print(f"snowpipe: interrupted{f' by {exc}' if str(exc) else ''}", file=sys.stderr)
         return 3
     except BrokenPipeError:
         # The reader of stdout went away (`snowpipe info | head -1`): what it read was its choice,

@@ -189,6 +189,13 @@ class Lease:
         current = _read(self.path)
         if current is not None and current.holder.token == self.holder.token:
             self.path.unlink(missing_ok=True)
+        # A shared lease whose holder died (a preempted render chunk) would keep the folder
+        # looking busy to a sim on another host until it expired: the last holder sweeps it.
+        for shared in sorted(self.path.parent.glob(_SHARED_GLOB)):
+            found = _read(shared)
+            reason = found.holder.stale_reason() if found is not None else None
+            if reason is not None:
+                _take_over(shared, found, reason)
         try:
             self.path.parent.rmdir()  # the last holder leaves no lock folder behind
         except OSError:

@@ -53,6 +53,26 @@ class StopFlag:
 
 
 @contextmanager
+def terminate_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt, as SIGINT does, so that a farm's preemption unwinds the
+    verb like Ctrl-C: its leases are released and it exits 3 instead of dying on the signal.
+    (:func:`graceful_stop` installs its own handlers inside, for the sim.) Off the main thread,
+    where handlers cannot be installed, nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@contextmanager
 def graceful_stop() -> Iterator[StopFlag]:
     """Handle SIGTERM and SIGINT as described in the module docstring; restore on exit.
 
