@@ -28,7 +28,7 @@ from snowpipe.plumbing.resources import check_scale, estimate, voxel_size
 from snowpipe.plumbing.signals import kill_point, kill_point_armed
 from snowpipe.publish.depthmap import depth_map, depth_stats, ground_heights, open_ground_mask, write_frame_depth
 from snowpipe.publish.layout import frame_published, published_frame_files, published_frames, shot_layer_path
-from snowpipe.publish.stats import frame_record, read_stats, scene_record, write_stats
+from snowpipe.publish.stats import frame_record, read_stats, scene_record, stats_problem, write_stats
 from snowpipe.publish.usd import StageInfo, assemble, publish_frame
 from snowpipe.publish.queue import FrameSnapshot, PublishQueue, take_snapshot
 from snowpipe.publish.vdb import MESH_COVER_VOXELS, snow_mesh, stage_wind_grid, write_frame_vdb
@@ -173,7 +173,9 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
     result = SimulationResult(out_dir=out_dir)
     if ckpt is not None:
         ckpt.published = [f for f in ckpt.published if frame_published(out_dir, f)]
-        if ckpt.finished(publish_from, publish_to) and shot_layer_path(out_dir).is_file():
+        # A damaged stats.json is written again from the checkpoint's records (the resume below).
+        if ckpt.finished(publish_from, publish_to) and shot_layer_path(out_dir).is_file() \
+                and stats_problem(out_dir) is None:
             log.info("frames %d-%d are already published in %s with these settings: nothing to do",
                      publish_from, publish_to, out_dir)
             clear_publishing(out_dir)  # a run killed after its assembly left the mark

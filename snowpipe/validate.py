@@ -28,6 +28,7 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdValidation, UsdVol
 from snowpipe.exceptions import OutputError, one_line
 from snowpipe.plumbing.lock import check_published
 from snowpipe.publish.layout import FIELD_NAMES, FRAMES_DIR, frame_layer_path, shot_layer_path, snow_layer_path
+from snowpipe.publish.stats import stats_problem
 from snowpipe.publish.usd import SNOW_PRIM_PATH, mesh_problems, reload_layers_under
 
 log = logging.getLogger(__name__)
@@ -103,6 +104,9 @@ def validate_output(out_dir: Path) -> ValidationReport:
         check_published(out_dir)
     except OutputError as exc:
         report._problem(str(exc))
+    stats = stats_problem(out_dir)
+    if stats is not None:  # render, dailies and handoff read it
+        report._problem(f"{stats}; rerun the same `snowpipe sim` to write it again from the checkpoint")
     reload_layers_under(out_dir)  # judge the files on disk, not copies this process holds
     shot_stage = _open_stage(shot_layer_path(out_dir), report)
     snow_stage = _open_stage(snow_layer_path(out_dir), report)

@@ -74,7 +74,8 @@ def write_test_vdb(path: Path, grid_names: Sequence[str] = ("snow", "surface")) 
 def build_output(
     tmp_path: Path, frames: Sequence[int] = FRAMES, with_vdbs: bool = True, scene_default_prim: str | None = "World"
 ) -> tuple[Path, StageInfo]:
-    """A complete output folder: scene, one VDB and one layer per frame, then the assembly."""
+    """A complete output folder: scene, one VDB and one layer per frame, the assembly, and a
+    stats.json with the settings and frame records a sim writes (the readers need them)."""
     scene = write_scene(tmp_path / "scene.usda", default_prim=scene_default_prim)
     out = tmp_path / "out" / "shot010"
     info = StageInfo("shot010", scene, "Z", CM, 24.0, frames[0], frames[-1])
@@ -83,6 +84,8 @@ def build_output(
             write_test_vdb(vdb_path(out, frame))
         publish_frame(out, frame, info, mesh_for_frame(frame))
     assemble(out, info, frames)
+    write_stats(out, {"shot": "shot010", "settings": {"shot": {"name": "shot010", "frames": [frames[0], frames[-1]]}},
+                      "frames": [{"frame": frame} for frame in frames]})
     return out, info
 
 
@@ -213,7 +216,7 @@ def test07_assemble_twice_gives_identical_bytes_and_no_leftovers(tmp_path: Path)
     assemble(out, info, FRAMES)
     assert {name: (out / name).read_bytes() for name in names} == first
     # No scratch folder or temporary file survives a successful assemble.
-    assert sorted(p.name for p in out.iterdir()) == sorted(names + ["frames"])
+    assert sorted(p.name for p in out.iterdir()) == sorted(names + ["frames", "stats.json"])
     assert sorted(p.name for p in (out / "frames").iterdir()) == [frame_layer_path(out, f).name for f in FRAMES]
 
 

@@ -546,3 +546,28 @@ def test26_a_box_with_a_flipped_face_is_named_and_collides_closed(tmp_path: Path
         assert len(turned) == (name == "flipped"), run.stderr
     assert "2 triangles of 1 prims (first /box)" in turned[0]
     assert outputs["flipped"]["measured"] == pytest.approx(outputs["clean"]["measured"], rel=1e-9)
+
+
+@pytest.mark.parametrize("damage", ["missing", "not json", "no settings"])
+def test27_a_damaged_stats_json_is_reported_and_rewritten_by_the_same_sim(reference: Path, tmp_path: Path,
+                                                                        damage: str) -> None:
+    """render, dailies and handoff read stats.json: validate names it when it is gone or broken,
+    render says what to do in plain words, and rerunning the same sim (which had "nothing to do")
+    writes it again from the checkpoint's records, as the uninterrupted run wrote it."""
+    from snowpipe.publish.stats import published_metadata
+    from snowpipe.exceptions import SceneError
+
+    out = copy_of(reference, tmp_path)
+    stats = out / "stats.json"
+    if damage == "missing":
+        stats.unlink()
+    else:
+        stats.write_text("{broken" if damage == "not json" else '{"frames": "x"}')
+    assert any("stats.json" in p for p in validate_output(out).problems)
+    with pytest.raises(SceneError, match="rerun the same `snowpipe sim` to write it again") as err:
+        published_metadata(out)
+    assert "NoneType" not in str(err.value)
+    run = sim(out)
+    assert run.returncode == 0, run.stderr
+    assert stats_comparable(stats.read_bytes()) == stats_comparable((reference / "stats.json").read_bytes())
+    assert validate_output(out).problems == []

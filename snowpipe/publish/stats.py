@@ -38,22 +38,39 @@ def read_stats(out_dir: Path) -> dict[str, Any]:
         return {}
 
 
+def stats_problem(out_dir: Path) -> str | None:
+    """Why ``OUT/stats.json`` cannot serve the readers (render's EXR headers, dailies, handoff):
+    missing, not JSON, or without its settings and frame records; None when it can."""
+    path = stats_path(out_dir)
+    try:
+        stats = json.loads(path.read_text())
+    except FileNotFoundError:
+        return f"{path}: missing"
+    except (OSError, ValueError) as exc:
+        return f"{path}: not readable JSON ({type(exc).__name__})"
+    if not isinstance(stats, dict) or not isinstance(stats.get("settings"), dict) \
+            or not isinstance(stats.get("frames"), list):
+        return f"{path}: has no simulated settings or frame records"
+    return None
+
+
 def published_metadata(out_dir: Path) -> dict[str, Any]:
     """The EXR header values a lighting TD looks for, from the settings ``OUT`` was simulated with
     (``stats.json``'s ``settings``), plus the version of snowpipe that renders.
 
     @throw SceneError when ``OUT`` has no stats.json with settings (it was never simulated).
     """
-    settings = read_stats(out_dir).get("settings")
+    problem = stats_problem(out_dir)
+    settings = read_stats(out_dir).get("settings") if problem is None else None
     try:
         return {"snowpipe:shot": settings["shot"]["name"],
                 "snowpipe:temperature_c": float(settings["snow"]["temperature_c"]),
                 "snowpipe:package_radius_m": float(settings["snow"]["package_radius_m"]),
                 "snowpipe:grid_resolution": str(settings["grid"].get("resolution")),
                 "snowpipe:version": __version__}
-    except (TypeError, KeyError) as exc:
-        raise SceneError(f"{stats_path(out_dir)}: no simulated settings ({exc}) [hint: run 'snowpipe sim' "
-                         f"first]") from None
+    except (TypeError, KeyError, ValueError):
+        raise SceneError(f"{problem or f'{stats_path(out_dir)}: its settings lack the shot, snow or grid'}; "
+                         f"rerun the same `snowpipe sim` to write it again from the checkpoint") from None
 
 
 def scene_record(geometry: Any) -> dict[str, Any]:
