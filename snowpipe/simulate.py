@@ -226,7 +226,7 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
         next_package_id=int(ckpt.next_package_id) if resumed else 0, voxel_size_m=float(dx),
         accounting=dict(ckpt.accounting) if resumed else {}, records=records,
         published=sorted(published), assembled=list(ckpt.assembled) if ckpt is not None else [],
-        version=__version__,
+        version=__version__, shot_name=cfg.shot.name,
     )
     if resumed:
         state.files = dict(ckpt.files)

@@ -571,3 +571,19 @@ def test27_a_damaged_stats_json_is_reported_and_rewritten_by_the_same_sim(refere
     assert run.returncode == 0, run.stderr
     assert stats_comparable(stats.read_bytes()) == stats_comparable((reference / "stats.json").read_bytes())
     assert validate_output(out).problems == []
+
+
+def test28_a_renamed_shot_does_not_resume_under_the_new_name(reference: Path, tmp_path: Path) -> None:
+    """shot.name is written into every frame's VDB and layer: resuming after a rename would
+    publish the rest of the shot under another name in the same folder. Refused, naming both
+    names and the fix; --restart publishes it all under the new name."""
+    out = tmp_path / "out"
+    killed = sim(out, env={"SNOWPIPE_TEST_KILL_AT": "trace:3"})
+    assert killed.returncode == -signal.SIGKILL
+    renamed = [*SETTINGS, "--set", "shot.name=renamed"]
+    run = sim(out, settings=renamed)
+    assert run.returncode == 2 and "shot.name is 'renamed', but frames 1-2 were published as 'demo'" in run.stderr
+    # One error line (beside the warning that the killed run's lease is taken over).
+    assert [line for line in run.stderr.splitlines() if "error" in line] == run.stderr.splitlines()[-1:]
+    assert sim(out, "--restart", settings=renamed).returncode == 0
+    assert json.loads((out / "stats.json").read_text())["shot"] == "renamed"

@@ -69,6 +69,8 @@ class Checkpoint:
     assembled: list[int] = field(default_factory=list)  #: frames in the last snow.usda assembly
     version: str = ""
     files: dict[str, str] = field(default_factory=dict)  #: file name -> sha256
+    #: shot.name, which every published VDB and layer carries ("" in older checkpoints)
+    shot_name: str = ""
 
     @property
     def last_frame_done(self) -> int:
@@ -322,6 +324,13 @@ def shot_hash(cfg: ShotConfig) -> str:
 
 def check_settings(cfg: ShotConfig, ckpt: Checkpoint, out_dir: Path) -> None:
     """CheckpointError naming the first setting that differs from the checkpoint's."""
+    if ckpt.shot_name and ckpt.shot_name != cfg.shot.name and ckpt.published:
+        # Not a simulation setting, but the published frames' metadata carries it: a resumed run
+        # would publish the rest of the shot under another name.
+        raise CheckpointError(
+            f"{manifest_path(out_dir)}: shot.name is {cfg.shot.name!r}, but frames "
+            f"{ckpt.published[0]}-{ckpt.published[-1]} were published as {ckpt.shot_name!r}; put the old "
+            f"name back to resume, or rerun with --restart to publish the shot again under the new one")
     changed = changed_setting(ckpt.settings, json.loads(json.dumps(hashed_settings(cfg))))
     if changed is not None:
         raise CheckpointError(
