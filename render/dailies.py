@@ -20,7 +20,7 @@ from render.pipeline import CONTACT_SHEET, RENDER_DIR, finish_shot, read_manifes
 from snowpipe.exceptions import OutputError
 from snowpipe.plumbing.fsutil import atomic_path
 from snowpipe.plumbing.fsutil import atomic_write_text as write_text
-from snowpipe.publish.layout import DEPTH_DIR, stats_path
+from snowpipe.publish.layout import depth_png_path, stats_path
 
 log = logging.getLogger(__name__)
 
@@ -168,9 +168,12 @@ def _card(out_dir: Path, dest: Path, slug: str) -> ShotCard:
         rel = _copy(render_dir / name, media_dir, name, dest)
         if rel:
             card.media[role] = rel
-    depth_maps = sorted((out_dir / DEPTH_DIR).glob("depth.*.png"))
-    if depth_maps:
-        card.media["depth"] = _copy(depth_maps[-1], media_dir, "depth.png", dest) or ""
+    # The shot's last simulated frame's map (stats.json's records), not the last file by name,
+    # which a frame number's digits could sort out of order.
+    frames = [r["frame"] for r in stats.get("frames", []) if isinstance(r, dict) and isinstance(r.get("frame"), int)]
+    last_depth = depth_png_path(out_dir, max(frames)) if frames else None
+    if last_depth is not None and last_depth.is_file():
+        card.media["depth"] = _copy(last_depth, media_dir, "depth.png", dest) or ""
     card.plot_svg = volume_plot_svg(stats.get("frames", []))
     card.depth_plot_svg = depth_plot_svg([("open ground", DEPTH_COLOR, stats.get("frames", []))])
     card.numbers = key_numbers(out_dir, stats, manifest)

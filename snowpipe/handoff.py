@@ -49,7 +49,7 @@ from snowpipe.exceptions import OutputError, SceneError
 from snowpipe.plumbing.fsutil import atomic_path
 from snowpipe.ingest import scene_time_code
 from snowpipe.plumbing.lock import check_published
-from snowpipe.publish.layout import STATS_NAME, frame_layer_path, snow_layer_path
+from snowpipe.publish.layout import STATS_NAME, frame_layer_path, frame_ranges, snow_layer_path
 from snowpipe.publish.usd import SNOW_PRIM_PATH, relative_asset_path, reload_layers_under
 from snowpipe.validate import usd_validation
 
@@ -123,7 +123,7 @@ def write_handoff(out_dir: Path | str, asset: Path | str, layer: Path | str, fra
         frame = frames[-1] if frame is None else int(frame)
         if frame not in frames or not frame_layer_path(out_dir, frame).is_file():
             raise OutputError(f"{frame_layer_path(out_dir, frame)}: frame {frame} is not published in {out_dir} "
-                              f"(published: {_ranges(frames)})")
+                              f"(published: {frame_ranges(frames)})")
     variant = variant if variant is not None else _default_variant(out_dir)
     _check_names(variant_set, variant, prim_name)
 
@@ -333,11 +333,6 @@ def _validate(tmp: Path, layer: Path, snow_path: Sdf.Path, times: list[Usd.TimeC
               or own in e.split(": UnresolvableDependency: ", 1)[1]]
     if errors:
         raise OutputError(f"{layer}: fails USD validation: {errors[0].replace(tmp.name, layer.name)}")
-
-
-def _ranges(frames: list[int]) -> str:
-    return f"{frames[0]}-{frames[-1]}" if frames == list(range(frames[0], frames[-1] + 1)) else \
-        ", ".join(str(f) for f in frames)
 
 
 def _last_line(exc: BaseException) -> str:

@@ -27,7 +27,8 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdValidation, UsdVol
 
 from snowpipe.exceptions import OutputError, one_line
 from snowpipe.plumbing.lock import check_published
-from snowpipe.publish.layout import FIELD_NAMES, FRAMES_DIR, frame_layer_path, shot_layer_path, snow_layer_path
+from snowpipe.publish.layout import (FIELD_NAMES, FRAMES_DIR, frame_layer_path, frame_ranges, shot_layer_path,
+                                     snow_layer_path)
 from snowpipe.publish.stats import stats_problem
 from snowpipe.publish.usd import SNOW_PRIM_PATH, mesh_problems, reload_layers_under
 
@@ -216,16 +217,25 @@ def _run_usd_validators(stage: Usd.Stage, time_codes: list[Usd.TimeCode], report
 def _check_frame_layers(
     out_dir: Path, frames: list[int], snow_stage: Usd.Stage | None, report: ValidationReport
 ) -> set[int]:
-    """Each frame has its layer on disk and a clip in snow.usda, and every clip resolves.
+    """Each frame has its layer on disk and a clip in snow.usda, and every clip resolves. A frame
+    with neither (a ``--frames`` run publishes only its range) is a warning, not a problem.
 
     Returns the frames whose layer exists.
     """
+    prim = snow_stage.GetPrimAtPath(SNOW_PRIM_PATH) if snow_stage is not None else None
+    clips = Usd.ClipsAPI(prim) if prim else None
+    has_clips = clips is not None and bool(clips.GetClipAssetPaths())
+    clip_times = {float(time) for time, _ in clips.GetClipActive()} if has_clips else set()
     present: set[int] = set()
+    unpublished: list[int] = []
     for frame in frames:
         path = frame_layer_path(out_dir, frame)
         report.frame_layers_checked += 1
         if not path.is_file():
-            report._problem(f"frame {frame}: missing layer {path}")
+            if has_clips and float(frame) not in clip_times:
+                unpublished.append(frame)
+            else:
+                report._problem(f"frame {frame}: missing layer {path}")
             continue
         try:
             Sdf.Layer.FindOrOpen(str(path))
@@ -233,17 +243,17 @@ def _check_frame_layers(
             report._problem(f"frame {frame}: {path} is not a readable USD layer ({one_line(str(exc))})")
             continue
         present.add(frame)
+        if has_clips and float(frame) not in clip_times:
+            report._problem(f"frame {frame}: no clip in {snow_layer_path(out_dir)} (rerun `snowpipe sim` to "
+                            f"reassemble snow.usda)")
+    if unpublished:
+        report._warning(f"frames {frame_ranges(unpublished)} of the shot's {frames[0]}-{frames[-1]} are not published "
+                        f"(a `sim --frames` run; the stage holds no snow there)")
     if snow_stage is None:
         return present
-    prim = snow_stage.GetPrimAtPath(SNOW_PRIM_PATH)
-    clips = Usd.ClipsAPI(prim) if prim else None
-    if clips is None or not clips.GetClipAssetPaths():
+    if not has_clips:
         report._problem(f"{snow_layer_path(out_dir)}: {SNOW_PRIM_PATH} has no value clips")
         return present
-    clip_times = {float(time) for time, _ in clips.GetClipActive()}
-    for frame in frames:
-        if float(frame) not in clip_times:
-            report._problem(f"frame {frame}: no clip in {snow_layer_path(out_dir)} (rerun `snowpipe sim` to reassemble snow.usda)")
     for asset in clips.GetClipAssetPaths():
         path = (out_dir / asset.path).resolve()
         if not path.is_file():

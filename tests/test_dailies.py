@@ -176,3 +176,17 @@ def test09_a_folder_with_nothing_published_or_half_published_is_refused(shots: l
         assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
         assert str(bad) in proc.stderr and fragment in proc.stderr, proc.stderr
         assert not dest.exists()
+
+
+def test10_the_card_shows_the_last_simulated_frames_depth_map(shots: list[Path], tmp_path: Path) -> None:
+    """A depth map the sim did not write this time (a longer run's, or a frame number whose
+    digits sort after the last frame's) must not stand for the shot: the card copies the map of
+    stats.json's last frame."""
+    whole = tmp_path / "whole"
+    shutil.copytree(shots[0], whole)
+    maps = sorted((whole / "depth").glob("depth.*.png"))
+    last = maps[-1]
+    shutil.copy(maps[0], whole / "depth" / "depth.9999.png")  # not a frame of this shot
+    dest = tmp_path / "page"
+    write_dailies([whole], dest)
+    assert (dest / "whole" / "depth.png").read_bytes() == last.read_bytes()

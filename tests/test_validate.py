@@ -249,3 +249,21 @@ def test13_a_half_republished_folder_is_reported(tmp_path: Path) -> None:
     lock.write_lease(out / lock.PUBLISHING_MARK, holder)
     report = validate_output(out)
     assert problems_mentioning(report.problems, "half published", f"pid {holder.pid}", "stopped before assembling")
+
+
+def test13_frames_a_frames_run_left_out_are_a_warning_not_a_problem(tmp_path: Path) -> None:
+    """`sim --frames 2-3` publishes and assembles only those frames of a 1-4 shot: validate must
+    not call the folder broken for frames never meant to be there, but say which are absent. A
+    frame the assembly holds and whose layer is gone stays a problem."""
+    out, info = build_output(tmp_path, frames=(2, 3))
+    stage = Usd.Stage.Open(str(out / "shot_snow.usda"))
+    stage.GetRootLayer().startTimeCode, stage.GetRootLayer().endTimeCode = 1, 4
+    stage.GetRootLayer().Save()
+    layer = Sdf.Layer.FindOrOpen(str(out / "snow.usda"))
+    layer.startTimeCode, layer.endTimeCode = 1, 4
+    layer.Save()
+    report = validate_output(out)
+    assert report.problems == [], report.problems
+    assert any("frames 1, 4 of the shot's 1-4 are not published" in w for w in report.warnings), report.warnings
+    frame_layer_path(out, 3).unlink()
+    assert problems_mentioning(validate_output(out).problems, "frame 3", "missing layer")

@@ -69,6 +69,17 @@ def drift_png_path(out_dir: Path | str, frame: int) -> Path:
     return Path(out_dir) / DRIFT_DIR / f"drift.{int(frame):04d}.png"
 
 
+def frame_ranges(frames: list[int]) -> str:
+    """Frame numbers as a reader writes them: ``1-2, 5-6`` for [1, 2, 5, 6], ``3`` for [3]."""
+    runs: list[list[int]] = []
+    for frame in sorted(frames):
+        if runs and frame == runs[-1][1] + 1:
+            runs[-1][1] = frame
+        else:
+            runs.append([frame, frame])
+    return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs)
+
+
 def frame_published(out_dir: Path | str, frame: int) -> bool:
     """Whether ``frame``'s VDB and USD layer are both on disk."""
     return vdb_path(out_dir, frame).is_file() and frame_layer_path(out_dir, frame).is_file()
