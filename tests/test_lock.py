@@ -391,3 +391,19 @@ def test19_sigterm_stops_a_render_with_exit_3_and_releases_its_lease(reference: 
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 3 and "interrupted by SIGTERM" in err, err
     assert not lock.lock_dir(out).exists()
+
+
+def test20_dailies_on_a_folder_a_first_sim_is_writing_names_that_sim(tmp_path: Path) -> None:
+    """Nothing is published yet while the first sim into a folder runs: dailies must say that
+    sim holds it (as render does), not that the folder was never simulated."""
+    out = tmp_path / "out"
+    publisher = start_frozen_sim(out, "publish:2")
+    try:
+        refused = subprocess.run([sys.executable, "-m", "snowpipe", "dailies", str(out), "--out",
+                                  str(tmp_path / "page")], cwd=REPO, capture_output=True, text=True, timeout=120)
+        assert refused.returncode == 2 and f"pid {publisher.pid}" in refused.stderr, refused.stderr
+        assert "run `snowpipe sim` into it first" not in refused.stderr
+        assert not (tmp_path / "page").exists()
+    finally:
+        code, err = resume(publisher)
+    assert code == 0, err

@@ -53,13 +53,6 @@ def dailies_page(out_dirs: Sequence[Path], dest: Path, wait_s: float = 0.0, comp
     missing = [d for d in out_dirs if not Path(d).is_dir()]
     if missing:
         raise SceneError(f"{missing[0]}: output folder not found")
-    # A card for a folder with nothing published, or one a sim left half way, is an empty or
-    # wrong card: bad input, as for --compare.
-    for d in out_dirs:
-        if not shot_layer_path(d).is_file():
-            raise SceneError(f"{d}: not a published snowpipe output (no {shot_layer_path(d).name}); "
-                             f"run `snowpipe sim` into it first")
-        check_published(d)
     dest = Path(dest)
     created = not dest.exists()
     try:
@@ -67,7 +60,16 @@ def dailies_page(out_dirs: Sequence[Path], dest: Path, wait_s: float = 0.0, comp
     except OSError as exc:
         raise OutputError(f"{dest}: cannot write: {exc.strerror or exc}") from None
     try:
+        # The leases first: a folder a sim is still writing for the first time names that sim
+        # (or is waited for with --wait) instead of reading as never simulated.
         with output_locks([(dest, EXCLUSIVE), *((Path(d), SHARED) for d in out_dirs)], "dailies", wait_s):
+            # A card for a folder with nothing published, or one a sim left half way, is an empty
+            # or wrong card: bad input, as for --compare.
+            for d in out_dirs:
+                if not shot_layer_path(d).is_file():
+                    raise SceneError(f"{d}: not a published snowpipe output (no {shot_layer_path(d).name}); "
+                                     f"run `snowpipe sim` into it first")
+                check_published(d)
             if compare:
                 return write_compare(Path(out_dirs[0]), Path(out_dirs[1]), dest)
             return write_dailies(list(out_dirs), dest)

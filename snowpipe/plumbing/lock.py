@@ -324,9 +324,11 @@ def check_published(out_dir: Path | str) -> None:
         return
     lease = _read(lock_dir(Path(out_dir)) / _EXCLUSIVE_NAME)
     running = lease is not None and lease.holder.token == holder.token and lease.holder.stale_reason() is None
-    state = "is publishing it now" if running else "stopped before assembling it"
-    raise OutputError(f"{out_dir}: half published: {holder.describe()} {state}; its frame layers and "
-                      f"snow.usda do not match until that sim is rerun (it resumes) and finishes")
+    if running:
+        raise OutputError(f"{out_dir}: half published: {holder.describe()} is publishing it now; its frame "
+                          f"layers and snow.usda match again once that sim finishes")
+    raise OutputError(f"{out_dir}: half published: {holder.describe()} stopped before assembling it; its frame "
+                      f"layers and snow.usda do not match until that sim is rerun (it resumes) and finishes")
 
 
 # --------------------------------------------------------------------------------------------
