@@ -148,13 +148,16 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
         log.info("scene %s: %d triangles, up %s, %g m/unit", cfg.scene_path, len(geometry.triangles),
                  geometry.up_axis, geometry.meters_per_unit)
         with usd_diagnostics_as_log(log):
-            fingerprint = checkpoint.shot_hash(cfg)
+            inputs = checkpoint.shot_inputs(cfg)
+            fingerprint = checkpoint.shot_hash(cfg, inputs)
         ingest_s = time.perf_counter() - t0
     if ckpt is not None and ckpt.config_hash != fingerprint:
-        raise CheckpointError(
-            f"{checkpoint.manifest_path(out_dir)}: the checkpoint was written for another version of "
-            f"the scene {cfg.scene_path} (or a layer it uses) or of snowpipe or its native build; rerun "
-            f"with --restart to discard it, or use another --out")
+        change = checkpoint.changed_input(ckpt.inputs, inputs)
+        what = (f"{change} since the checkpoint was written" if change else
+                f"the checkpoint was written for another version of the scene {cfg.scene_path} (or a layer it "
+                f"uses) or of snowpipe or its native build")
+        raise CheckpointError(f"{checkpoint.manifest_path(out_dir)}: {what}; rerun with --restart to discard it, "
+                              f"or use another --out")
     if restart:
         checkpoint.discard(out_dir)
         # The discarded run's frames go too: one outside the new range (a shorter shot) or outside
@@ -226,7 +229,7 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
         next_package_id=int(ckpt.next_package_id) if resumed else 0, voxel_size_m=float(dx),
         accounting=dict(ckpt.accounting) if resumed else {}, records=records,
         published=sorted(published), assembled=list(ckpt.assembled) if ckpt is not None else [],
-        version=__version__, shot_name=cfg.shot.name,
+        version=__version__, shot_name=cfg.shot.name, inputs=inputs,
     )
     if resumed:
         state.files = dict(ckpt.files)

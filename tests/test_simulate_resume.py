@@ -342,7 +342,8 @@ def test11_edited_scene_is_refused_until_restart(tmp_path: Path) -> None:
     before = published_files(out)
     run = sim(out, "-q", shot=shot, settings=settings)
     assert run.returncode == 2
-    assert run.stderr.count("\n") == 1 and "another version of the scene" in run.stderr and "--restart" in run.stderr
+    assert run.stderr.count("\n") == 1 and "--restart" in run.stderr
+    assert f"{scene.as_posix()} changed since the checkpoint was written" in run.stderr, "names the edited layer"
     assert published_files(out) == before
     run = sim(out, "--restart", shot=shot, settings=settings)
     assert run.returncode == 0, run.stderr
@@ -368,7 +369,8 @@ def test11b_checkpoint_of_another_native_build_is_refused(tmp_path: Path, monkey
     run_simulation(cfg, out_dir=out, frames=(1, 1), threads=1)
     before = published_files(out)
     monkeypatch.setattr(checkpoint, "build_id", lambda: "0" * 64)
-    with pytest.raises(CheckpointError, match="native build.*--restart"):
+    rebuilt = "the native core was rebuilt since the checkpoint was written.*--restart"
+    with pytest.raises(CheckpointError, match=rebuilt):
         run_simulation(cfg, out_dir=out, frames=(2, 2), threads=1)
     assert published_files(out) == before
 

@@ -71,6 +71,8 @@ class Checkpoint:
     files: dict[str, str] = field(default_factory=dict)  #: file name -> sha256
     #: shot.name, which every published VDB and layer carries ("" in older checkpoints)
     shot_name: str = ""
+    #: shot_inputs (snowpipe version, native build, scene layers' sha256), to name a change
+    inputs: dict[str, str] = field(default_factory=dict)
 
     @property
     def last_frame_done(self) -> int:
@@ -116,20 +118,49 @@ def scene_layer_paths(scene_path: Path) -> list[Path]:
     return sorted(set(p.absolute() for p in paths))
 
 
-def scene_fingerprint(scene_path: Path) -> bytes:
-    """Bytes that change when the scene or any layer/asset it depends on changes.
-
-    The sha256 of each of ``scene_layer_paths``, as ``path\\0sha256\\n``. Call it after the scene
-    ingested cleanly; an unreadable dependency is fingerprinted by its path only.
-    """
-    parts = []
+def scene_digests(scene_path: Path) -> dict[str, str]:
+    """sha256 of each of ``scene_layer_paths`` by POSIX path, in their order ("unreadable" for
+    a dependency that cannot be read). Call it after the scene ingested cleanly."""
+    digests = {}
     for path in scene_layer_paths(scene_path):
         try:
-            digest = sha256_file(path)
+            digests[path.as_posix()] = sha256_file(path)
         except OSError:
-            digest = "unreadable"
-        parts.append(f"{path.as_posix()}\0{digest}\n")
-    return "".join(parts).encode()
+            digests[path.as_posix()] = "unreadable"
+    return digests
+
+
+def scene_fingerprint(scene_path: Path) -> bytes:
+    """Bytes that change when the scene or any layer/asset it depends on changes:
+    :func:`scene_digests` as ``path\\0sha256\\n`` lines."""
+    return _fingerprint_bytes(scene_digests(scene_path))
+
+
+def _fingerprint_bytes(digests: dict[str, str]) -> bytes:
+    return "".join(f"{path}\0{digest}\n" for path, digest in digests.items()).encode()
+
+
+def shot_inputs(cfg: ShotConfig) -> dict[str, str]:
+    """What a checkpoint was simulated from besides its settings, to name what changed: the
+    snowpipe version, the native build's sha256 and each scene layer's (:func:`scene_digests`)."""
+    return {"snowpipe": __version__, "native build": build_id(), **scene_digests(cfg.scene_path)}
+
+
+def changed_input(old: dict[str, str], new: dict[str, str]) -> str | None:
+    """The first input of :func:`shot_inputs` that differs, in words; None when none does (or
+    ``old`` is from a checkpoint that did not record them)."""
+    if not old:
+        return None
+    if old.get("snowpipe") != new.get("snowpipe"):
+        return f"snowpipe {old.get('snowpipe')} then, {new.get('snowpipe')} now"
+    if old.get("native build") != new.get("native build"):
+        return "the native core was rebuilt"
+    for path in sorted(set(old) | set(new)):
+        if old.get(path) != new.get(path):
+            if path not in new:
+                return f"the scene no longer uses {path}"
+            return f"{path} is new to the scene" if path not in old else f"{path} changed"
+    return None
 
 
 def load(out_dir: Path) -> Checkpoint | None:
@@ -309,16 +340,19 @@ def _short(exc: BaseException) -> str:
     return text[-1] if text else type(exc).__name__
 
 
-def shot_hash(cfg: ShotConfig) -> str:
+def shot_hash(cfg: ShotConfig, inputs: dict[str, str] | None = None) -> str:
     """The checkpoint key: settings (config_hash), the shot's last frame, the scene fingerprint
     (scene file and the layers it uses), the snowpipe version and the native build.
 
     The last frame is included because the per-frame snowfall is the shot's total over its frame
-    count (``SimulationSettings.frame_count``): extending a shot changes every frame.
+    count (``SimulationSettings.frame_count``): extending a shot changes every frame. ``inputs``:
+    :func:`shot_inputs`, when the caller has them already.
     """
+    inputs = shot_inputs(cfg) if inputs is None else inputs
+    scene = {path: digest for path, digest in inputs.items() if path not in ("snowpipe", "native build")}
     last = cfg.shot.frames[1]
-    extra = (f"last_frame={last}\0snowpipe={__version__}\0native={build_id()}\0".encode()
-             + scene_fingerprint(cfg.scene_path))
+    extra = (f"last_frame={last}\0snowpipe={inputs['snowpipe']}\0native={inputs['native build']}\0".encode()
+             + _fingerprint_bytes(scene))
     return config_hash(cfg, extra=extra)
 
 
