@@ -453,6 +453,9 @@ def test13_second_signal_abandons_a_frame_within_a_second(tmp_path: Path, signum
         out, DEMO, settings, lambda r: r.get("phase") == "resume", signum)
     assert code == 3, stderr
     assert waited < 1.0, stderr
+    # The last line is the abandonment: the process ends there, without the interpreter's
+    # teardown, which aborted now and then after a frame stopped midway (exit 134, "terminate
+    # called without an active exception") or reported leaked native objects.
     assert "abandoned the current frame" in stderr.splitlines()[-1]
     after = {p.relative_to(out): p.read_bytes() for p in (out / "checkpoint").rglob("*") if p.is_file()}
     assert after == before

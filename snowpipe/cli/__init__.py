@@ -35,6 +35,8 @@ def run_guarded(body: Callable[[], int]) -> int:
         with terminate_as_interrupt():
             return body()
     except (SnowpipeError, FrameAbandoned) as exc:
+        global _abandoned
+        _abandoned = _abandoned or isinstance(exc, FrameAbandoned)
         print(f"snowpipe: error: {one_line(str(exc))}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt as exc:
@@ -59,25 +61,28 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
+#: Whether a verb of this process abandoned a frame (the second SIGINT/SIGTERM).
+_abandoned = False
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``snowpipe`` command; ``argv`` None reads ``sys.argv`` (the process's own command)."""
     code = _dispatch(list(sys.argv[1:] if argv is None else argv))
-    if argv is None and code == FrameAbandoned.exit_code:
-        _exit_now_if_publishing(code)
+    if argv is None and _abandoned:
+        _exit_now(code)
     return code
 
 
-def _exit_now_if_publishing(code: int) -> None:
-    """An abandoned run does not wait for a publish step still writing (snowpipe.publish.queue):
-    it ends here, so that the interpreter's shutdown does not run native destructors under that
-    thread's feet. Its temporary file never gets a final name; the next run sweeps it."""
-    from snowpipe.publish.queue import publishing
-
-    if publishing():
-        logging.shutdown()
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
+def _exit_now(code: int) -> None:
+    """An abandoned run ends here, without the interpreter's teardown: a publish step may still
+    be writing (snowpipe.publish.queue), and tearing the native core down after a frame stopped
+    midway aborted the process now and then ("terminate called without an active exception",
+    exit 134, about one run in seven). Its leases are already released and every file it wrote
+    is complete or a temporary that the next run sweeps."""
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def _dispatch(args: list[str]) -> int:

@@ -40,11 +40,6 @@ ABANDON_WAIT_S = 0.5
 THREAD_NAME = "snowpipe-publish"
 
 
-def publishing() -> bool:
-    """Whether a publish job is still running (one an abandoned run stopped waiting for)."""
-    return any(t.name == THREAD_NAME and t.is_alive() for t in threading.enumerate())
-
-
 class Abandoned(Exception):
     """Raised inside a job by :meth:`PublishQueue.step` once the run abandoned it."""
 
