@@ -158,6 +158,8 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
                 f"uses) or of snowpipe or its native build")
         raise CheckpointError(f"{checkpoint.manifest_path(out_dir)}: {what}; rerun with --restart to discard it, "
                               f"or use another --out")
+    if ckpt is not None:
+        checkpoint.check_shot_name(cfg, ckpt, out_dir)
     if restart:
         checkpoint.discard(out_dir)
         # The discarded run's frames go too: one outside the new range (a shorter shot) or outside

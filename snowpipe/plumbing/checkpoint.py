@@ -36,6 +36,7 @@ from snowpipe.config import ShotConfig, config_hash, hashed_settings
 from snowpipe.core import build_id, native
 from snowpipe.exceptions import CheckpointError
 from snowpipe.plumbing.fsutil import atomic_path, atomic_write_bytes, atomic_write_text, json_default
+from snowpipe.publish.layout import frame_ranges
 
 log = logging.getLogger(__name__)
 
@@ -356,15 +357,20 @@ def shot_hash(cfg: ShotConfig, inputs: dict[str, str] | None = None) -> str:
     return config_hash(cfg, extra=extra)
 
 
-def check_settings(cfg: ShotConfig, ckpt: Checkpoint, out_dir: Path) -> None:
-    """CheckpointError naming the first setting that differs from the checkpoint's."""
+def check_shot_name(cfg: ShotConfig, ckpt: Checkpoint, out_dir: Path) -> None:
+    """CheckpointError when frames were published under another ``shot.name``: not a simulation
+    setting, but every published VDB and layer carries it, so a resumed run would publish the
+    rest of the shot under another name. (Checked once the scene has been read, so that a bad
+    scene is what a bad shot reports.)"""
     if ckpt.shot_name and ckpt.shot_name != cfg.shot.name and ckpt.published:
-        # Not a simulation setting, but the published frames' metadata carries it: a resumed run
-        # would publish the rest of the shot under another name.
         raise CheckpointError(
             f"{manifest_path(out_dir)}: shot.name is {cfg.shot.name!r}, but frames "
-            f"{ckpt.published[0]}-{ckpt.published[-1]} were published as {ckpt.shot_name!r}; put the old "
-            f"name back to resume, or rerun with --restart to publish the shot again under the new one")
+            f"{frame_ranges(ckpt.published)} were published as {ckpt.shot_name!r}; put the old name back to "
+            f"resume, or rerun with --restart to publish the shot again under the new one")
+
+
+def check_settings(cfg: ShotConfig, ckpt: Checkpoint, out_dir: Path) -> None:
+    """CheckpointError naming the first setting that differs from the checkpoint's."""
     changed = changed_setting(ckpt.settings, json.loads(json.dumps(hashed_settings(cfg))))
     if changed is not None:
         raise CheckpointError(
