@@ -82,7 +82,8 @@ def test02_estimate_follows_the_documented_formula(cube: ShotConfig) -> None:
     packages = round(0.25 * patch / (math.pi * 0.05**2 * c_alpha * h))
     assert result == ResourceEstimate(
         voxel_size_m=pytest.approx(0.1), active_voxels=voxels, packages=packages,
-        memory_bytes=voxels * 10 + math.ceil(packages / 20) * 128 + 300 * 1024**2, propagations=packages)
+        memory_bytes=voxels * 10 + math.ceil(packages / 20) * 128 + 300 * 1024**2, propagations=packages,
+        footprint_voxels=pytest.approx(100.0))  # 10 m across at 0.1 m
 
 
 def test03_halving_the_voxel_size_about_quadruples_the_voxels(cube: ShotConfig) -> None:
@@ -137,6 +138,19 @@ def test04b2_the_advice_stays_inside_the_schema(cube: ShotConfig) -> None:
     fixable = cube.replace(**{"grid.voxel_size_m": 1.0, "snow.package_radius_m": 0.1})
     problems = resources.scale_refusals(fixable, estimate(fixable, (-5, -5, 0), (5, 5, 1), 100.0))
     assert any("raise it to at least 0.25 m or make the grid finer" in p for p in problems), problems
+
+
+def test04b3_a_voxel_as_wide_as_the_scene_is_refused(cube: ShotConfig) -> None:
+    """A 5 m voxel over a 2 m scene (a voxel size meant for another scene, or other units) holds
+    nothing of it: refused below the 8 voxels across that grid.resolution itself allows at least,
+    naming the voxel that would give 8. At 8 voxels it runs."""
+    coarse = cube.replace(**{"grid.voxel_size_m": 5.0, "snow.package_radius_m": 10.0})
+    problems = resources.scale_refusals(coarse, estimate(coarse, (-1, -1, 0), (1, 1, 0.5), 12.0))
+    assert any("grid.voxel_size_m = 5 puts 0.4 voxels across the scene's 2 m, under the 8" in p
+               and "at most 0.25 m" in p for p in problems), problems
+    eight = cube.replace(**{"grid.voxel_size_m": 0.25, "snow.package_radius_m": 1.0})
+    assert not any("voxels across" in p for p in
+                   resources.scale_refusals(eight, estimate(eight, (-1, -1, 0), (1, 1, 0.5), 12.0)))
 
 
 def test04c_guard_rails_warn_under_two_voxels(cube: ShotConfig) -> None:

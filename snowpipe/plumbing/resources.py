@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from snowpipe.config import ShotConfig, SnowSection
+from snowpipe.config import GridSection, ShotConfig, SnowSection
 from snowpipe.exceptions import ResourceError, SceneError
 
 log = logging.getLogger(__name__)
@@ -75,6 +75,7 @@ class ResourceEstimate:
     packages: int  # wind packages emitted over the shot
     memory_bytes: int  # peak resident memory estimate of `snowpipe sim`
     propagations: int = 0  # deposit propagations over the shot (PROPAGATIONS_PER_PACKAGE each)
+    footprint_voxels: float = math.inf  # voxels across the scene's largest horizontal extent
 
     @property
     def memory_mib(self) -> int:
@@ -123,7 +124,8 @@ def estimate(cfg: ShotConfig, bounds_min_m: Sequence[float], bounds_max_m: Seque
     per_frame = math.ceil(packages / (last - first + 1))
     memory = active_voxels * BYTES_PER_VOXEL + per_frame * BYTES_PER_PACKAGE + RUNTIME_BYTES
     result = ResourceEstimate(voxel_size_m=voxel, active_voxels=active_voxels, packages=packages,
-                              memory_bytes=memory, propagations=math.ceil(packages * PROPAGATIONS_PER_PACKAGE))
+                              memory_bytes=memory, propagations=math.ceil(packages * PROPAGATIONS_PER_PACKAGE),
+                              footprint_voxels=_horizontal_extent(cfg, bounds_min_m, bounds_max_m) / voxel)
     log.debug("resource estimate for %s: %s (half-width %d voxels, patch %.3g m^2)",
               cfg.shot.name, result, half_width, patch_area)
     return result
@@ -188,6 +190,15 @@ def scale_refusals(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int
                 f"{cfg.path}: snow.package_radius_m = {cfg.snow.package_radius_m:g} is {radius_voxels:.3g} voxels of "
                 f"{est.voxel_size_m:.4g} m, under {MIN_PACKAGE_RADIUS_VOXELS:g}; {raise_it}make the grid finer (or "
                 f"check the scene's metersPerUnit)")
+    fewest = _least_resolution()
+    if est.footprint_voxels < fewest:
+        # The schema's least grid.resolution, reached through a coarse grid.voxel_size_m: the
+        # level set cannot hold the scene, and its snow is the grid's, not the scene's.
+        problems.append(
+            f"{cfg.path}: grid.voxel_size_m = {est.voxel_size_m:g} puts {est.footprint_voxels:.2g} voxels across "
+            f"the scene's {est.footprint_voxels * est.voxel_size_m:.4g} m, under the {fewest} that "
+            f"grid.resolution allows at least; use a voxel of at most "
+            f"{est.footprint_voxels * est.voxel_size_m / fewest:.4g} m (or check the scene's metersPerUnit)")
     if est.propagations > MAX_PROPAGATIONS:
         problems.append(
             f"{cfg.path}: about {est.propagations:.3g} propagations ({est.packages:,} packages) is more than "
@@ -263,6 +274,12 @@ def _coarser_grid(cfg: ShotConfig) -> str:
     if cfg.grid.voxel_size_m is not None:
         return f"raise grid.voxel_size_m (now {cfg.grid.voxel_size_m:g})"
     return f"lower grid.resolution (now {cfg.grid.resolution}) or give a coarser grid.voxel_size_m"
+
+
+def _least_resolution() -> int:
+    """The schema's lower bound on grid.resolution (voxels across the largest extent)."""
+    spec = next(f for f in dataclasses.fields(GridSection) if f.name == "resolution").metadata["spec"]
+    return int(spec.lo)
 
 
 def _largest_package_radius_m() -> float:
