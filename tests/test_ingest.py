@@ -255,7 +255,9 @@ def test05_invisible_guide_and_proxy_are_skipped(tmp_path: Path) -> None:
 
     geometry = load_scene(scene)
     assert geometry.prim_paths == ("/World/plain", "/World/render", "/World/default", "/World/guideGroup/backToRender")
-    assert scene_summary(scene)["skipped"] == {"invisible": 2, "purpose_guide": 2, "purpose_proxy": 1}
+    # Every prim that is not drawn says why, the inactive and the over-only ones too (info shows it).
+    assert scene_summary(scene)["skipped"] == {"inactive": 1, "invisible": 2, "over_only": 1, "purpose_guide": 2,
+                                               "purpose_proxy": 1}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -216,11 +216,10 @@ class _Walker:
         self.cages: dict[str, None] = {}
         self._moving: dict[Sdf.Path, bool] = {}  # prim -> whether its pose may change over time
         self._expanding: list[Sdf.Path] = []  # the PointInstancers being expanded, outermost first
-        # Over-only prims are not drawn; the per-prim specifier test (not PrimIsDefined) lets a
-        # PointInstancer prototype authored as `over` still be walked from its root.
-        self.predicate = Usd.TraverseInstanceProxies(
-            Usd.PrimIsActive & Usd.PrimIsLoaded & Usd.PrimHasDefiningSpecifier
-        )
+        # Every child is looked at, so that the inactive, unloaded and over-only ones (none of
+        # them drawn) are counted as skipped; the per-prim specifier test (not PrimIsDefined)
+        # lets a PointInstancer prototype authored as `over` still be walked from its root.
+        self.predicate = Usd.TraverseInstanceProxies(Usd.PrimAllPrimsPredicate)
 
     def where(self, prim: Usd.Prim) -> str:
         return f"{self.label}: {prim.GetPath()}"
@@ -229,7 +228,12 @@ class _Walker:
 
     def walk_children(self, prim: Usd.Prim, frame: _Frame, state: _Inherited) -> None:
         for child in prim.GetFilteredChildren(self.predicate):
-            self.visit(child, frame, state)
+            reason = ("inactive" if not child.IsActive() else "unloaded" if not child.IsLoaded()
+                      else "over_only" if not child.HasDefiningSpecifier() else None)
+            if reason is None:
+                self.visit(child, frame, state)
+            else:
+                self.skipped[reason] += len(frame.suffixes)
 
     def visit(self, prim: Usd.Prim, frame: _Frame, state: _Inherited) -> None:
         copies = len(frame.suffixes)
