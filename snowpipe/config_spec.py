@@ -171,6 +171,11 @@ def spec_field(spec: Spec, default: Any = REQUIRED) -> Any:
     return dataclasses.field(default=default, metadata={"spec": spec})
 
 
+def field_spec(section: type, name: str) -> Any:
+    """The spec of ``section``'s field ``name`` (its bounds, for a message that quotes them)."""
+    return next(f for f in dataclasses.fields(section) if f.name == name).metadata["spec"]
+
+
 def real(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
          hi_open: bool = False, unit: str = "") -> Number:
     return Number(unit=unit, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open)

@@ -35,7 +35,6 @@ the asset the shot was simulated on, or onto one that places it the same way.
 """
 from __future__ import annotations
 
-import json
 import logging
 import re
 from dataclasses import dataclass
@@ -49,7 +48,8 @@ from snowpipe.exceptions import OutputError, SceneError
 from snowpipe.plumbing.fsutil import atomic_path
 from snowpipe.ingest import scene_time_code
 from snowpipe.plumbing.lock import check_published
-from snowpipe.publish.layout import STATS_NAME, frame_layer_path, frame_ranges, snow_layer_path
+from snowpipe.publish.layout import frame_layer_path, frame_ranges, snow_layer_path
+from snowpipe.publish.stats import read_stats
 from snowpipe.publish.usd import SNOW_PRIM_PATH, relative_asset_path, reload_layers_under
 from snowpipe.validate import usd_validation
 
@@ -184,10 +184,7 @@ def _default_variant(out_dir: Path) -> str:
     """The shot's name (from stats.json, else the folder's), made a valid variant name that is
     not the snow-off variant's: a shot may be called ``none`` or ``-x``, and the user gave no
     --variant to blame."""
-    try:
-        name = str(json.loads((out_dir / STATS_NAME).read_text()).get("shot") or "")
-    except (OSError, ValueError, AttributeError):
-        name = ""
+    name = str(read_stats(out_dir).get("shot") or "")
     name = re.sub(r"[^A-Za-z0-9_-]", "_", name or out_dir.name) or "snow"
     if not _VARIANT_NAME.fullmatch(name):
         name = f"_{name}"
@@ -197,10 +194,7 @@ def _default_variant(out_dir: Path) -> str:
 def _sim_time_code(out_dir: Path, asset_stage: Usd.Stage) -> Usd.TimeCode:
     """The time the sim read its scene at (stats.json's ``scene.time_code``, None for the
     Default time); for output from before it was recorded, the rule the sim then used."""
-    try:
-        scene = json.loads((out_dir / STATS_NAME).read_text()).get("scene") or {}
-    except (OSError, ValueError, AttributeError):
-        scene = {}
+    scene = read_stats(out_dir).get("scene") or {}
     if not isinstance(scene, dict) or "time_code" not in scene:
         return scene_time_code(asset_stage)
     value = scene["time_code"]

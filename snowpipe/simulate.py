@@ -331,7 +331,8 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
                 if bar is not None:
                     bar.close()
                 raise Interrupted(f"{stop.signal_name}: stopped after frame {frame}; the checkpoint in "
-                                  f"{checkpoint.checkpoint_dir(out_dir)} is complete, rerun the same command (without --restart) to resume")
+                                  f"{checkpoint.checkpoint_dir(out_dir)} is complete, rerun the same command "
+                                  f"(without --restart) to resume")
     if bar is not None:
         bar.close()
     with log_context(phase="assemble"):

@@ -15,7 +15,7 @@ does not parse, or whose files are missing or do not match their sha256, is corr
 
 The manifest also records which frames were published and assembled under the same settings,
 so a rerun of a finished shot, or of an already published ``--frames`` range, does nothing.
-This module is core: it never imports ``pxr`` (``scene_fingerprint`` imports it lazily).
+This module is core: it never imports ``pxr`` (``scene_layer_paths`` imports it lazily).
 """
 from __future__ import annotations
 
@@ -129,16 +129,6 @@ def scene_digests(scene_path: Path) -> dict[str, str]:
         except OSError:
             digests[path.as_posix()] = "unreadable"
     return digests
-
-
-def scene_fingerprint(scene_path: Path) -> bytes:
-    """Bytes that change when the scene or any layer/asset it depends on changes:
-    :func:`scene_digests` as ``path\\0sha256\\n`` lines."""
-    return _fingerprint_bytes(scene_digests(scene_path))
-
-
-def _fingerprint_bytes(digests: dict[str, str]) -> bytes:
-    return "".join(f"{path}\0{digest}\n" for path, digest in digests.items()).encode()
 
 
 def shot_inputs(cfg: ShotConfig) -> dict[str, str]:
@@ -350,10 +340,11 @@ def shot_hash(cfg: ShotConfig, inputs: dict[str, str] | None = None) -> str:
     :func:`shot_inputs`, when the caller has them already.
     """
     inputs = shot_inputs(cfg) if inputs is None else inputs
-    scene = {path: digest for path, digest in inputs.items() if path not in ("snowpipe", "native build")}
+    # The scene's layers as `path\0sha256\n` lines: bytes that change when any of them does.
+    scene = "".join(f"{path}\0{digest}\n" for path, digest in inputs.items()
+                    if path not in ("snowpipe", "native build"))
     last = cfg.shot.frames[1]
-    extra = (f"last_frame={last}\0snowpipe={inputs['snowpipe']}\0native={inputs['native build']}\0".encode()
-             + _fingerprint_bytes(scene))
+    extra = f"last_frame={last}\0snowpipe={inputs['snowpipe']}\0native={inputs['native build']}\0{scene}".encode()
     return config_hash(cfg, extra=extra)
 
 

@@ -12,13 +12,13 @@ import logging
 import math
 import os
 import re
-import dataclasses
 from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 
 from snowpipe.config import GridSection, ShotConfig, SnowSection
+from snowpipe.config_spec import field_spec
 from snowpipe.exceptions import ResourceError, SceneError
 
 log = logging.getLogger(__name__)
@@ -106,7 +106,7 @@ def estimate(cfg: ShotConfig, bounds_min_m: Sequence[float], bounds_max_m: Seque
     from snowpipe import core
     from snowpipe.wind import global_wind_sim
 
-    _horizontal_extent(cfg, bounds_min_m, bounds_max_m)  # SceneError: no footprint to fall on
+    extent = _horizontal_extent(cfg, bounds_min_m, bounds_max_m)  # SceneError: no footprint to fall on
     voxel = voxel_size(cfg, bounds_min_m, bounds_max_m)
     plan = core.plan_emission(cfg, voxel, bounds_min_m, bounds_max_m, global_wind_sim(cfg, up_axis))
     exposure = cfg.snow.method == "exposure"
@@ -125,7 +125,7 @@ def estimate(cfg: ShotConfig, bounds_min_m: Sequence[float], bounds_max_m: Seque
     memory = active_voxels * BYTES_PER_VOXEL + per_frame * BYTES_PER_PACKAGE + RUNTIME_BYTES
     result = ResourceEstimate(voxel_size_m=voxel, active_voxels=active_voxels, packages=packages,
                               memory_bytes=memory, propagations=math.ceil(packages * PROPAGATIONS_PER_PACKAGE),
-                              footprint_voxels=_horizontal_extent(cfg, bounds_min_m, bounds_max_m) / voxel)
+                              footprint_voxels=extent / voxel)
     log.debug("resource estimate for %s: %s (half-width %d voxels, patch %.3g m^2)",
               cfg.shot.name, result, half_width, patch_area)
     return result
@@ -184,13 +184,13 @@ def scale_refusals(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int
     if radius_voxels is not None:
         if radius_voxels < MIN_PACKAGE_RADIUS_VOXELS:
             needed = MIN_PACKAGE_RADIUS_VOXELS * est.voxel_size_m
-            raise_it = (f"raise it to at least {needed:.4g} m or " if needed <= _largest_package_radius_m()
+            raise_it = (f"raise it to at least {needed:.4g} m or " if needed <= field_spec(SnowSection, "package_radius_m").hi
                         else "")  # past the schema's limit: the advice would be refused in turn
             problems.append(
                 f"{cfg.path}: snow.package_radius_m = {cfg.snow.package_radius_m:g} is {radius_voxels:.3g} voxels of "
                 f"{est.voxel_size_m:.4g} m, under {MIN_PACKAGE_RADIUS_VOXELS:g}; {raise_it}make the grid finer (or "
                 f"check the scene's metersPerUnit)")
-    fewest = _least_resolution()
+    fewest = int(field_spec(GridSection, "resolution").lo)
     if est.footprint_voxels < fewest:
         # The schema's least grid.resolution, reached through a coarse grid.voxel_size_m: the
         # level set cannot hold the scene, and its snow is the grid's, not the scene's.
@@ -274,18 +274,6 @@ def _coarser_grid(cfg: ShotConfig) -> str:
     if cfg.grid.voxel_size_m is not None:
         return f"raise grid.voxel_size_m (now {cfg.grid.voxel_size_m:g})"
     return f"lower grid.resolution (now {cfg.grid.resolution}) or give a coarser grid.voxel_size_m"
-
-
-def _least_resolution() -> int:
-    """The schema's lower bound on grid.resolution (voxels across the largest extent)."""
-    spec = next(f for f in dataclasses.fields(GridSection) if f.name == "resolution").metadata["spec"]
-    return int(spec.lo)
-
-
-def _largest_package_radius_m() -> float:
-    """The schema's upper bound on snow.package_radius_m."""
-    spec = next(f for f in dataclasses.fields(SnowSection) if f.name == "package_radius_m").metadata["spec"]
-    return float(spec.hi)
 
 
 def format_bytes(n: int) -> str:

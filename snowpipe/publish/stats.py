@@ -31,11 +31,12 @@ def write_stats(out_dir: Path, stats: dict) -> Path:
 
 
 def read_stats(out_dir: Path) -> dict[str, Any]:
-    """``OUT/stats.json``, or {} when it is missing or unreadable."""
+    """``OUT/stats.json``, or {} when it is missing, unreadable or not a JSON object."""
     try:
-        return json.loads(stats_path(out_dir).read_text())
+        stats = json.loads(stats_path(out_dir).read_text())
     except (OSError, ValueError):
         return {}
+    return stats if isinstance(stats, dict) else {}
 
 
 def stats_problem(out_dir: Path) -> str | None:
