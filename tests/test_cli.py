@@ -130,3 +130,14 @@ def test09_a_reader_that_stops_early_is_not_an_error() -> None:
                          env={**os.environ, "PYTHONPATH": str(REPO)})
     os.close(write_end)
     assert run.returncode == 0 and "internal error" not in run.stderr, run.stderr
+
+
+def test10_an_option_value_that_starts_with_a_dash_reaches_its_check(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`--max-memory -1G` is a wrong size, and the user is told so: argparse alone takes '-1G'
+    for an option and says only "expected one argument", which names no reason."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(["sim", str(REPO / "shots/demo"), "--out", str(tmp_path / "o"), "--max-memory", "-1G"])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and "'-1G' is not a size" in err, err
+    assert not (tmp_path / "o").exists()

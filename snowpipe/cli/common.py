@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +12,29 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"snowpipe: error: {self.prog.split()[-1]}: {message}\n")
+
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:  # type: ignore[override]
+        # argparse takes a value that starts with '-' but is no number ('--max-memory -1G') for an
+        # option and says only "expected one argument"; handed over as '--max-memory=-1G' it
+        # reaches the option's own check, whose message says what is wrong with it.
+        return super().parse_known_args(self._attach_dash_values(args), namespace)
+
+    def _attach_dash_values(self, args: Any) -> list[str]:
+        words = list(sys.argv[1:] if args is None else args)
+        attached: list[str] = []
+        index = 0
+        while index < len(words):
+            word = words[index]
+            action = self._option_string_actions.get(word)
+            if (action is not None and action.nargs is None and index + 1 < len(words)
+                    and words[index + 1].startswith("-") and words[index + 1] != "--"
+                    and words[index + 1] not in self._option_string_actions):
+                attached.append(f"{word}={words[index + 1]}")
+                index += 2
+                continue
+            attached.append(word)
+            index += 1
+        return attached
 
 
 def make_parser(verb: str, description: str) -> argparse.ArgumentParser:
