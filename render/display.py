@@ -144,4 +144,5 @@ def write_movie(render_dir: Path, sequence: str, numbers: list[int], exposure: t
                 shot: str, fps: float, dest: Path) -> Path:
     """``dest``: the sequence as H.264 with burn-in; buildup frames held (:func:`buildup_hold`)."""
     hold = buildup_hold(len(numbers), fps) if sequence == "buildup" else 1
-    return make_movie(movie_frames(render_dir, sequence, numbers, exposure, shot), fps, dest, hold)
+    sources = [Path(render_dir) / f"{frame_stem(sequence, n)}.exr" for n in numbers]
+    return make_movie(movie_frames(render_dir, sequence, numbers, exposure, shot), fps, dest, hold, sources)

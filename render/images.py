@@ -110,6 +110,19 @@ def read_metadata(path: Path) -> dict[str, MetadataValue]:
         spec.close()
 
 
+def image_size(path: Path) -> tuple[int, int] | None:
+    """``(width, height)`` from the file's header alone, or None when it cannot be read."""
+    image = oiio.ImageInput.open(str(path))
+    if image is None:
+        oiio.geterror()  # clear it: an unreadable file is the caller's case, not an error here
+        return None
+    try:
+        spec = image.spec()
+        return spec.width, spec.height
+    finally:
+        image.close()
+
+
 def draw_text(pixels: np.ndarray, x: int, y: int, text: str, size: int,
               color: tuple[float, float, float] = (1.0, 1.0, 1.0), align: str = "left",
               shadow: int = 0) -> np.ndarray:
@@ -132,16 +145,24 @@ def _tile(path: Path, label: str) -> np.ndarray:
     return draw_text(tile, 6, height + LABEL_HEIGHT - 6, label, LABEL_FONT_SIZE)
 
 
-def contact_sheet(path: Path, tiles: Sequence[tuple[Path, str]], columns: int = 4) -> None:
-    """A labelled grid of PNG previews, written as one sRGB PNG."""
-    if not tiles:
+def contact_sheet(path: Path, groups: Sequence[Sequence[tuple[Path, str]]], columns: int = 4) -> None:
+    """A labelled grid of PNG previews, written as one sRGB PNG.
+
+    Each group (one sequence) starts on a new row, leaving the rest of its last row empty, so
+    no row mixes two sequences and a reader finds each sequence in its own band.
+    """
+    groups = [list(group) for group in groups if group]
+    if not groups:
         raise RenderError(f"{path}: no frames to put on a contact sheet")
-    cells = [_tile(p, label) for p, label in tiles]
-    columns = min(columns, len(cells))
-    rows = math.ceil(len(cells) / columns)
-    cell_h = max(c.shape[0] for c in cells)
-    sheet = np.zeros((rows * cell_h, columns * TILE_WIDTH, 3), np.uint8)
-    for i, cell in enumerate(cells):
-        top, left = (i // columns) * cell_h, (i % columns) * TILE_WIDTH
-        sheet[top:top + cell.shape[0], left:left + TILE_WIDTH] = cell
+    columns = min(columns, max(len(group) for group in groups))
+    placed: list[tuple[int, int, np.ndarray]] = []  # row, column, cell
+    row = 0
+    for group in groups:
+        for i, (tile_path, label) in enumerate(group):
+            placed.append((row + i // columns, i % columns, _tile(tile_path, label)))
+        row += math.ceil(len(group) / columns)
+    cell_h = max(cell.shape[0] for _, _, cell in placed)
+    sheet = np.zeros((row * cell_h, columns * TILE_WIDTH, 3), np.uint8)
+    for r, c, cell in placed:
+        sheet[r * cell_h:r * cell_h + cell.shape[0], c * TILE_WIDTH:(c + 1) * TILE_WIDTH] = cell
     write_uint8(path, sheet)

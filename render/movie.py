@@ -6,7 +6,7 @@ import logging
 import shutil
 import subprocess
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import numpy as np
 
@@ -16,8 +16,12 @@ from snowpipe.plumbing.fsutil import atomic_path
 log = logging.getLogger(__name__)
 
 
-def make_movie(frames: Iterable[np.ndarray], fps: float, dest: Path, hold: int = 1) -> Path:
+def make_movie(frames: Iterable[np.ndarray], fps: float, dest: Path, hold: int = 1,
+               sources: Sequence[Path | str] | None = None) -> Path:
     """Encode ``frames`` (uint8 RGB, all one size) at ``fps``, each shown ``hold`` times.
+
+    ``sources`` names the file each frame came from, so that a frame of the wrong size is
+    reported by its file rather than by its place in the movie.
 
     yuv420p keeps the movie playable in browsers and QuickTime; it needs even dimensions,
     so odd sizes are padded by one pixel rather than scaled. A keyframe every second keeps
@@ -45,8 +49,7 @@ def make_movie(frames: Iterable[np.ndarray], fps: float, dest: Path, hold: int =
             for frame in itertools.chain([first], frames):
                 if frame.shape[:2] != (height, width):
                     # The render folder holds frames of two resolutions (a later --res on some).
-                    raise RenderInputError(f"{dest}: frame {count} is {frame.shape[1]}x{frame.shape[0]}, the movie "
-                                           f"is {width}x{height}; render every frame at one resolution")
+                    raise RenderInputError(_size_mismatch(dest, count, frame, (width, height), sources))
                 data = np.ascontiguousarray(frame[..., :3], np.uint8).tobytes()
                 for _ in range(max(1, int(hold))):
                     proc.stdin.write(data)
@@ -63,3 +66,14 @@ def make_movie(frames: Iterable[np.ndarray], fps: float, dest: Path, hold: int =
             raise RenderError(f"{dest}: ffmpeg failed: {stderr.strip().splitlines()[-1:] or proc.returncode}")
     log.info("wrote %s (%d frames, each held %d)", dest, count, hold)
     return dest
+
+
+def _size_mismatch(dest: Path, index: int, frame: np.ndarray, size: tuple[int, int],
+                   sources: Sequence[Path | str] | None) -> str:
+    got = f"{frame.shape[1]}x{frame.shape[0]}"
+    expected = f"{size[0]}x{size[1]}"
+    if sources is not None and index < len(sources):
+        return (f"{sources[index]}: {got}, but {Path(dest).name} is {expected} (the size of "
+                f"{Path(sources[0]).name}); render every frame at one resolution")
+    return (f"{dest}: frame {index + 1} of the movie (counting from 1) is {got}, the first is {expected}; "
+            "render every frame at one resolution")

@@ -9,9 +9,14 @@ everything. The turntable is rendered at the last sim frame.
 Each frame writes a scene-linear EXR with the snow matte as channel ``snow.A``, the matte as
 an 8-bit PNG (``<sequence>_snowmatte.NNNN.png``) and a sidecar (``<name>.json``: a hash of the
 settings, metadata and input, and the frame's exposure meter). A frame whose EXR, matte and
-sidecar exist and match is skipped. The tone-mapped PNG of a frame (:mod:`render.display`)
-needs the shot's exposure, which comes from the last buildup frame: a call that renders that
-frame renders it first; otherwise PNGs wait until it exists. Movies and the contact sheet are
+sidecar exist and match is skipped; the input is the content (sha256) of every layer the shot
+composes, the scene's included, wherever it lives. A scene camera (``render.camera``) gives
+the image its film gate's aspect (:func:`image_settings`). A ``frames`` call is refused when
+its image size differs from frames of the shot already rendered outside ``frames``.
+
+The tone-mapped PNG of a frame (:mod:`render.display`) needs the shot's exposure, which comes
+from the last buildup frame: a call that renders that frame renders it first; otherwise PNGs
+wait until it exists. Movies and the contact sheet are
 made when a call covers every frame, or later by :func:`finish_shot` (the dailies step calls it).
 """
 from __future__ import annotations
@@ -19,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import re
 import sys
 import time
@@ -88,15 +94,21 @@ def full_frame_range(info: usdscene.StageInfo, turntable_frames: int) -> tuple[i
     return info.first_frame, max(info.last_frame, info.first_frame + turntable_frames - 1)
 
 
-def _input_fingerprint(out_dir: Path) -> list[tuple[str, int, int]]:
-    """Size and mtime of every published USD layer: a re-published sim re-renders."""
-    render_dir = out_dir / RENDER_DIR
-    return sorted((str(p.relative_to(out_dir)), p.stat().st_size, p.stat().st_mtime_ns)
-                  for p in out_dir.rglob("*.usd*") if render_dir not in p.parents)
+def _input_fingerprint(out_dir: Path) -> list[tuple[str, str]]:
+    """The sha256 of every layer the shot composes (the scene's too, inside OUT or not), by its
+    path relative to OUT: an edited scene or a re-published sim re-renders, and a copy of OUT
+    (new mtimes, same bytes) does not. Paths stay in because which layer says what matters
+    (two sublayers trading contents compose differently)."""
+    fingerprint = []
+    for layer in usdscene.composed_layer_files(out_dir):
+        with open(layer, "rb") as f:
+            digest = hashlib.file_digest(f, "sha256").hexdigest()
+        fingerprint.append((os.path.relpath(layer, out_dir), digest))
+    return fingerprint
 
 
 def _job_hash(job: FrameJob, settings: RenderSettings, metadata: Mapping[str, Any],
-              fingerprint: list[tuple[str, int, int]]) -> str:
+              fingerprint: list[tuple[str, str]]) -> str:
     payload = {"job": [job.sequence, job.number, job.sim_frame, job.angle_deg],
                "settings": settings.pixel_fields(), "metadata": {k: str(v) for k, v in metadata.items()},
                "input": fingerprint}
@@ -162,6 +174,41 @@ class ShotGeometry:
         return lo, hi
 
 
+def image_settings(settings: RenderSettings, stage: Any, info: usdscene.StageInfo) -> RenderSettings:
+    """``settings`` with the resolution the image is rendered at.
+
+    A scene camera's image takes its film gate's aspect: the width from ``resolution`` and the
+    height ``width * verticalAperture / horizontalAperture`` (at the shot's first frame),
+    rounded to an even number for yuv420p movies, so the frame shows the gate, no more and no
+    less. The automatic camera keeps ``resolution`` as given.
+    """
+    if not settings.camera:
+        return settings
+    width, asked = settings.resolution
+    height = max(2, 2 * round(width * usdscene.camera_aspect(stage, settings.camera, info.first_frame) / 2))
+    if height != asked:
+        log.info("%s: %dx%d, the aspect of its film gate (render.resolution asked for %dx%d)",
+                 settings.camera, width, height, width, asked)
+    return settings.replace(resolution=(width, height))
+
+
+def _check_sizes_outside(render_dir: Path, others: list[FrameJob], resolution: tuple[int, int],
+                         frames: tuple[int, int]) -> None:
+    """Refuse a partial render whose image size differs from frames it leaves as they are:
+    the folder would hold two sizes, render.json would describe only some, and no movie could
+    be made of it.
+
+    @throw RenderInputError naming the first such frame's EXR.
+    """
+    for job in others:
+        exr = render_dir / f"{job.stem}.exr"
+        size = images.image_size(exr) if exr.is_file() else None
+        if size is not None and size != tuple(resolution):
+            raise RenderInputError(
+                f"{exr}: rendered at {size[0]}x{size[1]}, but --frames {frames[0]}-{frames[1]} would render "
+                f"{resolution[0]}x{resolution[1]} beside it; render every frame (no --frames) or use another --out")
+
+
 def _rotated_about_up(pose: usdscene.CameraPose, pivot: np.ndarray, up_axis: str,
                       angle_deg: float) -> usdscene.CameraPose:
     up = usdscene.up_vector(up_axis)
@@ -224,9 +271,11 @@ def render_shot(out_dir: Path, settings: RenderSettings, metadata: Mapping[str, 
     stage = usdscene.open_published(out_dir)
     info = usdscene.stage_info(stage)
     render_dir = out_dir / RENDER_DIR
+    settings = image_settings(settings, stage, info)
     every = full_frame_range(info, settings.turntable_frames)
     lo, hi = frames if frames is not None else every
-    selected = [job for job in _jobs(info, settings.turntable_frames) if lo <= job.number <= hi]
+    jobs = _jobs(info, settings.turntable_frames)
+    selected = [job for job in jobs if lo <= job.number <= hi]
     if not selected:
         raise RenderInputError(f"{out_dir}: --frames {lo}-{hi} selects no frame; this shot renders frames "
                                f"{every[0]}-{every[1]}")
@@ -235,6 +284,8 @@ def render_shot(out_dir: Path, settings: RenderSettings, metadata: Mapping[str, 
     for frame in sorted({job.sim_frame for job in selected} & set(missing)):
         raise RenderInputError(f"frame {frame}: missing layer {missing[frame]}; rerun `snowpipe sim` on "
                                f"{out_dir} to publish it again")
+    chosen = set(selected)
+    _check_sizes_outside(render_dir, [job for job in jobs if job not in chosen], settings.resolution, (lo, hi))
     render_dir.mkdir(parents=True, exist_ok=True)
     fingerprint = _input_fingerprint(out_dir)
     result = RenderResult(render_dir, variant="")
@@ -375,7 +426,7 @@ def finish_shot(out_dir: Path, force: bool = False) -> list[Path]:
     shot = str(manifest.get("metadata", {}).get("snowpipe:shot", Path(out_dir).name))
     numbers = sequence_numbers(manifest)
     made: list[Path] = []
-    tiles: list[tuple[Path, str]] = []
+    tiles: list[list[tuple[Path, str]]] = []  # one row group per sequence
     complete = True
     for sequence in SEQUENCES:
         stems = [display.frame_stem(sequence, n) for n in numbers[sequence]]
@@ -391,13 +442,14 @@ def finish_shot(out_dir: Path, force: bool = False) -> list[Path]:
         if force or _stale(movie, pngs):
             display.write_movie(render_dir, sequence, numbers[sequence], exposure, shot, fps, movie)
         made.append(movie)
+        tiles.append([])
         for n in _pick(numbers[sequence], CONTACT_TILES_PER_SEQUENCE):
             label = (f"turntable {display.turntable_angle(n, numbers[sequence]):.0f}°"
                      if sequence == "turntable" else f"frame {n:04d}")
-            tiles.append((render_dir / f"{display.frame_stem(sequence, n)}.png", label))
+            tiles[-1].append((render_dir / f"{display.frame_stem(sequence, n)}.png", label))
     if complete:
         sheet = render_dir / CONTACT_SHEET
-        if force or _stale(sheet, [p for p, _ in tiles]):
+        if force or _stale(sheet, [p for group in tiles for p, _ in group]):
             images.contact_sheet(sheet, tiles)
         made.append(sheet)
     return made

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Usd, UsdGeom
+from pxr import Gf, Usd, UsdGeom, UsdUtils
 
 from render.errors import RenderInputError
 from snowpipe.exceptions import MeshError, SceneError
@@ -84,6 +84,16 @@ def open_published(out_dir: Path) -> Usd.Stage:
     if stage is None:
         raise RenderInputError(f"{path}: USD could not open the published shot layer")
     return stage
+
+
+def composed_layer_files(out_dir: Path) -> list[Path]:
+    """Every layer file the published shot composes, wherever it lives: the shot layer, its
+    sublayers, references, payloads and value clips, so a scene layer outside OUT counts too.
+
+    Assets (textures, VDBs) are left out: the renderer draws none of them.
+    """
+    layers, _, _ = UsdUtils.ComputeAllDependencies(str(shot_layer_path(out_dir)))
+    return sorted({Path(layer.realPath) for layer in layers if layer.realPath})
 
 
 def missing_frame_layers(stage: Usd.Stage) -> dict[int, Path]:
@@ -223,11 +233,38 @@ def bound_of(meshes: list[TriMesh]) -> tuple[np.ndarray, np.ndarray] | None:
         np.max([b[1] for b in boxes], axis=0).astype(np.float64)
 
 
-def usd_camera(stage: Usd.Stage, path: str, frame: float) -> CameraPose:
+def check_camera(stage: Usd.Stage, path: str) -> Usd.Prim:
+    """The camera prim at ``path`` (``render.camera``).
+
+    @throw RenderInputError naming the key and the path when no UsdGeom.Camera is there.
+    """
     prim = stage.GetPrimAtPath(path)
     if not prim or not prim.IsA(UsdGeom.Camera):
-        raise RenderInputError(f"{path}: no UsdGeom.Camera prim at this path")
-    camera: Gf.Camera = UsdGeom.Camera(prim).GetCamera(Usd.TimeCode(frame))
+        raise RenderInputError(f"render.camera = {path!r}: no UsdGeom.Camera prim at this path in "
+                               f"{stage.GetRootLayer().identifier}")
+    return prim
+
+
+def _gf_camera(stage: Usd.Stage, path: str, frame: float) -> Gf.Camera:
+    prim = check_camera(stage, path)
+    return UsdGeom.Camera(prim).GetCamera(Usd.TimeCode(frame))
+
+
+def camera_aspect(stage: Usd.Stage, path: str, frame: float) -> float:
+    """Height over width of the camera's film gate (verticalAperture / horizontalAperture).
+
+    @throw RenderInputError naming the prim when it is no camera or an aperture is not positive.
+    """
+    camera = _gf_camera(stage, path, frame)
+    width, height = camera.horizontalAperture, camera.verticalAperture
+    if not (width > 0 and height > 0):
+        raise RenderInputError(f"{path}: horizontalAperture {width:g} and verticalAperture {height:g} "
+                               "must both be positive")
+    return float(height / width)
+
+
+def usd_camera(stage: Usd.Stage, path: str, frame: float) -> CameraPose:
+    camera = _gf_camera(stage, path, frame)
     matrix = np.array(camera.transform)  # camera-to-world, row-vector convention
     origin = matrix[3, :3]
     forward = -matrix[2, :3]  # USD cameras look down their local -Z, with +Y up

@@ -51,14 +51,17 @@ MAX_FRAME = 1_000_000
 @dataclass(frozen=True)
 class ShotSection:
     # Not only dots: the name is the default output folder's, and "." or ".." would put the
-    # output in out/ itself or in the working folder.
-    name: str = spec_field(Text(pattern=r"[A-Za-z0-9_.-]*[A-Za-z0-9_-][A-Za-z0-9_.-]*",
-                                pattern_text="[A-Za-z0-9_.-]+, not only dots"))
+    # output in out/ itself or in the working folder. At most 64 characters: it goes into file
+    # names (255 bytes) and farm job names (OpenJD allows 128) with snowpipe's own words around it.
+    name: str = spec_field(Text(pattern=r"(?=.{1,64}\Z)[A-Za-z0-9_.-]*[A-Za-z0-9_-][A-Za-z0-9_.-]*",
+                                pattern_text="[A-Za-z0-9_.-]+, not only dots, at most 64 characters"))
     scene: str = spec_field(Text(pattern=r"[^\x00]+", pattern_text="a non-empty path without NUL characters"))
     # Frames start at 0 or later: `--frames A-B` and farm frame ranges cannot spell negatives.
     # The native core counts frames in a 32-bit int; a million is far beyond any shot.
     frames: tuple[int, int] = spec_field(Array(length=2, item=integer(0, MAX_FRAME), ordered=True), (1, 24))
-    fps: float = spec_field(real(0, lo_open=True, unit="frames per second"), 24.0)
+    # The published layers' timeCodesPerSecond and the movies' frame rate: film and video rates
+    # are 12 to 120; past 1000 the buildup movie's hold of each frame (4 s) becomes millions of copies.
+    fps: float = spec_field(real(1.0, 1000.0, unit="frames per second"), 24.0)
     # Always CURRENT_SCHEMA after load: older files are upgraded before validation.
     schema: int = spec_field(integer(0, CURRENT_SCHEMA), CURRENT_SCHEMA)
 
@@ -104,9 +107,15 @@ class WindSection:
     velocity_mps: tuple[float, float, float] = spec_field(
         Array(length=3, item=real(), unit="m/s, stage axes"), (0.0, 0.0, 0.0))
     fluid_resolution: int = spec_field(integer(8, 512, unit="cells across the largest extent"), 64)
-    viscosity_m2ps: float = spec_field(real(0.0, unit="m^2/s"), 1.5e-5)  # air at about 15 C
+    # Air at about 15 C is 1.5e-5. An eddy viscosity standing in for turbulence is of the order
+    # kappa u* z, about 10 m^2/s for u* = 1 m/s at 25 m; beyond that the explicit diffusion's time
+    # step (h^2 / 6 nu) shrinks without bound and the solve never ends.
+    viscosity_m2ps: float = spec_field(real(0.0, 10.0, unit="m^2/s"), 1.5e-5)
     advection: str = spec_field(Choice(options=("semi_lagrangian", "bfecc", "maccormack")), "semi_lagrangian")
-    vorticity_confinement: float = spec_field(real(0.0), 0.0)
+    # Fedkiw, Stam & Jensen 2001's epsilon (force epsilon h N x omega) is of order one; at 2 the
+    # flow past fig12_drift's cube is no longer a cube's (bench/cube_wind.py), and far beyond it
+    # the force feeds itself and the solver diverges.
+    vorticity_confinement: float = spec_field(real(0.0, 1.0), 0.0)
     # "log": the fluid's inflow is the atmospheric boundary layer's log law (roughness
     # drift.roughness_m), velocity_mps being the wind at reference_height_m; saltation needs it,
     # since a uniform inflow gives the wrong u* near the ground. "uniform" keeps every older shot.
@@ -322,6 +331,11 @@ def _suggest(section: str, key: str | None) -> str:
     if key is None:
         match = difflib.get_close_matches(section, list(SECTIONS), n=1)
         return f"; did you mean [{match[0]}]?" if match else f"; sections: {', '.join(SECTIONS)}"
+    # The same key in another section is the likelier slip than a near-miss spelling here:
+    # [grid] fluid_resolution means wind.fluid_resolution, not grid.resolution.
+    exact = [f"{other}.{key}" for other in SECTIONS if other != section and key in _fields(other)]
+    if exact:
+        return f"; did you mean {exact[0]}?"
     match = difflib.get_close_matches(key, list(_fields(section)), n=1)
     if match:
         return f"; did you mean {section}.{match[0]}?"
@@ -374,6 +388,11 @@ def _build(raw: dict[str, Any], sources: dict[str, str], path: Path) -> ShotConf
     """
     file_src = str(path)
     for section, table in raw.items():
+        if section not in SECTIONS and not isinstance(table, dict):
+            # A key written before any [section] header.
+            home = [f"{s}.{section} (under [{s}])" for s in SECTIONS if section in _fields(s)]
+            hint = f"; did you mean {home[0]}?" if home else f"; keys go under a section: {', '.join(SECTIONS)}"
+            raise ConfigError(f"{file_src}: key {_name(section)} = {_show(table)} outside any [section]{hint}")
         if section not in SECTIONS:
             raise ConfigError(f"{file_src}: unknown section [{_name(section)}]{_suggest(section, None)}")
         if not isinstance(table, dict):
@@ -391,7 +410,9 @@ def _check_method_wind(snow: SnowSection, wind: WindSection, sources: dict[str, 
     field around the scene, so that pair is refused rather than silently simplified."""
     if snow.method == "exposure" and wind.mode == "fluid":
         src = sources.get("snow.method", sources.get("wind.mode", default_source))
-        raise ConfigError(f"{src}: snow.method = 'exposure' with wind.mode = 'fluid': the exposure preview "
+        wind_src = sources.get("wind.mode", default_source)
+        wind_from = f" (given in {wind_src})" if wind_src != src else ""
+        raise ConfigError(f"{src}: snow.method = 'exposure' with wind.mode = 'fluid'{wind_from}: the exposure preview "
                           f"tilts the snowfall by a constant wind only; use wind.mode = 'constant' (with "
                           f"wind.velocity_mps) for the preview, or snow.method = 'packages'")
 
@@ -404,10 +425,30 @@ def _check_drift(snow: SnowSection, wind: WindSection, drift: DriftSection, sour
         src = sources.get("wind.profile", sources.get("wind.mode", default_source))
         raise ConfigError(f"{src}: wind.profile = 'log' with wind.mode = {wind.mode!r}: the log profile is the "
                           f"fluid's inflow; use wind.mode = 'fluid' or wind.profile = 'uniform'")
+    if (wind.profile == "log" or drift.mode == "saltation") and wind.reference_height_m <= drift.roughness_m:
+        src = sources.get("wind.reference_height_m", sources.get("drift.roughness_m", default_source))
+        raise ConfigError(f"{src}: wind.reference_height_m = {wind.reference_height_m:g} is not above "
+                          f"drift.roughness_m = {drift.roughness_m:g}: the log law's wind is zero at the roughness "
+                          f"height and meaningless under it; give the wind's height above the snow, e.g. 10")
     if drift.mode == "saltation" and snow.method != "packages":
         src = sources.get("drift.mode", sources.get("snow.method", default_source))
         raise ConfigError(f"{src}: drift.mode = 'saltation' with snow.method = {snow.method!r}: drifting snow "
                           f"moves the packages' landed snow; use snow.method = 'packages' or drift.mode = 'none'")
+
+
+def ignored_settings(cfg: ShotConfig) -> list[str]:
+    """Wind settings that nothing reads with this shot's modes, one line each naming the keys:
+    a velocity under ``wind.mode = "none"``, or drifting snow in calm air, is almost always a
+    mistake (a shot that sets them does so for an effect). Keys that only one ``snow.method``
+    reads are not listed: one shot serves both its preview and its full run."""
+    lines = []
+    if cfg.wind.mode == "none" and any(cfg.wind.velocity_mps):
+        lines.append(f"{cfg.path}: wind.velocity_mps = {_show(_plain(cfg.wind.velocity_mps))} does nothing with "
+                     f"wind.mode = 'none' (the snow falls straight down); set wind.mode = 'constant' or 'fluid'")
+    if cfg.drift.mode == "saltation" and (cfg.wind.mode == "none" or not any(cfg.wind.velocity_mps)):
+        lines.append(f"{cfg.path}: drift.mode = 'saltation' in calm air does nothing: drifting snow needs "
+                     f"wind.mode = 'constant' or 'fluid' with a wind.velocity_mps")
+    return lines
 
 
 # --------------------------------------------------------------------------------------------
@@ -454,6 +495,12 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key, value
 
 
+def _takes_text(dotted: str) -> bool:
+    section, _, key = dotted.partition(".")
+    field = _fields(section).get(key) if section in SECTIONS else None
+    return field is not None and isinstance(field.metadata["spec"], (Text, Choice))
+
+
 def _read_toml(path: Path) -> dict[str, Any]:
     try:
         text = path.read_bytes().decode("utf-8-sig")  # Windows editors start UTF-8 with a BOM
@@ -480,7 +527,7 @@ _USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
 def shot_file(path: Path | str) -> Path:
     """The absolute shot.toml for a shot folder or a shot.toml path."""
     path = Path(path)
-    if path.is_dir():
+    if path.is_dir() and path.name != SHOT_FILE:  # a folder named shot.toml is a mistake to name
         path = path / SHOT_FILE
     return path.absolute()
 
@@ -496,12 +543,16 @@ def load_shot(path: Path | str, overrides: Sequence[str] = ()) -> ShotConfig:
     if toml_path.suffix.lower() in _USD_SUFFIXES:
         raise ConfigError(f"{toml_path}: a USD scene, not a shot; give the shot folder or its {SHOT_FILE}, whose "
                           f"[shot] scene names this file")
+    if toml_path.is_dir():
+        raise ConfigError(f"{toml_path}: a folder, not a shot config file (give a shot folder or its {SHOT_FILE})")
     if not toml_path.is_file():
         raise ConfigError(f"{toml_path}: shot config not found (give a shot folder or its {SHOT_FILE})")
     raw = _upgrade(_read_toml(toml_path), str(toml_path))
     sources: dict[str, str] = {}  # dotted key -> the --set text that gave it
     for text in overrides:
         key, value = parse_override(text)
+        if not isinstance(value, str) and _takes_text(key):
+            value = text.partition("=")[2].strip()  # shot.name=101 names a shot "101", not a number
         _set_dotted(raw, sources, key, value, f"--set {text!r}")
     return _build(raw, sources, toml_path)
 

@@ -26,6 +26,8 @@ def is_int(value: Any) -> bool:
 
 
 def _fmt(number: float) -> str:
+    if isinstance(number, int) and not isinstance(number, bool):
+        return str(number)  # exact: 2**64 - 1 as a float would print 1.8446744073709552e+19
     return str(int(number)) if float(number).is_integer() and abs(number) < 1e15 else repr(float(number))
 
 
@@ -84,9 +86,14 @@ class Number(Spec):
         if self.integer:
             if not is_int(value):
                 raise Invalid(self.allowed())
-        elif not is_number(value) or not math.isfinite(value):
-            raise Invalid(self.allowed())
-        number = int(value) if self.integer else float(value)
+            number = int(value)
+        else:
+            try:  # TOML integers are unbounded: float() of a 400-digit one overflows
+                number = float(value) if is_number(value) else math.nan
+            except OverflowError:
+                number = math.nan
+            if not math.isfinite(number):
+                raise Invalid(self.allowed())
         too_low = self.lo is not None and (number <= self.lo if self.lo_open else number < self.lo)
         too_high = self.hi is not None and (number >= self.hi if self.hi_open else number > self.hi)
         if too_low or too_high:

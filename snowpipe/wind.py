@@ -346,9 +346,7 @@ def make_fluid_wind(cfg: Any, geometry: Any, wind_sim: Sequence[float]) -> Any:
     w = cfg.wind
     dmin, dmax = fluid_domain(*geometry.bounds())
     resolution = w.fluid_resolution
-    ext = np.asarray(dmax) - np.asarray(dmin)
-    h = max(float(ext[0]), float(ext[1])) / max(int(resolution), 1)
-    cells = float(np.prod(np.ceil(ext / h - 1e-9)))
+    cells = fluid_cell_count(dmin, dmax, resolution)
     return FluidWind(
         dmin, dmax, wind_sim, resolution=resolution, viscosity=w.viscosity_m2ps,
         advection=w.advection, vorticity_epsilon=w.vorticity_confinement, cfl=SHOT_CFL,
@@ -359,6 +357,14 @@ def make_fluid_wind(cfg: Any, geometry: Any, wind_sim: Sequence[float]) -> Any:
         classify_hysteresis_voxels=SHOT_CLASSIFY_HYSTERESIS_VOXELS,
         profile_roughness_m=cfg.drift.roughness_m if w.profile == "log" else 0.0,
         profile_reference_height_m=w.reference_height_m).native
+
+
+def fluid_cell_count(domain_min: Sequence[float], domain_max: Sequence[float], resolution: int) -> int:
+    """Cells of the fluid grid over a domain (``fluid_domain``'s corners, metres) when
+    ``resolution`` cells span its largest horizontal extent, as the native solver sizes it."""
+    ext = np.asarray(domain_max, dtype=float) - np.asarray(domain_min, dtype=float)
+    h = max(float(ext[0]), float(ext[1])) / max(int(resolution), 1)
+    return int(np.prod(np.ceil(ext / h - 1e-9)))
 
 
 def global_wind_sim(cfg: Any, up_axis: str) -> np.ndarray:

@@ -141,3 +141,14 @@ def test10_an_option_value_that_starts_with_a_dash_reaches_its_check(
     err = capsys.readouterr().err
     assert exit_info.value.code == 2 and "'-1G' is not a size" in err, err
     assert not (tmp_path / "o").exists()
+
+
+def test11_run_names_a_misspelt_camera_before_it_simulates(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """render.camera is the scene's: a wrong path was found only after the whole simulation, in a
+    line that named neither the key nor the shot. Now run refuses at once, and makes no OUT."""
+    out = tmp_path / "o"
+    assert main(["run", str(REPO / "shots/demo"), "--out", str(out), "-q", "--set", "render.camera=/World/Typo"]) == 2
+    err = capsys.readouterr().err
+    assert "shots/demo/shot.toml: render.camera = '/World/Typo': no UsdGeom.Camera prim" in err, err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()

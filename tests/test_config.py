@@ -78,7 +78,8 @@ INVALID = [
     ("shot", "frames", "[1.0, 2]"), ("shot", "frames", "[-1, 3]"), ("shot", "frames", '"1-24"'),
     ("shot", "frames", "[true, 2]"),
     ("shot", "fps", "0"), ("shot", "fps", "-1.0"), ("shot", "fps", '"24"'), ("shot", "fps", "nan"),
-    ("shot", "fps", "inf"),
+    ("shot", "fps", "inf"), ("shot", "fps", "0.5"), ("shot", "fps", "1001"),
+    ("shot", "name", '"' + "a" * 65 + '"'),
     ("snow", "temperature_c", "0.5"), ("snow", "temperature_c", "-35.1"), ("snow", "temperature_c", '"cold"'),
     ("snow", "temperature_c", "true"),
     ("snow", "package_radius_m", "0"), ("snow", "package_radius_m", "10.5"),
@@ -94,9 +95,10 @@ INVALID = [
     ("wind", "velocity_mps", "[1, 0]"), ("wind", "velocity_mps", '[1, 0, "a"]'),
     ("wind", "velocity_mps", "[1, 0, nan]"), ("wind", "velocity_mps", "1"),
     ("wind", "fluid_resolution", "7"), ("wind", "fluid_resolution", "513"),
-    ("wind", "viscosity_m2ps", "-1e-6"),
+    ("wind", "viscosity_m2ps", "-1e-6"), ("wind", "viscosity_m2ps", "10.5"),
     ("wind", "advection", '"rk4"'),
-    ("wind", "vorticity_confinement", "-0.1"),
+    ("wind", "vorticity_confinement", "-0.1"), ("wind", "vorticity_confinement", "1.01"),
+    ("wind", "vorticity_confinement", "1e300"),
     ("render", "resolution", "15"), ("render", "resolution", "8193"), ("render", "resolution", "[512]"),
     ("render", "resolution", "[512, 8193]"), ("render", "resolution", "[512.0, 512]"),
     ("render", "resolution", "512.0"),
@@ -428,3 +430,58 @@ def test23_a_scene_given_for_the_shot_is_named_as_such(tmp_path: Path) -> None:
     scene.write_text("#usda 1.0\\n")
     with pytest.raises(ConfigError, match=re.escape(f"{scene}: a USD scene, not a shot; give the shot folder")):
         load_shot(scene)
+
+
+def test24_an_integer_too_large_for_a_float_is_a_config_error(tmp_path: Path) -> None:
+    """TOML integers are unbounded: a 400-digit fps was an internal OverflowError (exit 1)."""
+    path = shot_with(tmp_path, "shot", "fps", "9" * 400)
+    with pytest.raises(ConfigError, match=r"shot\.fps = 9{20}.*\.\.\.: expected a finite number in \[1, 1000\]"):
+        load_shot(path)
+
+
+def test25_misplaced_keys_get_the_section_they_belong_to(tmp_path: Path) -> None:
+    """A key that exists, in another section, is the likelier slip than a near spelling here:
+    [grid] fluid_resolution is the wind's (grid.resolution would change the level set), and a
+    key above every [section] header is not a section."""
+    with pytest.raises(ConfigError, match=r"unknown key grid\.fluid_resolution = 3; did you mean wind\.fluid_resolution\?"):
+        load_shot(shot_with(tmp_path / "a", "grid", "fluid_resolution", "3"))
+    with pytest.raises(ConfigError, match=r"unknown key render\.seed = 3; did you mean snow\.seed\?"):
+        load_shot(shot_with(tmp_path / "b", "render", "seed", "3"))
+    path = write_shot(tmp_path / "c", "resolution = 64\n" + MINIMAL)
+    with pytest.raises(ConfigError, match=r"key resolution = 64 outside any \[section\]; did you mean grid\.resolution"):
+        load_shot(path)
+
+
+def test26_a_set_text_key_takes_the_typed_text(tmp_path: Path) -> None:
+    """`--set shot.name=101` names the shot "101": TOML would read 101 as a number, which a name
+    key then refused with a pattern that 101 matches."""
+    path = write_shot(tmp_path, MINIMAL)
+    assert load_shot(path, ["shot.name=101"]).shot.name == "101"
+    assert load_shot(path, ["shot.name=2024-01-01"]).shot.name == "2024-01-01"
+
+
+def test27_a_folder_named_shot_toml_is_named_as_a_folder(tmp_path: Path) -> None:
+    (tmp_path / "shot.toml").mkdir()
+    for given in (tmp_path, tmp_path / "shot.toml"):
+        with pytest.raises(ConfigError) as err:
+            load_shot(given)
+        assert str(err.value) == f"{tmp_path / 'shot.toml'}: a folder, not a shot config file (give a shot folder or its shot.toml)"
+
+
+def test28_a_log_law_below_its_roughness_is_refused(tmp_path: Path) -> None:
+    """u* = kappa U / ln(z / z0) is meaningless for z <= z0 (it came out negative in stats.json)."""
+    path = write_shot(tmp_path, MINIMAL + '[wind]\nmode = "constant"\nvelocity_mps = [6, 0, 0]\n'
+                                          'reference_height_m = 0.0001\n[drift]\nmode = "saltation"\nroughness_m = 0.1\n')
+    with pytest.raises(ConfigError, match=r"wind\.reference_height_m = 0\.0001 is not above drift\.roughness_m = 0\.1"):
+        load_shot(path)
+
+
+def test29_wind_settings_that_nothing_reads_are_named(tmp_path: Path) -> None:
+    """A velocity under wind.mode = "none" and saltation in calm air do nothing; each is named
+    once, and a shot that uses its wind gets no such line."""
+    path = write_shot(tmp_path, MINIMAL + '[wind]\nvelocity_mps = [3, 0, 0]\n[drift]\nmode = "saltation"\n')
+    lines = config.ignored_settings(load_shot(path))
+    assert len(lines) == 2
+    assert "wind.velocity_mps = [3.0, 0.0, 0.0] does nothing with wind.mode = 'none'" in lines[0]
+    assert "drift.mode = 'saltation' in calm air does nothing" in lines[1]
+    assert config.ignored_settings(load_shot(path, ["wind.mode=constant"])) == []

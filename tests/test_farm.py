@@ -153,6 +153,52 @@ def test04b3_a_voxel_as_wide_as_the_scene_is_refused(cube: ShotConfig) -> None:
                    resources.scale_refusals(eight, estimate(eight, (-1, -1, 0), (1, 1, 0.5), 12.0)))
 
 
+
+def test04b4_the_fluid_wind_is_in_the_memory_estimate(cube: ShotConfig) -> None:
+    """wind.mode = "fluid" keeps BYTES_PER_FLUID_CELL (measured, resources.py) per cell of the
+    fluid grid that wind.fluid_domain and fluid_cell_count give, the same cells the solver makes;
+    when the fluid is most of the memory, the refusal says to lower wind.fluid_resolution."""
+    from snowpipe.wind import fluid_cell_count, fluid_domain
+
+    calm = cube.replace(**{"grid.voxel_size_m": 0.1})
+    windy = calm.replace(**{"wind.mode": "fluid", "wind.velocity_mps": [2.0, 0.0, 0.0], "wind.fluid_resolution": 512})
+    lo, hi = (-1, -1, 0), (1, 1, 1)
+    still, fluid = estimate(calm.replace(**{"wind.mode": "constant", "wind.velocity_mps": [2.0, 0.0, 0.0]}), lo, hi, 8.0), \
+        estimate(windy, lo, hi, 8.0)
+    cells = fluid_cell_count(*fluid_domain(lo, hi), 512)
+    assert cells > 512 * 512  # the domain is wider than the scene and has height
+    assert fluid.fluid_bytes == cells * resources.BYTES_PER_FLUID_CELL
+    assert fluid.memory_bytes - still.memory_bytes == fluid.fluid_bytes
+    problems = resources.scale_refusals(windy, fluid, max_memory_bytes=fluid.memory_bytes - 1)
+    assert any("lower wind.fluid_resolution (now 512)" in p for p in problems), problems
+
+
+def test04b5_a_wind_that_lifts_the_snow_is_refused_in_the_stage_axes(cube: ShotConfig) -> None:
+    """An upward wind at least the fall speed keeps every package aloft (a shot of no snow, exit 0,
+    before): refused naming wind.velocity_mps and the stage's up axis. [0, 5, 0] is up on a Y-up
+    stage and horizontal on a Z-up one."""
+    from snowpipe.exceptions import ConfigError
+
+    cfg = cube.replace(**{"grid.voxel_size_m": 0.1, "wind.mode": "constant", "wind.velocity_mps": [0.0, 5.0, 0.0]})
+    with pytest.raises(ConfigError, match=r"wind\.velocity_mps = \[0\.0, 5\.0, 0\.0\] blows 5 m/s up the stage's Y axis, "
+                                          r"at least snow\.fall_speed_mps = 1"):
+        estimate(cfg, (-1, -1, 0), (1, 1, 1), 8.0, up_axis="Y")
+    assert estimate(cfg, (-1, -1, 0), (1, 1, 1), 8.0, up_axis="Z").packages > 0
+
+
+def test04b6_a_deposit_wider_than_the_scene_or_no_package_is_refused(cube: ShotConfig) -> None:
+    """r_wp over half the scene makes one deposit wider than the scene (3.3x the snowfall on open
+    ground, before); a snowfall under one package's snow makes no package (an empty shot, exit 0)."""
+    wide = cube.replace(**{"grid.voxel_size_m": 0.25, "snow.package_radius_m": 2.5})
+    problems = resources.scale_refusals(wide, estimate(wide, (-2, -2, 0), (2, 2, 1), 16.0))
+    assert any("snow.package_radius_m = 2.5 is more than half the scene's 4 m across" in p for p in problems), problems
+    fits = cube.replace(**{"grid.voxel_size_m": 0.25, "snow.package_radius_m": 1.0})
+    assert resources.scale_refusals(fits, estimate(fits, (-2, -2, 0), (2, 2, 1), 16.0)) == []
+    dust = cube.replace(**{"grid.voxel_size_m": 0.25, "snow.package_radius_m": 1.0, "snow.snowfall_depth_m": 1e-7})
+    problems = resources.scale_refusals(dust, estimate(dust, (-2, -2, 0), (2, 2, 1), 16.0))
+    assert any("snow.snowfall_depth_m = 1e-07 over the shot is less than one package's snow" in p for p in problems)
+
+
 def test04c_guard_rails_warn_under_two_voxels(cube: ShotConfig) -> None:
     """Issue 13's two-voxel threshold for r_wp: fig12_buildings' paper settings (r_wp 0.1 m on a
     128 grid over 10 m, 1.28 voxels) pass the checks, which return one warning naming the key and

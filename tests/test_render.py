@@ -379,13 +379,20 @@ def test20_a_new_exposure_makes_the_pngs_stale(rendered: tuple[Path, object]) ->
 
 def test21_frames_of_two_resolutions_make_no_movie(tmp_path: Path) -> None:
     """A render folder whose frames were rendered at two --res values cannot be one movie: that
-    is bad input (dailies exits 2 on it), and no half-written movie is left."""
+    is bad input (dailies exits 2 on it), named by the odd frame's file and both sizes (not by a
+    0-based place in the movie), and no half-written movie is left."""
     from render.movie import make_movie
 
+    images.write_exr(tmp_path / "buildup.0001.exr", np.full((32, 32, 3), 0.2, np.float32), {})
+    images.write_exr(tmp_path / "buildup.0002.exr", np.full((16, 16, 3), 0.2, np.float32), {})
+    exposure = tonemap.Exposure(factor=1.0, metered_luminance=0.2, source="test")
+    with pytest.raises(RenderInputError, match=r"buildup\.0002\.exr: 16x16, but buildup\.mp4 is 32x32 "
+                                               r"\(the size of buildup\.0001\.exr\); render every frame"):
+        display.write_movie(tmp_path, "buildup", [1, 2], exposure, "shot", 24.0, tmp_path / "buildup.mp4")
     frames = [np.zeros((32, 32, 3), np.uint8), np.zeros((16, 16, 3), np.uint8)]
-    with pytest.raises(RenderInputError, match=r"frame 1 is 16x16, the movie is 32x32; render every frame"):
+    with pytest.raises(RenderInputError, match=r"frame 2 of the movie \(counting from 1\) is 16x16"):
         make_movie(frames, 24.0, tmp_path / "mixed.mp4")
-    assert list(tmp_path.iterdir()) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["buildup.0001.exr", "buildup.0002.exr"]
 
 
 def test22_a_shorter_turntable_leaves_no_frames_of_the_longer_one(rendered: tuple[Path, object],

@@ -3,8 +3,10 @@
 Frame numbers (so farm chunks compose): buildup frames are numbered by sim frame; the
 turntable frames are numbered on the same timeline from the shot's first frame and show the
 last sim frame. ``--frames A-B`` renders every buildup and turntable frame numbered in
-[A, B]; frames already rendered with the same settings are skipped. Movies and the contact
-sheet are written when the range covers every frame (or later by ``snowpipe dailies``).
+[A, B]; frames already rendered with the same settings and input layers are skipped, and a
+range at another image size than the frames it leaves is refused. With ``render.camera`` the
+image height follows the camera's film gate. Movies and the contact sheet are written when the
+range covers every frame (or later by ``snowpipe dailies``).
 Chunks hold OUT's shared lock, so they run side by side but never beside a ``sim``; a folder
 that a sim left half published is refused.
 """
@@ -32,7 +34,9 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         help="render only frames numbered A..B (buildup: sim frames; turntable: "
                              "numbered from the shot's first frame)")
     parser.add_argument("--turntable", type=int, default=None, metavar="N", help="turntable frame count")
-    parser.add_argument("--res", type=int, default=None, metavar="W", help="image width; height keeps the aspect")
+    parser.add_argument("--res", type=int, default=None, metavar="W",
+                        help="image width; the height keeps render.resolution's aspect (with "
+                             "render.camera: the camera's film gate's)")
     parser.add_argument("--spp", type=int, default=None, metavar="S", help="samples per pixel")
     parser.add_argument("--variant", default=None, choices=("auto", "cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb"),
                         help="Mitsuba variant (default: the shot's render.variant)")

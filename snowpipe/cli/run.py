@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 from snowpipe.cli import run_guarded
 from snowpipe.cli.common import add_lock_wait, add_overrides, add_scale_guards, add_shot, add_threads, make_parser, path
@@ -51,12 +51,18 @@ def run_shot(shot: str | Path, out_dir: Path | None = None, overrides: Sequence[
     from snowpipe.cli.dailies import dailies_page
     from snowpipe.cli.render import render_published, settings_from_config
     from snowpipe.config import load_shot
+    from snowpipe.exceptions import ConfigError
     from snowpipe.plumbing.lock import EXCLUSIVE, output_lock
     from snowpipe.plumbing.log import progress_enabled
     from snowpipe.plumbing.signals import graceful_stop
     from snowpipe.simulate import output_folder, run_simulation
 
-    cfg = load_shot(shot, overrides)
+    try:
+        cfg = load_shot(shot, overrides)
+    except ConfigError as exc:  # --preview's override is no --set that the user typed
+        raise ConfigError(str(exc).replace(f"--set {PREVIEW_OVERRIDE!r}", "--preview")) from None
+    if render and cfg.render.camera:
+        _check_camera_before_the_sim(cfg)
     with output_folder(cfg, out_dir, restart) as out, output_lock(out, EXCLUSIVE, "run", wait_s):
         with graceful_stop() as stop:
             result = run_simulation(cfg, out_dir=out, threads=threads, restart=restart, stop=stop, force=force)
@@ -65,6 +71,27 @@ def run_shot(shot: str | Path, out_dir: Path | None = None, overrides: Sequence[
         render_published(out, settings_from_config(cfg), threads=threads,
                          progress=progress_enabled())
         return dailies_page([out], out / "dailies")
+
+
+def _check_camera_before_the_sim(cfg: Any) -> None:
+    """A misspelt render.camera would otherwise be found after the whole simulation. The camera
+    is the scene's (the published shot layer references it), so the scene is where to look; a
+    scene that does not open is left to the sim's ingest, which names what is wrong with it."""
+    from pxr import Tf, Usd
+
+    from render.errors import RenderInputError
+    from render.usdscene import check_camera
+    from snowpipe.exceptions import ConfigError
+
+    try:
+        stage = Usd.Stage.Open(str(cfg.scene_path))
+    except Tf.ErrorException:
+        return
+    try:
+        if stage is not None:
+            check_camera(stage, cfg.render.camera)
+    except RenderInputError as exc:
+        raise ConfigError(f"{cfg.path}: {exc}") from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -19,7 +19,7 @@ import numpy as np
 
 from snowpipe.config import GridSection, ShotConfig, SnowSection
 from snowpipe.config_spec import field_spec
-from snowpipe.exceptions import ResourceError, SceneError
+from snowpipe.exceptions import ConfigError, ResourceError, SceneError
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +45,13 @@ BYTES_PER_VOXEL = 10
 # step count = about 88 B with padding) times about 1.5 for std::vector growth. A frame emits
 # its share of the shot's packages at once and traces them; the queue holds no more than that.
 BYTES_PER_PACKAGE = 128
+
+# One cell of the fluid wind (wind.mode = "fluid", native/fluid.h): face velocities, their advected
+# copy, the mean over the averaging steps and the pressure solve's vectors and multigrid levels.
+# Measured: the demo at wind.fluid_resolution = 96 (294,912 cells, semi-Lagrangian) peaked 81.5 MB
+# above the same shot without wind, 283 B a cell; vorticity confinement keeps four more fields
+# per cell (80 B), and the estimate stays on the high side.
+BYTES_PER_FLUID_CELL = 384
 
 # Fixed cost of the process: Python, numpy, usd-core and the loaded scene's USD layers.
 RUNTIME_BYTES = 300 * 1024**2
@@ -76,6 +83,7 @@ class ResourceEstimate:
     memory_bytes: int  # peak resident memory estimate of `snowpipe sim`
     propagations: int = 0  # deposit propagations over the shot (PROPAGATIONS_PER_PACKAGE each)
     footprint_voxels: float = math.inf  # voxels across the scene's largest horizontal extent
+    fluid_bytes: int = 0  # the fluid wind's share of memory_bytes (wind.mode = "fluid")
 
     @property
     def memory_mib(self) -> int:
@@ -108,7 +116,15 @@ def estimate(cfg: ShotConfig, bounds_min_m: Sequence[float], bounds_max_m: Seque
 
     extent = _horizontal_extent(cfg, bounds_min_m, bounds_max_m)  # SceneError: no footprint to fall on
     voxel = voxel_size(cfg, bounds_min_m, bounds_max_m)
-    plan = core.plan_emission(cfg, voxel, bounds_min_m, bounds_max_m, global_wind_sim(cfg, up_axis))
+    wind = global_wind_sim(cfg, up_axis)
+    if wind[2] >= cfg.snow.fall_speed_mps:
+        # The packages would rise out of the patch and every one be lost: a shot that publishes
+        # no snow, most often a wind written in Z-up axes for a Y-up stage.
+        raise ConfigError(
+            f"{cfg.path}: wind.velocity_mps = {list(cfg.wind.velocity_mps)} blows {wind[2]:g} m/s up the stage's "
+            f"{up_axis} axis, at least snow.fall_speed_mps = {cfg.snow.fall_speed_mps:g}: the snow never falls; "
+            f"the velocity is in the stage's axes (its up axis is {up_axis})")
+    plan = core.plan_emission(cfg, voxel, bounds_min_m, bounds_max_m, wind)
     exposure = cfg.snow.method == "exposure"
     if exposure:  # no packages, and a band for the renormalization only (snowpipe.exposure)
         from snowpipe.exposure import HALF_WIDTH_VOXELS as half_width
@@ -122,10 +138,16 @@ def estimate(cfg: ShotConfig, bounds_min_m: Sequence[float], bounds_max_m: Seque
     packages = 0 if exposure else int(plan["total_packages"])
     first, last = cfg.shot.frames
     per_frame = math.ceil(packages / (last - first + 1))
-    memory = active_voxels * BYTES_PER_VOXEL + per_frame * BYTES_PER_PACKAGE + RUNTIME_BYTES
+    fluid = 0
+    if cfg.wind.mode == "fluid":
+        from snowpipe.wind import fluid_cell_count, fluid_domain
+
+        cells = fluid_cell_count(*fluid_domain(bounds_min_m, bounds_max_m), cfg.wind.fluid_resolution)
+        fluid = cells * BYTES_PER_FLUID_CELL
+    memory = active_voxels * BYTES_PER_VOXEL + per_frame * BYTES_PER_PACKAGE + RUNTIME_BYTES + fluid
     result = ResourceEstimate(voxel_size_m=voxel, active_voxels=active_voxels, packages=packages,
                               memory_bytes=memory, propagations=math.ceil(packages * PROPAGATIONS_PER_PACKAGE),
-                              footprint_voxels=extent / voxel)
+                              footprint_voxels=extent / voxel, fluid_bytes=fluid)
     log.debug("resource estimate for %s: %s (half-width %d voxels, patch %.3g m^2)",
               cfg.shot.name, result, half_width, patch_area)
     return result
@@ -177,8 +199,10 @@ def available_memory_bytes() -> int | None:
 
 def scale_refusals(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int | None = None) -> list[str]:
     """Why the shot is out of scale for one machine, one line each saying what to change: r_wp
-    under MIN_PACKAGE_RADIUS_VOXELS voxels, more than MAX_PROPAGATIONS estimated propagations, or
-    the memory estimate above ``max_memory_bytes`` or the machine's MemAvailable."""
+    under MIN_PACKAGE_RADIUS_VOXELS voxels or over half the scene, a snowfall that makes no
+    package, fewer voxels across the scene than grid.resolution allows, more than MAX_PROPAGATIONS
+    estimated propagations, or the memory estimate above ``max_memory_bytes`` or the machine's
+    MemAvailable."""
     problems = []
     radius_voxels = _package_radius_voxels(cfg, est)
     if radius_voxels is not None:
@@ -190,6 +214,19 @@ def scale_refusals(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int
                 f"{cfg.path}: snow.package_radius_m = {cfg.snow.package_radius_m:g} is {radius_voxels:.3g} voxels of "
                 f"{est.voxel_size_m:.4g} m, under {MIN_PACKAGE_RADIUS_VOXELS:g}; {raise_it}make the grid finer (or "
                 f"check the scene's metersPerUnit)")
+        footprint_m = est.footprint_voxels * est.voxel_size_m
+        if cfg.snow.package_radius_m > footprint_m / 2:
+            # One deposit would be wider than the scene: its shape function, not the scene,
+            # would shape the snow (and the patch holds a handful of packages).
+            problems.append(
+                f"{cfg.path}: snow.package_radius_m = {cfg.snow.package_radius_m:g} is more than half the scene's "
+                f"{footprint_m:.4g} m across, so one package's deposit is wider than the scene; use at most "
+                f"{footprint_m / 2:.4g} m (a few voxels is usual), or check the scene's metersPerUnit")
+    if cfg.snow.method == "packages" and est.packages == 0:
+        problems.append(
+            f"{cfg.path}: snow.snowfall_depth_m = {cfg.snow.snowfall_depth_m:g} over the shot is less than one "
+            f"package's snow, so nothing would fall; raise it, or lower snow.package_radius_m (now "
+            f"{cfg.snow.package_radius_m:g})")
     fewest = int(field_spec(GridSection, "resolution").lo)
     if est.footprint_voxels < fewest:
         # The schema's least grid.resolution, reached through a coarse grid.voxel_size_m: the
@@ -216,8 +253,8 @@ def scale_refusals(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int
         if est.memory_bytes > limit:
             problems.append(
                 f"{cfg.path}: estimated memory {format_bytes(est.memory_bytes)} ({est.active_voxels} voxels of "
-                f"{est.voxel_size_m:.4g} m, {est.packages} packages) exceeds {what}; {_coarser_grid(cfg)}, or "
-                f"raise snow.package_radius_m (now {cfg.snow.package_radius_m:g})")
+                f"{est.voxel_size_m:.4g} m, {est.packages} packages{_fluid_share(est)}) exceeds {what}; "
+                f"{_less_memory(cfg, est)}")
             break
     return problems
 
@@ -227,9 +264,10 @@ def scale_warnings(cfg: ShotConfig, est: ResourceEstimate) -> list[str]:
     between MIN_PACKAGE_RADIUS_VOXELS and RESOLVED_PACKAGE_RADIUS_VOXELS voxels; a snowfall
     thinner than the mesh's least cover (``MESH_COVER_VOXELS``), so that the published mesh is
     thicker than the snow that fell everywhere it lies."""
+    from snowpipe.config import ignored_settings
     from snowpipe.publish.vdb import MESH_COVER_VOXELS
 
-    warnings = []
+    warnings = ignored_settings(cfg)
     radius_voxels = _package_radius_voxels(cfg, est)
     if radius_voxels is not None and MIN_PACKAGE_RADIUS_VOXELS <= radius_voxels < RESOLVED_PACKAGE_RADIUS_VOXELS:
         finer = est.voxel_size_m * radius_voxels / RESOLVED_PACKAGE_RADIUS_VOXELS
@@ -244,8 +282,9 @@ def scale_warnings(cfg: ShotConfig, est: ResourceEstimate) -> list[str]:
         warnings.append(
             f"{cfg.path}: snow.snowfall_depth_m = {cfg.snow.snowfall_depth_m:g} is thinner than a voxel of "
             f"{est.voxel_size_m:.4g} m: the published mesh shows every layer at least {cover_m:.4g} m thick, "
-            f"so the snow looks deeper than it fell; a voxel of at most {cfg.snow.snowfall_depth_m:.4g} m (a "
-            f"finer grid) resolves it")
+            f"so the snow looks deeper than it fell" + (
+                f"; a voxel of at most {cfg.snow.snowfall_depth_m:.4g} m (a finer grid) resolves it"
+                if cfg.snow.snowfall_depth_m >= field_spec(GridSection, "voxel_size_m").lo else ""))
     return warnings
 
 
@@ -267,6 +306,20 @@ def check_scale(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int | 
 def _package_radius_voxels(cfg: ShotConfig, est: ResourceEstimate) -> float | None:
     """r_wp in voxels; None for the exposure method, which has no packages."""
     return None if cfg.snow.method == "exposure" else cfg.snow.package_radius_m / est.voxel_size_m
+
+
+def _fluid_share(est: ResourceEstimate) -> str:
+    return f", {format_bytes(est.fluid_bytes)} of fluid wind" if est.fluid_bytes else ""
+
+
+def _less_memory(cfg: ShotConfig, est: ResourceEstimate) -> str:
+    """What to change for less memory, the largest share first. The level sets' band is about
+    ceil(r_wp / voxel) + 3 voxels each side, so a smaller r_wp, not a larger, narrows it."""
+    grid = (f"{_coarser_grid(cfg)}, or lower snow.package_radius_m (now {cfg.snow.package_radius_m:g}), "
+            f"which narrows the level sets' band")
+    if est.fluid_bytes > est.memory_bytes / 2:
+        return f"lower wind.fluid_resolution (now {cfg.wind.fluid_resolution}), or {grid}"
+    return grid
 
 
 def _coarser_grid(cfg: ShotConfig) -> str:
