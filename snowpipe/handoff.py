@@ -29,21 +29,26 @@ is published in the sim scene's world space, in its units and up axis. Under the
 default prim it would pick up that prim's transform, so the variant's ``xformOp:transform``
 undoes the default prim's pose (at the time the sim read its scene, from stats.json)
 and converts the snow's units and axes to the asset's. The snow then follows the asset
-wherever it is placed. The layer is validated (UsdCore, UsdGeom, UsdUtils) before it is
-renamed into place. The sim scene's world space is assumed to be the asset's: hand off onto
-the asset the shot was simulated on, or onto one that places it the same way.
+wherever it is placed. The layer is validated (UsdCore, UsdGeom, UsdUtils), and every VDB it
+points at is checked to open with its grids, before it is renamed into place. Its
+customLayerData records a digest of its content, so a rerun replaces it only while nobody has
+edited it (or with ``force``). The sim scene's world space is assumed to be the asset's: hand
+off onto the asset the shot was simulated on, or onto one that places it the same way.
 """
 from __future__ import annotations
 
+import hashlib
 import logging
 import re
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdVol, Vt
 
 from snowpipe import __version__, units
+from snowpipe.core import native
 from snowpipe.exceptions import OutputError, SceneError
 from snowpipe.plumbing.fsutil import atomic_path
 from snowpipe.ingest import scene_time_code
@@ -51,7 +56,7 @@ from snowpipe.plumbing.lock import check_published
 from snowpipe.publish.layout import frame_layer_path, frame_ranges, snow_layer_path
 from snowpipe.publish.stats import read_stats
 from snowpipe.publish.usd import SNOW_PRIM_PATH, relative_asset_path, reload_layers_under
-from snowpipe.validate import usd_validation
+from snowpipe.validate import usd_validation, vdb_grid_names
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +66,9 @@ DEFAULT_PRIM_NAME = "Snow"
 _VARIANT_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]*")
 #: customLayerData key that marks a layer as written by this module (it may be rewritten).
 PROVENANCE_KEY = "snowpipe"
+#: Key in the provenance dictionary: sha256 of the layer as written, the digest itself left out
+#: (:func:`layer_digest`). A rerun compares it to tell an untouched layer from an edited one.
+DIGEST_KEY = "digest"
 
 
 @dataclass(frozen=True)
@@ -100,17 +108,21 @@ def snow_to_asset_matrix(snow_up: str, snow_mpu: float, asset_up: str, asset_mpu
 
 def write_handoff(out_dir: Path | str, asset: Path | str, layer: Path | str, frame: int | None = None,
                   variant_set: str = DEFAULT_VARIANT_SET, variant: str | None = None, animated: bool = False,
-                  prim_name: str = DEFAULT_PRIM_NAME) -> HandoffResult:
+                  prim_name: str = DEFAULT_PRIM_NAME, force: bool = False) -> HandoffResult:
     """Write ``layer``: ``asset`` plus a variant set with OUT's snow as a payload (module doc).
 
     ``frame`` (static handoff) defaults to the last published frame; ``animated`` hands off
     the whole buildup instead. ``variant`` defaults to the shot's name. ``layer`` may replace
-    an earlier handoff layer, never any other file.
+    an earlier handoff layer that is as snowpipe wrote it (its digest matches), or, with
+    ``force``, one edited since (or written before digests were recorded); never any other file.
 
-    @throw OutputError for an unfinished or half-published OUT, an unpublished ``frame``, or a
-    ``layer`` that exists and is not a handoff layer (or is one of the asset's layers).
-    @throw SceneError when the asset cannot be opened, has no usable default prim, or already
-    has the variant set or the snow prim.
+    @throw OutputError for an unfinished or half-published OUT, an unpublished ``frame``, a VDB
+    the layer would point at that is not a readable VDB with its grids, or a ``layer`` that
+    exists and is not a handoff layer, is one of the asset's layers, or (without ``force``) was
+    edited since snowpipe wrote it.
+    @throw SceneError when the asset cannot be opened, has no usable default prim, already
+    carries OUT's snow (OUT's own layers, or a handoff layer of OUT), or already has the
+    variant set or the snow prim.
     @throw OutputError for a bad variant set, variant or prim name (naming the flag).
     """
     out_dir, asset, layer = Path(out_dir), Path(asset), Path(layer)
@@ -129,13 +141,14 @@ def write_handoff(out_dir: Path | str, asset: Path | str, layer: Path | str, fra
 
     asset_stage = _open_asset(asset)
     default_prim = _default_prim(asset_stage, asset)
+    _check_not_own_snow(asset, asset_stage, out_dir)
     snow_path = default_prim.GetPath().AppendChild(prim_name)
     if default_prim.GetVariantSets().HasVariantSet(variant_set):
         raise SceneError(f"{asset}: {default_prim.GetPath()} already has a variant set {variant_set!r}; "
                          f"choose another --variant-set")
     if asset_stage.GetPrimAtPath(snow_path):
         raise SceneError(f"{asset}: {snow_path} already exists; choose another --prim")
-    _check_target(layer, asset_stage)
+    _check_target(layer, asset_stage, force)
 
     snow_stage = Usd.Stage.Open(str(snow_layer_path(out_dir)), Usd.Stage.LoadNone)
     snow_up, snow_mpu = str(UsdGeom.GetStageUpAxis(snow_stage)), float(UsdGeom.GetStageMetersPerUnit(snow_stage))
@@ -158,6 +171,7 @@ def write_handoff(out_dir: Path | str, asset: Path | str, layer: Path | str, fra
     _author_variants(spec, default_prim.GetPath(), variant_set, variant, prim_name, payload, transform)
     # Last: a stage on the anonymous layer could not resolve the relative path (and would warn).
     spec.subLayerPaths.append(relative_asset_path(asset, layer.parent))
+    _set_digest(spec)  # last: it covers everything above
     times = [Usd.TimeCode(f) for f in frames] if animated else [Usd.TimeCode(frame)]
     try:
         with atomic_path(layer) as tmp:
@@ -239,8 +253,46 @@ def _default_prim(stage: Usd.Stage, asset: Path) -> Usd.Prim:
     return prim
 
 
-def _check_target(layer: Path, asset_stage: Usd.Stage) -> None:
-    """Refuse to write over one of the asset's layers, or over a file that is not a handoff."""
+def _check_not_own_snow(asset: Path, asset_stage: Usd.Stage, out_dir: Path) -> None:
+    """Refuse an asset that already composes OUT's snow: OUT's shot layer (or any layer of
+    OUT's), or a handoff layer of OUT, given as the asset would add the snow a second time.
+    A handoff layer of another OUT is fine: stacking handoffs is how two snows share an asset."""
+    own, root = out_dir.resolve(), asset.resolve()
+    # The asset's own file first, then by path: the line names the same layer on every run.
+    reals = [(Path(used.realPath).resolve(), used) for used in asset_stage.GetUsedLayers() if used.realPath]
+    for real, used in sorted(reals, key=lambda pair: (pair[0] != root, str(pair[0]))):
+        info = dict(used.customLayerData).get(PROVENANCE_KEY)
+        source = info.get("out") if isinstance(info, dict) else None
+        if real.is_relative_to(own) or (isinstance(source, str) and (real.parent / source).resolve() == own):
+            how = "is a snowpipe layer that" if real == root else f"composes {real}, which"
+            raise SceneError(f"{asset}: {how} already carries the snow of {out_dir}; hand off onto the "
+                             f"asset the sim ran on instead")
+
+
+def layer_digest(layer: Sdf.Layer) -> str:
+    """sha256 of ``layer`` as USD writes it in usda, with the provenance digest left out.
+
+    The text comes from USD, not from the file: the same content in usdc, or re-saved by
+    another tool, has the same digest."""
+    copy = Sdf.Layer.CreateAnonymous(".usda")
+    copy.TransferContent(layer)
+    data = dict(copy.customLayerData)
+    info = data.get(PROVENANCE_KEY)
+    if isinstance(info, dict) and DIGEST_KEY in info:
+        data[PROVENANCE_KEY] = {k: v for k, v in info.items() if k != DIGEST_KEY}
+        copy.customLayerData = data
+    return hashlib.sha256(copy.ExportToString().encode("utf-8")).hexdigest()
+
+
+def _set_digest(spec: Sdf.Layer) -> None:
+    data = dict(spec.customLayerData)
+    data[PROVENANCE_KEY] = {**data[PROVENANCE_KEY], DIGEST_KEY: layer_digest(spec)}
+    spec.customLayerData = data
+
+
+def _check_target(layer: Path, asset_stage: Usd.Stage, force: bool) -> None:
+    """Refuse to write over one of the asset's layers or a file that is not a handoff, and,
+    unless ``force``, over a handoff layer that may have been edited since it was written."""
     target = layer.resolve()
     for used in asset_stage.GetUsedLayers():
         if used.realPath and Path(used.realPath).resolve() == target:
@@ -249,12 +301,24 @@ def _check_target(layer: Path, asset_stage: Usd.Stage) -> None:
     if not layer.exists():
         return
     try:
-        existing = Sdf.Layer.OpenAsAnonymous(str(layer), True)
+        existing = Sdf.Layer.OpenAsAnonymous(str(layer))  # all of it: the digest covers it all
     except Tf.ErrorException:
         existing = None
-    if existing is None or PROVENANCE_KEY not in dict(existing.customLayerData):
+    info = dict(existing.customLayerData).get(PROVENANCE_KEY) if existing is not None else None
+    if not isinstance(info, dict):
         raise OutputError(f"{layer}: exists and is not a snowpipe handoff layer; not overwriting it, "
                           f"choose another --out or remove it")
+    if force:
+        return
+    recorded = info.get(DIGEST_KEY)
+    # Without a digest (an older snowpipe wrote it) an edit cannot be ruled out: a lighter's
+    # work is worth more than skipping one --force.
+    if recorded is None:
+        raise OutputError(f"{layer}: a handoff layer from an older snowpipe, which recorded no digest, so "
+                          f"it may have been edited since; not replacing it, pass --force to replace it")
+    if recorded != layer_digest(existing):
+        raise OutputError(f"{layer}: was edited since snowpipe wrote it; not replacing it, pass --force to "
+                          f"replace it or choose another --out")
 
 
 def _handoff_layer(asset_stage: Usd.Stage, default_prim: str) -> Sdf.Layer:
@@ -327,6 +391,41 @@ def _validate(tmp: Path, layer: Path, snow_path: Sdf.Path, times: list[Usd.TimeC
               or own in e.split(": UnresolvableDependency: ", 1)[1]]
     if errors:
         raise OutputError(f"{layer}: fails USD validation: {errors[0].replace(tmp.name, layer.name)}")
+    _check_vdbs(stage, snow_path, times)
+
+
+def _check_vdbs(stage: Usd.Stage, snow_path: Sdf.Path, times: list[Usd.TimeCode]) -> None:
+    """Every VDB the snow's volume fields point at, at the handed-off times, opens as a VDB
+    and holds the grid each field names. USD validation only checks that the files exist: a
+    0-byte or garbled VDB would reach lighting as a render error."""
+    wanted: dict[Path, set[str]] = {}
+    for prim in Usd.PrimRange(stage.GetPrimAtPath(snow_path)):
+        if not prim.IsA(UsdVol.OpenVDBAsset):
+            continue
+        field = UsdVol.OpenVDBAsset(prim)
+        grid = field.GetFieldNameAttr().Get() or prim.GetName()
+        for time in times:
+            file_path = field.GetFilePathAttr().Get(time)
+            if file_path is None or not file_path.resolvedPath:
+                continue  # a missing file: USD validation has refused it above
+            wanted.setdefault(Path(file_path.resolvedPath), set()).add(grid)
+    for path in sorted(wanted):
+        grids = set(_grid_names(path))
+        missing = sorted(wanted[path] - grids)
+        if missing:
+            raise OutputError(f"{path}: VDB has no grid {', '.join(missing)} "
+                              f"(has {', '.join(sorted(grids)) or 'none'})")
+
+
+def _grid_names(path: Path) -> list[str]:
+    """vdb_print as ``snowpipe validate`` reads VDBs (a crash stays in its process); without it
+    on PATH, the native core's reader, so a handoff still gets checked."""
+    if shutil.which("vdb_print") is not None:
+        return vdb_grid_names(path)
+    try:
+        return list(native().vdb_grid_names(str(path)))
+    except (RuntimeError, ValueError) as exc:
+        raise OutputError(f"{path}: not a readable VDB: {_last_line(exc)}") from None
 
 
 def _last_line(exc: BaseException) -> str:

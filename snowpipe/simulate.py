@@ -43,6 +43,7 @@ def stage_info(cfg: ShotConfig, geometry: SceneGeometry) -> StageInfo:
     return StageInfo(
         shot_name=cfg.shot.name, scene_path=cfg.scene_path, up_axis=geometry.up_axis,
         meters_per_unit=geometry.meters_per_unit, fps=cfg.shot.fps, start_frame=first, end_frame=last,
+        scene_given_absolute=Path(cfg.shot.scene).is_absolute(),
     )
 
 

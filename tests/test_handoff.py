@@ -17,6 +17,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import pytest
@@ -91,6 +92,18 @@ def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
     for name in ("scene", "moved", "zup_cm"):
         sim_onto(assets / f"{name}.usda", root / "out" / name)
     return root
+
+
+@pytest.fixture(autouse=True)
+def cli_logging() -> Iterator[None]:
+    """In-process main() points the snowpipe loggers at this test's captured stderr; put them
+    back, or a later test's log lines go to a closed stream (and into its stderr checks)."""
+    loggers = [logging.getLogger(name) for name in ("snowpipe", "render")]
+    saved = [(list(lg.handlers), lg.level, lg.propagate) for lg in loggers]
+    yield
+    for lg, (handlers, level, propagate) in zip(loggers, saved):
+        lg.handlers[:], lg.propagate = handlers, propagate
+        lg.setLevel(level)  # through setLevel: it clears the loggers' cached levels
 
 
 def to_metres_z_up(points: np.ndarray, up_axis: str, meters_per_unit: float) -> np.ndarray:
@@ -324,3 +337,94 @@ def test10b_the_count_of_usd_warnings_points_to_them(verbose: bool, caplog: pyte
     count = next(line for line in lines if "3 more warnings like these" in line)
     assert ("with -v" in count) != verbose, count
     assert len(lines) == (USD_DIAGNOSTICS_SHOWN + 4 if verbose else USD_DIAGNOSTICS_SHOWN + 1), lines
+
+
+def copied_out(project: Path, tmp_path: Path) -> Path:
+    """A copy of the demo set's OUT that a test may damage."""
+    out = tmp_path / "out"
+    shutil.copytree(project / "out" / "scene", out)
+    return out
+
+
+def light_the_bench(layer: Path) -> None:
+    """A lighter's edit: an over with a custom attribute, saved into the handoff layer."""
+    edit = Sdf.Layer.FindOrOpen(str(layer))
+    edit.Reload(True)
+    over = Sdf.CreatePrimInLayer(edit, "/World/bench")
+    Sdf.AttributeSpec(over, "lighting:exposure", Sdf.ValueTypeNames.Float, declaresCustom=True).default = 2.0
+    assert edit.Save()
+
+
+@pytest.mark.parametrize("suffix", [".usda", ".usdc"])
+def test11_a_rerun_keeps_a_lighters_edit_unless_forced(project: Path, tmp_path: Path, suffix: str,
+                                                      capsys: pytest.CaptureFixture) -> None:
+    out, asset = project / "out" / "moved", project / "assets" / "moved.usda"  # a transform to round-trip
+    layer = write_handoff(out, asset, tmp_path / f"h{suffix}", frame=2).layer
+    Sdf.Layer.FindOrOpen(str(layer)).Export(str(layer))  # re-saved unchanged: still as snowpipe wrote it
+    assert write_handoff(out, asset, layer).frame == 3, "an unedited handoff layer is replaced"
+    light_the_bench(layer)
+    edited = sha(layer)
+    with pytest.raises(OutputError, match=f"{layer.name}: was edited since snowpipe wrote it.*--force"):
+        write_handoff(out, asset, layer, frame=2)
+    assert sha(layer) == edited
+    argv = [str(out), "--asset", str(asset), "--out", str(layer), "--frame", "2"]
+    assert handoff_main(argv) == 2 and sha(layer) == edited
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(layer) in err and "edited since" in err, err
+    assert handoff_main([*argv, "--force"]) == 0
+    stage = Usd.Stage.Open(str(layer))
+    assert not stage.GetAttributeAtPath("/World/bench.lighting:exposure"), "forced: replaced"
+    assert write_handoff(out, asset, layer).frame == 3, "the forced layer is snowpipe's again"
+
+
+def test11b_a_handoff_layer_without_a_digest_counts_as_edited(project: Path, tmp_path: Path) -> None:
+    """An older snowpipe recorded no digest: an edit cannot be ruled out, so only --force replaces it."""
+    out, asset = project / "out" / "scene", project / "assets" / "scene.usda"
+    layer = write_handoff(out, asset, tmp_path / "old.usda").layer
+    old = Sdf.Layer.FindOrOpen(str(layer))
+    info = dict(old.customLayerData["snowpipe"])
+    del info["digest"]
+    old.customLayerData = {"snowpipe": info}
+    assert old.Save()
+    before = sha(layer)
+    with pytest.raises(OutputError, match=r"old.usda: a handoff layer from an older snowpipe.*--force"):
+        write_handoff(out, asset, layer)
+    assert sha(layer) == before
+    assert write_handoff(out, asset, layer, force=True).layer == layer
+    assert "digest" in Sdf.Layer.OpenAsAnonymous(str(layer)).customLayerData["snowpipe"]
+
+
+@pytest.mark.parametrize(("damage", "animated", "vdb_print"), [
+    ("empty", False, True), ("garbage", True, True), ("garbage", False, False), ("no snow grid", False, True)])
+def test12_a_vdb_that_does_not_read_is_refused(project: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                              damage: str, animated: bool, vdb_print: bool) -> None:
+    out = copied_out(project, tmp_path)
+    vdb = out / "vdb" / "snow.0002.vdb"
+    if damage == "empty":
+        vdb.write_bytes(b"")
+    elif damage == "garbage":
+        vdb.write_bytes(bytes(range(256)) * 16)
+    else:
+        shutil.copy(next((out / "checkpoint").glob("phi_dynamic.*.vdb")), vdb)  # a "surface" grid only
+    if not vdb_print:  # the native core's reader stands in
+        monkeypatch.setattr(shutil, "which", lambda _name: None)
+    layer = tmp_path / "h.usda"
+    expect = "VDB has no grid snow" if damage == "no snow grid" else "not a readable VDB"
+    with pytest.raises(OutputError, match=f"{vdb.name}: {expect}"):
+        write_handoff(out, project / "assets" / "scene.usda", layer, frame=None if animated else 2,
+                      animated=animated)
+    assert not layer.exists() and not list(tmp_path.glob("*.usda"))
+    assert write_handoff(out, project / "assets" / "scene.usda", layer, frame=3).frame == 3, "frame 3 is fine"
+
+
+def test13_an_asset_that_already_carries_the_snow_is_refused(project: Path, tmp_path: Path) -> None:
+    out = project / "out" / "scene"
+    earlier = write_handoff(out, project / "assets" / "scene.usda", tmp_path / "earlier.usda").layer
+    for asset in (out / "shot_snow.usda", out / "snow.usda", earlier):
+        with pytest.raises(SceneError, match=f"{asset.name}: .*already carries the snow of {out}"):
+            write_handoff(out, asset, tmp_path / "twice.usda", variant_set="again", prim_name="Again")
+    assert not (tmp_path / "twice.usda").exists()
+    # Another OUT's handoff layer is an asset like any other: handoffs stack.
+    other = write_handoff(project / "out" / "zup_cm", project / "assets" / "zup_cm.usda", tmp_path / "zup.usda")
+    stacked = write_handoff(out, other.layer, tmp_path / "stacked.usda", variant_set="heavy", prim_name="Heavy")
+    assert Usd.Stage.Open(str(stacked.layer)).GetPrimAtPath("/World/Heavy/Mesh")

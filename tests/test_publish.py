@@ -8,6 +8,7 @@ tests/test_validate.py.
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Sequence
 
@@ -156,6 +157,8 @@ def test03_stage_metadata_round_trips(tmp_path: Path, up_axis: str, meters_per_u
         (frame_layer_path(out, 3), 3, 3),
         (frame_layer_path(out, 4), 4, 4),
         (snow_layer_path(out), 3, 4),
+        (out / "snow.manifest.usda", 3, 4),
+        (out / "snow.topology.usda", 3, 4),
         (shot_layer_path(out), 3, 4),
     ):
         stage = Usd.Stage.Open(str(path))
@@ -166,6 +169,24 @@ def test03_stage_metadata_round_trips(tmp_path: Path, up_axis: str, meters_per_u
         assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (start, end), path
     assert Usd.Stage.Open(str(snow_layer_path(out))).GetDefaultPrim().GetName() == "Snow"
     assert Usd.Stage.Open(str(shot_path)).GetDefaultPrim().GetName() == "World"
+
+
+def test03b_an_absolute_scene_path_stays_absolute(tmp_path: Path) -> None:
+    """A shot that names its scene by an absolute path (a show path such as /show/...) keeps it
+    absolute in the shot layer, so a copy of OUT at any depth still finds the scene; a relative
+    path climbed out of OUT and broke when OUT was copied deeper."""
+    (tmp_path / "set").mkdir()
+    scene = write_scene(tmp_path / "set" / "scene.usda", "Z", CM)
+    out = tmp_path / "out"
+    info = StageInfo("s", scene, "Z", CM, 24.0, 1, 1, scene_given_absolute=True)
+    publish_frame(out, 1, info, mesh_for_frame(1))
+    assemble(out, info, [1])
+    layer = Sdf.Layer.FindOrOpen(str(shot_layer_path(out)))
+    assert list(layer.subLayerPaths)[1] == scene.absolute().as_posix()
+    deeper = tmp_path / "a" / "b" / "c" / "out"
+    shutil.copytree(out, deeper)
+    stage = Usd.Stage.Open(str(shot_layer_path(deeper)))
+    assert stage.GetDefaultPrim() and stage.GetPrimAtPath("/Snow/Mesh")
 
 
 def test04_shot_layer_sublayers_snow_then_scene(tmp_path: Path) -> None:

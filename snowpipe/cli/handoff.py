@@ -5,8 +5,12 @@ set on the asset's default prim with the variants ``none`` and NAME, which holds
 a payload: one frame's layer (``frames/snow.NNNN.usdc``, default the last frame) or, with
 ``--animated``, ``snow.usda`` and its clips. Prints LAYER on stdout.
 
-Exit codes: 0 written, 1 internal error, 2 bad input (unfinished OUT, unpublished frame,
-asset without a default prim, LAYER that is not a handoff layer, bad names).
+LAYER may replace an earlier handoff layer, but only one that nobody edited since snowpipe
+wrote it (its recorded digest still matches); ``--force`` replaces an edited one too.
+
+Exit codes: 0 written, 1 internal error, 2 bad input (unfinished OUT, unpublished frame or
+unreadable VDB, asset without a default prim or that already carries OUT's snow, LAYER that
+is not a handoff layer or was edited since it was written, bad names).
 """
 from __future__ import annotations
 
@@ -39,6 +43,10 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         help="the snow variant's name (default: the shot's name); the other is 'none'")
     parser.add_argument("--prim", default=DEFAULT_PRIM_NAME, metavar="NAME",
                         help=f"the snow prim under the default prim (default {DEFAULT_PRIM_NAME!r})")
+    # Not the sim's --force (scale guard rails): the only refusal it lifts here is the edit check.
+    parser.add_argument("--force", action="store_true",
+                        help="replace LAYER even if it was edited since snowpipe wrote it (or an older "
+                             "snowpipe wrote it); a file that is no handoff layer is still never replaced")
     return parser.parse_args(argv)
 
 
@@ -53,7 +61,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         with usd_diagnostics_as_log(logging.getLogger("snowpipe.handoff")):
             result = write_handoff(args.out_dir, args.asset, args.out, frame=args.frame,
                                    variant_set=args.variant_set, variant=args.variant,
-                                   animated=args.animated, prim_name=args.prim)
+                                   animated=args.animated, prim_name=args.prim, force=args.force)
         print(result.layer)
         return 0
 

@@ -39,6 +39,9 @@ class StageInfo:
     fps: float  # timeCodesPerSecond and framesPerSecond of every published layer
     start_frame: int
     end_frame: int
+    #: shot.scene was written as an absolute path (a show path such as /show/...): the shot layer
+    #: keeps it so, and a copy of OUT anywhere still finds the scene; a relative one stays relative.
+    scene_given_absolute: bool = False
 
 
 @dataclass(frozen=True)
@@ -174,7 +177,7 @@ def assemble(out_dir: Path, info: StageInfo, frames: Sequence[int]) -> Path:
             raise OutputError(f"{snow_final}: StitchClips wrote no {topology_name} / {manifest_name}")
         # StitchClips anchors clip paths at the scratch folder; re-anchor them at out_dir.
         _set_clip_asset_paths(stitched, [relative_asset_path(c, out_dir) for c in clip_files])
-        for layer in (stitched, topology):
+        for layer in (stitched, topology, manifest):  # every published layer carries units and rate
             _set_layer_metadata(layer, info, info.start_frame, info.end_frame, SNOW_PRIM_PATH.name)
         _export(manifest, out_dir / manifest_name)
         _export(topology, out_dir / topology_name)
@@ -286,7 +289,8 @@ def _write_shot_layer(out_dir: Path, info: StageInfo) -> Path:
     layer = Sdf.Layer.CreateAnonymous(SHOT_LAYER_NAME)
     # Snow first: it is the stronger sublayer, so it wins wherever the scene overlaps /Snow.
     layer.subLayerPaths.append(f"./{SNOW_LAYER_NAME}")
-    layer.subLayerPaths.append(relative_asset_path(info.scene_path, out_dir))
+    layer.subLayerPaths.append(Path(info.scene_path).absolute().as_posix() if info.scene_given_absolute
+                               else relative_asset_path(info.scene_path, out_dir))
     default_prim = _scene_default_prim(Path(info.scene_path)) or SNOW_PRIM_PATH.name
     _set_layer_metadata(layer, info, info.start_frame, info.end_frame, default_prim)
     _export(layer, final)
