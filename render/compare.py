@@ -78,7 +78,7 @@ def _side(label: str, out_dir: Path) -> Side:
     exposure = display.exposure_of(render_dir, manifest)
     if exposure is None:  # the EXRs exist, so only the meter's sidecar is missing
         raise RenderInputError(f"{render_dir}: the last buildup frame has no sidecar; render {label} again")
-    name = str(manifest.get("metadata", {}).get("snowpipe:shot", out_dir.name))
+    name = display.shot_title(manifest, out_dir.name)
     return Side(label, out_dir, name, manifest, stats, exposure)
 
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+from render import display
 from render.pipeline import CONTACT_SHEET, RENDER_DIR, finish_shot, read_manifest
 from snowpipe.exceptions import OutputError
 from snowpipe.plumbing.fsutil import atomic_path
@@ -127,6 +128,9 @@ def key_numbers(out_dir: Path, stats: dict[str, Any], manifest: dict[str, Any]) 
     temperature = meta.get("snowpipe:temperature_c")
     radius = meta.get("snowpipe:package_radius_m")
     grid = meta.get("snowpipe:grid_resolution")
+    method = meta.get("snowpipe:method")
+    if method is not None:
+        numbers["method"] = "exposure preview" if method == "exposure" else html.escape(str(method))
     if temperature is not None:
         numbers["temperature"] = f"{float(temperature):g} &#176;C"
     if radius is not None:
@@ -160,8 +164,7 @@ def _card(out_dir: Path, dest: Path, slug: str) -> ShotCard:
     manifest = read_manifest(out_dir) or {}
     stats = read_stats(out_dir)
     finish_shot(out_dir)  # movies and sheet, if a farm rendered the frames in chunks
-    card = ShotCard(name=str(manifest.get("metadata", {}).get("snowpipe:shot", out_dir.name)), slug=slug,
-                    folder=out_dir.name)
+    card = ShotCard(name=display.shot_title(manifest, out_dir.name), slug=slug, folder=out_dir.name)
     media_dir = dest / slug
     render_dir = out_dir / RENDER_DIR
     for role, name in (("turntable", "turntable.mp4"), ("buildup", "buildup.mp4"), ("contact", CONTACT_SHEET)):

@@ -39,6 +39,14 @@ def matte_stem(sequence: str, number: int) -> str:
     return f"{sequence}_snowmatte.{number:04d}"
 
 
+def shot_title(manifest: Mapping[str, Any], fallback: str) -> str:
+    """The shot's name as pages and burn-ins show it: ``demo (preview)`` for the exposure
+    preview, which shares the full simulation's shot name (render.json's metadata, from stats.json)."""
+    meta = manifest.get("metadata", {})
+    name = str(meta.get("snowpipe:shot", fallback))
+    return f"{name} (preview)" if meta.get("snowpipe:method") == "exposure" else name
+
+
 def read_sidecar(path: Path) -> dict[str, Any] | None:
     try:
         data = json.loads(Path(path).read_text())

@@ -423,7 +423,7 @@ def finish_shot(out_dir: Path, force: bool = False) -> list[Path]:
                     "movies or contact sheet", render_dir)
         return []
     fps = float(manifest["settings"]["fps"])
-    shot = str(manifest.get("metadata", {}).get("snowpipe:shot", Path(out_dir).name))
+    shot = display.shot_title(manifest, Path(out_dir).name)
     numbers = sequence_numbers(manifest)
     made: list[Path] = []
     tiles: list[list[tuple[Path, str]]] = []  # one row group per sequence

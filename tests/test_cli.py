@@ -38,6 +38,9 @@ def test01_sim_publishes_a_valid_stage(demo_out: Path) -> None:
     ys = [p[1] for p in points]
     assert min(ys) > -0.1 and max(ys) < 1.5
     assert stage.GetPrimAtPath("/World/bench/seat").IsValid()  # the scene is sublayered in
+    from snowpipe.publish.stats import published_metadata
+
+    assert published_metadata(demo_out)["snowpipe:method"] == "packages"  # render headers tell a preview apart
 
 
 def test02_vdb_print_reads_every_frame(demo_out: Path) -> None:

@@ -190,3 +190,24 @@ def test10_the_card_shows_the_last_simulated_frames_depth_map(shots: list[Path],
     dest = tmp_path / "page"
     write_dailies([whole], dest)
     assert (dest / "whole" / "depth.png").read_bytes() == last.read_bytes()
+
+
+def test11_a_preview_says_so_on_its_card(shots: list[Path], tmp_path: Path) -> None:
+    """A preview and a full sim of one shot share its name: the card's title, its method row and
+    the movies' burn-in (render.json's shot title) say "preview" for the exposure method, from
+    the snowpipe:method that the render headers carry; a full sim's card does not."""
+    import json
+
+    from render import display
+    from render.pipeline import read_manifest
+
+    preview = tmp_path / "preview"
+    shutil.copytree(shots[0], preview)
+    render_shot(preview, SETTINGS, {**META, "snowpipe:method": "exposure"})
+    assert display.shot_title(read_manifest(preview), "x") == "dailies_box (preview)"
+    assert display.shot_title(read_manifest(shots[0]), "x") == "dailies_box"
+    page = (write_dailies([preview, shots[0]], tmp_path / "page")).read_text()
+    assert page.count("<h2>dailies_box (preview)") == 1 and page.count("<h2>dailies_box") == 2, page
+    assert "exposure preview" in page
+    settings = json.loads((preview / "render" / "render.json").read_text())
+    assert settings["metadata"]["snowpipe:method"] == "exposure"

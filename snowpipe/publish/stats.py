@@ -68,6 +68,8 @@ def published_metadata(out_dir: Path) -> dict[str, Any]:
                 "snowpipe:temperature_c": float(settings["snow"]["temperature_c"]),
                 "snowpipe:package_radius_m": float(settings["snow"]["package_radius_m"]),
                 "snowpipe:grid_resolution": str(settings["grid"].get("resolution")),
+                # A preview and a full sim of one shot carry one name: the method tells them apart.
+                "snowpipe:method": str(settings["snow"].get("method", "packages")),
                 "snowpipe:version": __version__}
     except (TypeError, KeyError, ValueError):
         raise SceneError(f"{problem or f'{stats_path(out_dir)}: its settings lack the shot, snow or grid'}; "
