@@ -55,7 +55,7 @@ from snowpipe.ingest import scene_time_code
 from snowpipe.plumbing.lock import check_published
 from snowpipe.publish.layout import frame_layer_path, frame_ranges, snow_layer_path
 from snowpipe.publish.stats import read_stats
-from snowpipe.publish.usd import SNOW_PRIM_PATH, relative_asset_path, reload_layers_under
+from snowpipe.publish.usd import SNOW_PRIM_PATH, VOLUME_PRIM_PATH, relative_asset_path, reload_layers_under
 from snowpipe.validate import usd_validation, vdb_grid_names
 
 log = logging.getLogger(__name__)
@@ -399,7 +399,9 @@ def _check_vdbs(stage: Usd.Stage, snow_path: Sdf.Path, times: list[Usd.TimeCode]
     and holds the grid each field names. USD validation only checks that the files exist: a
     0-byte or garbled VDB would reach lighting as a render error."""
     wanted: dict[Path, set[str]] = {}
-    for prim in Usd.PrimRange(stage.GetPrimAtPath(snow_path)):
+    volume = UsdVol.Volume(stage.GetPrimAtPath(snow_path.AppendChild(VOLUME_PRIM_PATH.name)))
+    for field_path in (volume.GetFieldPaths().values() if volume else ()):
+        prim = stage.GetPrimAtPath(field_path)
         if not prim.IsA(UsdVol.OpenVDBAsset):
             continue
         field = UsdVol.OpenVDBAsset(prim)

@@ -4,28 +4,66 @@ Each test builds a real output folder with publish_frame/assemble (``build_outpu
 tests/test_publish.py), injects one fault the way it happens in production (a lost frame
 layer, a hand-edited mesh, a missing or truncated VDB, a moved scene) and checks that the
 report names it. VDB checks need a VDB writer (the native core's test helper, or Debian's
-vdb_tool); without one those tests are skipped with the reason.
+vdb_tool); without one those tests are skipped with the reason. The frame VDBs are written
+by publish's own ``write_frame_vdb``, so their metadata is what a sim writes.
 """
 from __future__ import annotations
 
+import functools
 import logging
 import os
+import random
+import shutil
+import struct
 import subprocess
 import sys
 from pathlib import Path
-from typing import Callable, Iterator
+from types import SimpleNamespace
+from typing import Any, Callable, Iterator, Sequence
 
 import pytest
 from pxr import Sdf, Usd, UsdGeom
 
 from snowpipe.cli import main as snowpipe_main
 from snowpipe.exceptions import OutputError
-from snowpipe.publish.layout import frame_layer_path, vdb_path
-from snowpipe.publish.usd import assemble
+from conftest import sphere_level_set
+from snowpipe.publish.layout import frame_layer_path, shot_layer_path, snow_layer_path, vdb_path
+from snowpipe.publish.stats import read_stats, write_stats
+from snowpipe.publish.usd import StageInfo, assemble
+from snowpipe.publish.vdb import write_frame_vdb
 from snowpipe.validate import validate_output, vdb_grid_names
-from test_publish import FRAMES, build_output, write_test_vdb
+from test_publish import CM, FRAMES, write_test_vdb
+from test_publish import build_output as build_usd_output
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+VOXEL_M = 0.1  # the test sphere's voxel edge, metres (sim frame)
+
+
+def write_published_vdb(out: Path, frame: int, shot: str = "shot010", voxel_m: float = VOXEL_M) -> None:
+    """vdb/snow.NNNN.vdb as a sim of ``shot`` at ``voxel_m`` publishes it (a level-set sphere of
+    r 0.5 m), on the fixture's Z-up centimetre stage."""
+    cfg = SimpleNamespace(shot=SimpleNamespace(name=shot),
+                          snow=SimpleNamespace(temperature_c=-5.0, package_radius_m=0.1),
+                          publish=SimpleNamespace(band_voxels=3, half_float=False))
+    sphere = _sphere(voxel_m)
+    write_frame_vdb(out, frame, cfg, SimpleNamespace(up_axis="Z", meters_per_unit=CM), sphere, sphere, voxel_m)
+
+
+@functools.lru_cache(maxsize=None)
+def _sphere(voxel_m: float) -> Any:
+    """Scan-converted once per voxel size: the VDB writer copies it, never changes it."""
+    return sphere_level_set(0.5, voxel_m)
+
+
+def build_output(tmp_path: Path, frames: Sequence[int] = FRAMES, with_vdbs: bool = True) -> tuple[Path, StageInfo]:
+    """test_publish's output folder, with frame VDBs carrying publish's metadata and the
+    stats.json voxel size they were simulated at."""
+    out, info = build_usd_output(tmp_path, frames, with_vdbs=False)
+    if with_vdbs:
+        for frame in frames:
+            write_published_vdb(out, frame)
+    write_stats(out, {**read_stats(out), "voxel_size_m": VOXEL_M})
+    return out, info
 
 
 def edit_frame_mesh(out: Path, frame: int, edit: Callable[[UsdGeom.Mesh, Usd.TimeCode], None]) -> None:
@@ -267,3 +305,123 @@ def test13_frames_a_frames_run_left_out_are_a_warning_not_a_problem(tmp_path: Pa
     assert any("frames 1, 4 of the shot's 1-4 are not published" in w for w in report.warnings), report.warnings
     frame_layer_path(out, 3).unlink()
     assert problems_mentioning(validate_output(out).problems, "frame 3", "missing layer")
+
+
+def test14_a_vdb_with_garbage_inside_gives_one_short_printable_line(tmp_path: Path) -> None:
+    """Random bytes over a grid's type string make vdb_print quote them all (345 MB in the
+    field): the problem quotes a capped, printable excerpt, on one line, naming the file."""
+    out, _ = build_output(tmp_path)
+    path = vdb_path(out, 2)
+    data = bytearray(path.read_bytes())
+    at = data.find(b"Tree_float_5_4_3")
+    length = 5000
+    rng = random.Random(14)
+    # Control characters, invalid UTF-8 and text, but no line break: one endless error line.
+    alphabet = [b for b in range(1, 256) if b not in (9, 10, 11, 12, 13, 0x1c, 0x1d, 0x1e)]
+    garbage = bytes(rng.choice(alphabet) for _ in range(length))
+    data[at - 4:at + length] = struct.pack("<I", length) + garbage
+    path.write_bytes(bytes(data))
+    report = validate_output(out)
+    hits = problems_mentioning(report.problems, str(path), "not a readable VDB")
+    assert len(hits) == 1, report.problems
+    assert len(hits[0]) < len(str(path)) + 300, len(hits[0])
+    assert hits[0].isprintable() and hits[0].endswith("…"), hits[0]
+
+
+@pytest.mark.parametrize("damage", ["drop-sublayer", "deactivate-snow"])
+def test15_snow_that_does_not_compose_in_the_shot_stage_is_reported(tmp_path: Path, damage: str) -> None:
+    """shot_snow.usda without its snow (sublayer line deleted, /Snow deactivated) is a valid
+    stage to every USD validator, and lighting sees no snow in it."""
+    out, _ = build_output(tmp_path, with_vdbs=False)
+    layer = Sdf.Layer.FindOrOpen(str(shot_layer_path(out)))
+    if damage == "drop-sublayer":
+        layer.subLayerPaths.remove("./snow.usda")
+        expected = "snow.usda is not in its layer stack"
+    else:
+        Sdf.CreatePrimInLayer(layer, "/Snow").SetInfo("active", False)
+        expected = "/Snow is deactivated on the shot stage"
+    assert layer.Save()
+    report = validate_output(out)
+    assert problems_mentioning(report.problems, "shot_snow.usda", expected), report.problems
+
+
+@pytest.mark.parametrize("damage, expected", [
+    ("other-frame", ["snowpipe:frame is '3', expected '2'"]),
+    ("other-shot", ["snowpipe:shot is 'shot020', expected 'shot010' (stats.json)"]),
+    ("other-voxel", ["snowpipe:voxel_size_m is '0.2', expected '0.1'", "grid snow voxel size is 20, expected 10"]),
+    ("field-class", ["grid snow class is 'level set', expected 'fog volume'"]),
+    ("no-metadata", ["no snowpipe:* metadata"]),
+], ids=lambda v: v if isinstance(v, str) else "")
+def test16_a_frame_vdb_that_is_not_that_frames_is_reported(tmp_path: Path, damage: str, expected: list[str]) -> None:
+    """Another frame's, another shot's or another resolution's VDB under frame 2's name, or a grid
+    of another class than its field says, each names the file, the key, found and expected."""
+    out, _ = build_output(tmp_path)
+    path = vdb_path(out, 2)
+    if damage == "other-frame":
+        shutil.copyfile(vdb_path(out, 3), path)
+    elif damage == "other-shot":
+        write_published_vdb(out, 2, shot="shot020")
+    elif damage == "other-voxel":
+        write_published_vdb(out, 2, voxel_m=0.2)
+    elif damage == "field-class":  # uniform values compose from the clips' topology layer
+        layer = Sdf.Layer.FindOrOpen(str(out / "snow.topology.usda"))
+        layer.GetAttributeAtPath("/Snow/Volume/snow.fieldClass").default = "fogVolume"
+        assert layer.Save()
+    else:
+        write_test_vdb(path)
+    report = validate_output(out)
+    for text in expected:
+        assert problems_mentioning(report.problems, str(path), text), report.problems
+    if damage != "field-class":  # that field is every frame's
+        assert not problems_mentioning(report.problems, "snow.0001.vdb"), report.problems
+
+
+@pytest.mark.parametrize("clip_key, entries, expected", [
+    ("active", [(1, 0), (2, 1), (3, 0), (4, 3)], "clip active (3, 0) shows @./frames/snow.0001.usdc@ at frame 3"),
+    ("times", [(1, 1), (2, 2), (3, 2), (4, 4)], "clip times map frame 3 to time 2 of its clip"),
+])
+def test17_clips_that_show_another_frame_are_reported(
+    tmp_path: Path, clip_key: str, entries: list[tuple[int, int]], expected: str
+) -> None:
+    out, _ = build_output(tmp_path, with_vdbs=False)
+    stage = Usd.Stage.Open(str(snow_layer_path(out)))
+    clips = Usd.ClipsAPI(stage.GetPrimAtPath("/Snow"))
+    (clips.SetClipActive if clip_key == "active" else clips.SetClipTimes)(entries)
+    assert stage.GetRootLayer().Save()
+    report = validate_output(out)
+    hits = problems_mentioning(report.problems, "snow.usda", expected)
+    assert len(hits) == 1, report.problems
+
+
+@pytest.mark.parametrize("layer_name, key, value, expected", [
+    ("shot_snow.usda", "metersPerUnit", 1.0, "shot_snow.usda: metersPerUnit is 1, expected 0.01 (the scene "),
+    ("snow.usda", "upAxis", "Y", "snow.usda: upAxis is Y, expected Z (the scene "),
+    ("snow.topology.usda", "metersPerUnit", 0.1, "snow.topology.usda: metersPerUnit is 0.1, expected 0.01"),
+    ("frames/snow.0003.usdc", "upAxis", "Y", "snow.0003.usdc: upAxis is Y, expected Z"),
+    ("snow.manifest.usda", "upAxis", "Y", "snow.manifest.usda: upAxis is Y, expected Z"),
+])
+def test18_a_layer_in_other_units_or_axes_is_reported(
+    tmp_path: Path, layer_name: str, key: str, value: object, expected: str
+) -> None:
+    """USD takes the stage's units from its root layer and never converts a sublayer or clip."""
+    out, _ = build_output(tmp_path, with_vdbs=False)
+    layer = Sdf.Layer.FindOrOpen(str(out / layer_name))
+    layer.pseudoRoot.SetInfo(key, value)
+    assert layer.Save()
+    report = validate_output(out)
+    assert len(problems_mentioning(report.problems, expected)) == 1, report.problems
+
+
+@pytest.mark.parametrize("layer_name, expected", [
+    ("frames/snow.0003.usdc", "snow.0003.usdc: /Snow/Mesh orientation is leftHanded, expected rightHanded"),
+    ("snow.topology.usda", "snow.usda: /Snow/Mesh orientation is leftHanded, expected rightHanded"),
+])
+def test19_a_left_handed_snow_mesh_is_reported(tmp_path: Path, layer_name: str, expected: str) -> None:
+    """A frame layer's own orientation is not what the clips compose (uniform values come from
+    the topology layer), so both are read."""
+    out, _ = build_output(tmp_path, with_vdbs=False)
+    layer = Sdf.Layer.FindOrOpen(str(out / layer_name))
+    layer.GetAttributeAtPath("/Snow/Mesh.orientation").default = "leftHanded"
+    assert layer.Save()
+    report = validate_output(out)
+    assert problems_mentioning(report.problems, expected), report.problems

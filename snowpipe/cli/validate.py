@@ -1,8 +1,11 @@
 """snowpipe validate OUT_DIR [--strict]: check a published output folder.
 
 Runs the UsdCore/UsdGeom/UsdUtils validators over shot_snow.usda and snow.usda at every
-frame, checks each snow mesh sample's topology, each referenced VDB (with vdb_print) and
-that every frame has a layer. Prints a short report on stdout.
+frame, checks that the snow composes in the shot stage, that each clip shows its own frame,
+every layer's units, up axis and the meshes' orientation, each snow mesh sample's topology,
+each referenced VDB (with vdb_print: its grids, and its metadata against the frame, shot and
+voxel size) and that every frame has a layer. Prints a short report on stdout
+(docs/output-layout.md, "What snowpipe validate checks").
 
 Exit codes: 0 clean, 1 problems (with --strict, warnings too), 2 OUT_DIR is not a snowpipe
 output folder or the arguments are wrong.
