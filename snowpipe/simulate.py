@@ -201,6 +201,7 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
                  dx, sim.half_width_voxels, sim.angle_of_repose_deg, sim.volume_components,
                  sim.sheet_components, scan_s)
         _report_reoriented(geometry, sim.reoriented_triangles)
+        _report_unresolved(geometry, sim.phi_static, dx)
     result.simulation = sim
 
     needed = [f for f in range(publish_from, publish_to + 1) if ckpt is None or f not in ckpt.published]
@@ -358,6 +359,47 @@ def _report_reoriented(geometry: SceneGeometry, triangles: list[int]) -> None:
     prims = sorted({geometry.prim_paths[i] for i in np.unique(geometry.triangle_prim[np.asarray(triangles)])})
     log.warning("%s: %d triangles of %d prims (first %s) are wound against the rest of their closed surface; "
                 "they collide turned to match it", geometry.source, len(triangles), len(prims), prims[0])
+
+
+#: How far inside each face (voxels) phi_static is read to see whether the level set holds the
+#: solid: a held one is inside there (phi = -0.25 voxel on a flat face), one that fell between
+#: the voxel centres is outside.
+_PROBE_DEPTH_VOXELS = 0.25
+
+
+def unresolved_prims(geometry: SceneGeometry, phi_static: Any, voxel_size_m: float) -> list[tuple[str, float]]:
+    """The prims that the level set does not hold, with phi_static (voxels) a quarter voxel
+    inside their faces at the median: closed solids thinner than about half a voxel (a 5 cm
+    table top on a 9 cm grid) fall between the voxel centres and leave no inside, so snow passes
+    through them. Open meshes are sheets thick enough to hold, and pass."""
+    tris = np.asarray(geometry.triangles)
+    if not len(tris):
+        return []
+    corners = np.asarray(geometry.points)[tris]
+    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
+    probes = corners.mean(axis=1) - _PROBE_DEPTH_VOXELS * voxel_size_m * normals
+    phi = np.asarray(phi_static.sample(np.ascontiguousarray(probes))) / voxel_size_m
+    prim = np.asarray(geometry.triangle_prim)
+    order = np.argsort(prim, kind="stable")
+    starts = np.flatnonzero(np.r_[True, np.diff(prim[order]) != 0])
+    found = []
+    for begin, end in zip(starts, np.r_[starts[1:], len(order)]):
+        median = float(np.median(phi[order[begin:end]]))
+        if median > 0.0:
+            found.append((geometry.prim_paths[prim[order[begin]]], median))
+    return found
+
+
+def _report_unresolved(geometry: SceneGeometry, phi_static: Any, voxel_size_m: float) -> None:
+    """One warning naming the prims the grid does not hold, with what to do about them."""
+    found = unresolved_prims(geometry, phi_static, voxel_size_m)
+    if found:
+        path, off = found[0]
+        log.warning("%s: %d prims are thinner than the grid holds (first %s: a quarter voxel inside its faces the "
+                    "level set is %.2g voxels outside): snow passes through them; use a finer grid (a voxel under "
+                    "twice their thickness) or thicker geometry", geometry.source, len(found), path, off)
 
 
 def _frame_summary(record: dict[str, Any]) -> str:

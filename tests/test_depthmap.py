@@ -19,13 +19,26 @@ from snowpipe.publish import depthmap
 class _Heights:
     """A stand-in level set whose top surface is ``z = f(x, y)`` (NaN outside ``inside``)."""
 
-    def __init__(self, f, inside=lambda x, y: np.ones_like(x, bool)):
-        self.f, self.inside = f, inside
+    voxel_size = 0.01
+
+    def __init__(self, f, inside=lambda x, y: np.ones_like(x, bool), floating=None):
+        # ``floating``: (bottom, top) of a slab hanging over every column, e.g. a cornice.
+        self.f, self.inside, self.floating = f, inside, floating
 
     def top_heights(self, xy, z_low, z_high):
         x, y = xy[:, 0], xy[:, 1]
-        z = np.clip(self.f(x, y), z_low, z_high)
+        z = np.clip(self.f(x, y), z_low, z_high) if self.floating is None else np.full(len(x), self.floating[1])
         return np.where(self.inside(x, y), z, np.nan)
+
+    def sample(self, points):
+        """phi of the height field (the vertical distance, a bound of the true one), united
+        with the floating slab's."""
+        x, y, z = points[:, 0], points[:, 1], points[:, 2]
+        phi = z - self.f(x, y)
+        if self.floating is not None:
+            bottom, top = self.floating
+            phi = np.minimum(phi, np.abs(z - 0.5 * (bottom + top)) - 0.5 * (top - bottom))
+        return np.where(self.inside(x, y), phi, 1.0)
 
 
 @dataclass
@@ -63,6 +76,18 @@ def test02_no_solid_is_nan_and_noise_is_clipped():
     snow = _Heights(lambda x, y: -0.001 * np.ones_like(x), inside=lambda x, y: x < 0.5)
     d = depthmap.depth_map(_Sim(snow, ground), geo, resolution=10)
     assert np.all(np.isnan(d[:, 5:])) and np.all(d[:, :5] == 0.0)
+
+
+def test02b_snow_hanging_over_a_column_is_not_its_depth():
+    """A cornice (a roof's snow bulging past its wall) over the ground beside the wall is the
+    column's highest snow, but not snow on its ground: the depth is the 0.2 m on the ground,
+    not the 1.3 m to the cornice's top (in fig12_buildings a few such columns set depth_m.max
+    and the map's scale to twice the drifts')."""
+    geo = _Geometry((0.0, 0.0, 0.0), (1.0, 1.0, 0.5))
+    ground = _Heights(lambda x, y: np.zeros_like(x))
+    snow = _Heights(lambda x, y: 0.2 + np.zeros_like(x), floating=(1.0, 1.3))
+    d = depthmap.depth_map(_Sim(snow, ground), geo, resolution=10)
+    assert np.allclose(d, 0.2)
 
 
 def test03_png_has_the_map_and_a_scale_bar(tmp_path):

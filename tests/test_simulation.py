@@ -175,3 +175,34 @@ def test09_stats_count_the_packages_that_deposited() -> None:
         assert v["deposited"] > 0.5 * v["emitted"]  # the ground spans most of the patch
         assert v["deposited"] <= p["deposited"] * sim.package_volume * (1 + 1e-9) + v["slid"]
         assert p["lost"] < p["emitted"]
+
+
+def test10_a_solid_thinner_than_the_grid_holds_is_named() -> None:
+    """A 5 cm board on a 9.4 cm grid falls between the voxel centres: phi_static has no inside
+    there and snow passes through it (the preview drops its snow, the packages pile it under
+    the board). It is named; the 20 cm ground slab, the same board on a 2.3 cm grid and an open
+    quad (a sheet 3 voxels thick) are not. The probe's sign is the level set's: inside is
+    negative, so a held solid reads -0.25 voxel a quarter voxel inside a flat face."""
+    from pathlib import Path
+
+    from snowpipe.ingest import SceneGeometry
+    from snowpipe.simulate import unresolved_prims
+
+    def geometry(parts: list[tuple[np.ndarray, np.ndarray]]) -> SceneGeometry:
+        points, triangles, owner, offset = [], [], [], 0
+        for k, (p, t) in enumerate(parts):
+            points.append(p)
+            triangles.append(t + offset)
+            owner.append(np.full(len(t), k, np.int32))
+            offset += len(p)
+        tris = np.concatenate(triangles).astype(np.int32)
+        return SceneGeometry(points=np.concatenate(points), triangles=tris, receive=np.ones(len(tris), bool),
+                             triangle_prim=np.concatenate(owner), prim_paths=("/ground", "/board", "/quad"),
+                             up_axis="Z", meters_per_unit=1.0, time_code=1.0, source=Path("scene.usda"))
+
+    quad = (np.array([[-3, -3, 1.5], [3, -3, 1.5], [3, 3, 1.5], [-3, 3, 1.5]], float), np.array([[0, 1, 2], [0, 2, 3]]))
+    scene = geometry([box_mesh((-3, -3, -0.2), (3, 3, 0)), box_mesh((-0.75, -0.75, 0.675), (0.75, 0.75, 0.725)), quad])
+    for voxel, expected in ((0.09375, ["/board"]), (0.0234375, [])):
+        phi = _native.scan_convert(np.ascontiguousarray(scene.points), np.ascontiguousarray(scene.triangles),
+                                   voxel, 4, 1.5 * voxel)[0]
+        assert [path for path, _ in unresolved_prims(scene, phi, voxel)] == expected, voxel

@@ -1,8 +1,11 @@
 """Top-view snow depth maps (paper Fig. 12): how deep the snow lies over the scene's footprint.
 
-The depth at a point (x, y) of the sim frame (metres, Z up) is the height of the snow-covered
-surface (the highest solid crossing of ``phi_dynamic`` along the vertical column) minus that of
-the bare scene (``phi_static``): the snow on whatever the column first meets from above.
+The depth at a point (x, y) of the sim frame (metres, Z up) is the thickness of the snow on
+the bare scene's top along the vertical column (the highest crossing of ``phi_static``): from
+there up to where ``phi_dynamic`` first turns to air. Snow that hangs in the column higher up,
+a cornice or a roof's snow bulging past its wall over the ground beside it, is not on that top
+and does not count (measured down from the highest crossing of ``phi_dynamic`` instead, such
+columns read the wall's whole height as snow).
 
 Array layout: ``depth[row, col]`` is the column at ``(x[col], y[row])`` of :func:`map_axes`; row 0
 is the *largest* y, so the array reads as a map seen from above (+x right, +y up) and goes to an
@@ -61,10 +64,42 @@ def column_depths(sim: Any, xy: np.ndarray, z_low: float, z_high: float,
     no solid. ``ground``: the static tops of these columns when already known (they never
     change during a shot)."""
     pts = np.ascontiguousarray(np.asarray(xy, dtype=np.float64).reshape(-1, 2))
-    top = np.asarray(sim.phi_dynamic.top_heights(pts, float(z_low), float(z_high)))
     if ground is None:
         ground = np.asarray(sim.phi_static.top_heights(pts, float(z_low), float(z_high)))
+    top = snow_tops(sim.phi_dynamic, pts, np.asarray(ground, dtype=np.float64), float(z_high))
     return np.maximum(top - ground, 0.0)  # NaN stays NaN
+
+
+#: Sphere-tracing steps of snow_tops: the band is at least a few voxels, so the deepest snow a
+#: shot can pile (its scene's height) takes far fewer.
+_MAX_TRACE_STEPS = 512
+
+
+def snow_tops(phi_dynamic: Any, xy: np.ndarray, floor_z: np.ndarray, z_high: float) -> np.ndarray:
+    """Where ``phi_dynamic`` first turns from inside to outside going up each column ``xy`` from
+    ``floor_z`` (the bare scene's top, where phi_dynamic <= phi_static = 0), metres; NaN where the
+    floor is. Steps up by -phi (a lower bound of the distance to the surface inside) but at least
+    a quarter voxel, and solves the last step's line for the crossing."""
+    dx = float(phi_dynamic.voxel_size)
+    top = np.full(len(floor_z), np.nan)
+    live = np.flatnonzero(np.isfinite(floor_z))
+    z, z_prev = floor_z[live].copy(), floor_z[live].copy()
+    phi_prev = np.full(len(live), -0.0)
+    for _ in range(_MAX_TRACE_STEPS):
+        if not live.size:
+            break
+        phi = np.asarray(phi_dynamic.sample(np.column_stack([xy[live], z])))
+        out = (phi >= 0.0) | (z >= z_high)
+        if out.any():
+            span = phi[out] - phi_prev[out]
+            weight = np.divide(-phi_prev[out], span, out=np.zeros_like(span), where=span > 0)
+            top[live[out]] = z_prev[out] + np.clip(weight, 0.0, 1.0) * (z[out] - z_prev[out])
+            keep = ~out
+            live, z, phi, z_prev, phi_prev = live[keep], z[keep], phi[keep], z_prev[keep], phi_prev[keep]
+        z_prev, phi_prev = z, phi
+        z = z + np.maximum(-phi, 0.25 * dx)
+    top[live] = z  # past the step cap: as deep as traced
+    return top
 
 
 def _map_columns(geometry: Any, resolution: int) -> tuple[np.ndarray, float, float, tuple[int, int]]:
