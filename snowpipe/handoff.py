@@ -168,6 +168,10 @@ def write_handoff(out_dir: Path | str, asset: Path | str, layer: Path | str, fra
     _set_provenance(spec, out_dir, layer, frame, variant_set, variant, animated, snow_stage)
     if animated:
         _copy_time_range(spec, asset_stage, snow_stage)
+    elif not spec.pseudoRoot.HasInfo("startTimeCode"):
+        # The frame layer holds its values as time samples, which a read at the default time
+        # (usdview on a layer with no time range) does not see: open this layer at that frame.
+        spec.startTimeCode = spec.endTimeCode = float(frame)
     _author_variants(spec, default_prim.GetPath(), variant_set, variant, prim_name, payload, transform)
     # Last: a stage on the anonymous layer could not resolve the relative path (and would warn).
     spec.subLayerPaths.append(relative_asset_path(asset, layer.parent))

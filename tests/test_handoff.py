@@ -150,6 +150,7 @@ def test01_the_variant_switches_the_snow_on_and_off(project: Path, tmp_path: Pat
     assert sorted(variants.GetVariantNames()) == ["demo", OFF_VARIANT]
     assert variants.GetVariantSelection() == "demo"
     assert len(UsdGeom.Mesh(stage.GetPrimAtPath("/World/Snow/Mesh")).GetPointsAttr().Get(3)) > 0
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (1, 12), "the asset's own range stays"
     assert stage.GetPrimAtPath("/World/bench"), "the asset is composed too"
     variants.SetVariantSelection(OFF_VARIANT)
     assert not stage.GetPrimAtPath("/World/Snow")
@@ -204,6 +205,9 @@ def test05_a_zup_centimetre_asset_lines_up(project: Path, tmp_path: Path) -> Non
     own = write_handoff(project / "out" / "zup_cm", asset, tmp_path / "own.usda")
     stage = Usd.Stage.Open(str(own.layer))
     assert (UsdGeom.GetStageUpAxis(stage), UsdGeom.GetStageMetersPerUnit(stage)) == ("Z", 0.01)
+    # The frame's values are time samples, unseen at the default time: an asset without a time
+    # range gets the frame's, so a viewer opens where the snow is.
+    assert stage.HasAuthoredTimeCodeRange() and (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (3, 3)
     assert_lines_up(own.layer, project / "out" / "zup_cm")
     # Snow simulated on the Y-up metre set, handed onto the same set converted to Z-up cm.
     converted = write_handoff(project / "out" / "scene", asset, tmp_path / "converted.usda")
