@@ -19,6 +19,11 @@ const std::array<std::array<int, 2>, FloorSet::kNeighbours> FloorSet::kOffsets{{
 namespace {
 /// Snow thinner than this share of a voxel is left out of phi_dynamic: the grid cannot show it.
 constexpr double kVisibleDepthVoxels = 0.01;
+/// How far under a snowy floor, inside its solid, phi_dynamic measures to the snow's top: the
+/// voxel that the trilinear interpolation of the floor's cell reads below it.
+constexpr double kUnderFloorVoxels = 1.0;
+/// phi_static within this of the vertical distance to the floor: the floor is the nearest surface.
+constexpr double kFloorNearestVoxels = 0.05;
 /// The slope factor of a snow top's vertical distance never drops below this (a 78 degree top).
 constexpr double kMinSlopeFactor = 0.2;
 } // namespace
@@ -196,8 +201,18 @@ openvdb::FloatGrid::Ptr snow_covered_surface(const openvdb::FloatGrid& phi_stati
         const double z = c.z() * dx;
         const auto [first, last] = floors.column(c.x(), c.y());
         double value = std::numeric_limits<double>::infinity();
-        for (size_t f = first; f < last; ++f)
-            if (has_snow(f)) value = std::min(value, column_distance(z, bottom(f), top(f), slope_factor[f]));
+        for (size_t f = first; f < last; ++f) {
+            if (!has_snow(f)) continue;
+            value = std::min(value, column_distance(z, bottom(f), top(f), slope_factor[f]));
+            // Inside the solid just under a snowy floor, the union with phi_static takes the
+            // nearer of the two surfaces, the floor's, and a layer thinner than a voxel then
+            // interpolates to a fraction of its depth: there the distance is to the snow's top.
+            // Only where the floor is the solid's nearest surface: beside the solid's side the
+            // side is nearer, and the union has it right.
+            if (z <= floors[f].z && z > floors[f].z - kUnderFloorVoxels * dx &&
+                solid.value(openvdb::Vec3d(c.x() * dx, c.y() * dx, z)) <= z - floors[f].z + kFloorNearestVoxels * dx)
+                value = std::min(value, (z - top(f)) * slope_factor[f]);
+        }
         if (value <= 0.0) return value;
         for (int n = 0; n < 4; ++n) {
             const auto [g0, g1] = floors.column(c.x() + FloorSet::kOffsets[n][0], c.y() + FloorSet::kOffsets[n][1]);

@@ -246,20 +246,27 @@ def test09_snow_is_accounted_for(retention: Any) -> None:
     assert t["slope_excess_m"] < 1e-3 * retention.phi_static.voxel_size
 
 
-def test10_frame_i_of_n_holds_i_over_n() -> None:
-    """Issue 12: frame i of n holds i/n of the final depth (open ground: i/n of the snowfall)."""
-    dx, depth, n = 0.03, 0.3, 3
+@pytest.mark.parametrize(("dx", "depth", "n"), [(0.03, 0.3, 3), (0.0625, 0.15, 12)])
+def test10_frame_i_of_n_holds_i_over_n(dx: float, depth: float, n: int) -> None:
+    """Issue 12: frame i of n holds i/n of the final depth (open ground: i/n of the snowfall,
+    to 2 % on the 30 mm grid). The second case's first frame is a fifth of a 62.5 mm voxel:
+    phi_dynamic took the floor's distance inside the solid under such a layer, and it showed
+    64 % of its share (a TD review's demo); its buildup must be as linear as the first's. (Its
+    final depth is the coarse grid's own, a few per cent under the snowfall, frame or not.)"""
     points, triangles = board_scene()
     s = _native.ExposureSettings()
     s.voxel_size_m, s.snowfall_depth_m, s.temperature_c, s.frame_count = dx, depth, T, n
     snow = _native.ExposureSnow(s, np.ascontiguousarray(points), np.ascontiguousarray(triangles, np.int32),
                                 np.ones(len(triangles), np.uint8))
-    volumes = []
-    for i in range(1, n + 1):
+    depths, volumes = [], []
+    for _ in range(n):
         snow.simulate_frame()
-        d = depths_over(snow, (1.0, -1.5), (1.8, 1.5), -0.5, 0.5, 2 * dx)
-        assert np.nanmean(d) == pytest.approx(depth * i / n, rel=0.02), f"frame {i}"
+        depths.append(float(np.nanmean(depths_over(snow, (1.0, -1.5), (1.8, 1.5), -0.5, 0.5, 2 * dx))))
         volumes.append(snow.snow_volume())
+    for i, d in enumerate(depths, start=1):
+        assert d == pytest.approx(depths[-1] * i / n, rel=0.02), f"frame {i}"
+    if dx == 0.03:
+        assert depths[-1] == pytest.approx(depth, rel=0.02)
     assert volumes[0] == pytest.approx(volumes[-1] / n, rel=0.02)
 
 
