@@ -354,3 +354,18 @@ def test16_preview_has_its_own_default_folder() -> None:
     assert (full.snow.method, full.snow.spread_deg) == ("packages", 10.0)
     assert full.default_out_dir() == Path("out") / "demo"
     assert load_shot(DEMO, ["snow.method=exposure"]).default_out_dir() == Path("out") / "demo-preview"
+
+
+def test17_render_and_sim_take_preview_too(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                          capsys: pytest.CaptureFixture) -> None:
+    """After `run --preview`, `render SHOT --preview` looks in out/<shot>-preview, where the
+    preview is (without it render looked in out/<shot> and said to run the sim); an error
+    about the preview's override names --preview, which the user typed."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["render", str(DEMO), "--preview", "-q"]) == 2
+    assert "out/demo-preview: no published output folder" in capsys.readouterr().err
+    fig12 = REPO / "shots" / "fig12_buildings"
+    assert main(["sim", str(fig12), "--preview", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("snowpipe: error: --preview: snow.method = 'exposure' with wind.mode = 'fluid'"), err
+    assert not (tmp_path / "out").exists()

@@ -58,6 +58,37 @@ def add_overrides(parser: argparse.ArgumentParser, example: str = "", note: str 
                         help=f"override a shot.toml key{example} (repeatable){note}")
 
 
+#: What ``--preview`` stands for.
+PREVIEW_OVERRIDE = "snow.method=exposure"
+
+
+def add_preview(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--preview`` (``args.preview``): the shot's exposure preview; ``what`` says what of it."""
+    parser.add_argument("--preview", action="store_true",
+                        help=f"{what} the fast exposure preview: shorthand for --set {PREVIEW_OVERRIDE} "
+                             f"(default output folder out/<shot name>-preview)")
+
+
+def apply_preview(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Turn ``--preview`` into its override (after parsing; refuses it beside ``--set snow.method``)."""
+    if args.preview:
+        if any(text.partition("=")[0].strip() == "snow.method" for text in args.overrides):
+            parser.error("--preview sets snow.method itself; drop --preview or --set snow.method")
+        args.overrides.append(PREVIEW_OVERRIDE)
+
+
+def load_shot(shot: Any, overrides: Any) -> Any:
+    """``snowpipe.config.load_shot``, with ``--preview``'s override named as the flag the user
+    typed in its errors, not as a ``--set`` they never wrote."""
+    from snowpipe.config import load_shot as load
+    from snowpipe.exceptions import ConfigError
+
+    try:
+        return load(shot, overrides)
+    except ConfigError as exc:
+        raise ConfigError(str(exc).replace(f"--set {PREVIEW_OVERRIDE!r}", "--preview")) from None
+
+
 #: The most threads (and other counts) a flag takes: well past any machine, inside the native
 #: core's 32-bit ints.
 MAX_COUNT = 65536

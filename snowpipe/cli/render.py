@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import (add_lock_wait, add_overrides, add_shot, add_threads, make_parser,
-                                 parse_frame_range, path)
+from snowpipe.cli.common import (add_lock_wait, add_overrides, add_preview, add_shot, add_threads, apply_preview,
+                                 load_shot, make_parser, parse_frame_range, path)
 
 log = logging.getLogger(__name__)
 
@@ -29,7 +29,9 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = make_parser("render", __doc__.splitlines()[0])
     add_shot(parser)
     parser.add_argument("--out", type=path, default=None, metavar="DIR",
-                        help="the published output folder (default: out/<shot name>)")
+                        help="the published output folder (default: out/<shot name>, or "
+                             "out/<shot name>-preview with --preview)")
+    add_preview(parser, "render")
     parser.add_argument("--frames", type=parse_frame_range, default=None, metavar="A-B",
                         help="render only frames numbered A..B (buildup: sim frames; turntable: "
                              "numbered from the shot's first frame)")
@@ -43,7 +45,9 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     add_overrides(parser, "render.spp=16")
     add_threads(parser)
     add_lock_wait(parser)
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    apply_preview(parser, args)
+    return args
 
 
 def with_render_flags(cfg: Any, width: int | None, spp: int | None, turntable: int | None) -> Any:
@@ -117,7 +121,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parsed_args(sys.argv[1:] if argv is None else argv)
 
     def body() -> int:
-        from snowpipe.config import load_shot
         from snowpipe.plumbing.log import progress_enabled, setup_logging
 
         setup_logging(args.verbose - args.quiet, args.log_json)

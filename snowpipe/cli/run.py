@@ -10,18 +10,17 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import add_lock_wait, add_overrides, add_scale_guards, add_shot, add_threads, make_parser, path
+from snowpipe.cli.common import (add_lock_wait, add_overrides, add_preview, add_scale_guards, add_shot, add_threads,
+                                 apply_preview, load_shot, make_parser, path)
 
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = make_parser("run", __doc__.splitlines()[0])
     add_shot(parser)
     parser.add_argument("--out", type=path, default=None, metavar="DIR",
-                        help="output folder (default: out/<shot name>)")
+                        help="output folder (default: out/<shot name>, or out/<shot name>-preview)")
     add_overrides(parser)
-    parser.add_argument("--preview", action="store_true",
-                        help="the fast exposure preview: shorthand for --set snow.method=exposure "
-                             "(default output folder out/<shot name>-preview)")
+    add_preview(parser, "simulate, render and review")
     parser.add_argument("--no-render", action="store_true", help="stop after the published USD")
     parser.add_argument("--restart", action="store_true",
                         help="discard OUT/checkpoint and simulate from the first frame")
@@ -29,15 +28,8 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     add_threads(parser)
     add_lock_wait(parser)
     args = parser.parse_args(argv)
-    if args.preview:
-        if any(text.partition("=")[0].strip() == "snow.method" for text in args.overrides):
-            parser.error("--preview sets snow.method itself; drop --preview or --set snow.method")
-        args.overrides.append(PREVIEW_OVERRIDE)
+    apply_preview(parser, args)
     return args
-
-
-#: What ``--preview`` stands for.
-PREVIEW_OVERRIDE = "snow.method=exposure"
 
 
 def run_shot(shot: str | Path, out_dir: Path | None = None, overrides: Sequence[str] = (),
@@ -50,17 +42,12 @@ def run_shot(shot: str | Path, out_dir: Path | None = None, overrides: Sequence[
     """
     from snowpipe.cli.dailies import dailies_page
     from snowpipe.cli.render import render_published, settings_from_config
-    from snowpipe.config import load_shot
-    from snowpipe.exceptions import ConfigError
     from snowpipe.plumbing.lock import EXCLUSIVE, output_lock
     from snowpipe.plumbing.log import progress_enabled
     from snowpipe.plumbing.signals import graceful_stop
     from snowpipe.simulate import output_folder, run_simulation
 
-    try:
-        cfg = load_shot(shot, overrides)
-    except ConfigError as exc:  # --preview's override is no --set that the user typed
-        raise ConfigError(str(exc).replace(f"--set {PREVIEW_OVERRIDE!r}", "--preview")) from None
+    cfg = load_shot(shot, overrides)
     if render and cfg.render.camera:
         _check_camera_before_the_sim(cfg)
     with output_folder(cfg, out_dir, restart) as out, output_lock(out, EXCLUSIVE, "run", wait_s):

@@ -15,8 +15,8 @@ from pathlib import Path
 from typing import Sequence
 
 from snowpipe.cli import run_guarded
-from snowpipe.cli.common import (add_lock_wait, add_overrides, add_scale_guards, add_shot, add_threads,
-                                 make_parser, parse_frame_range, path)
+from snowpipe.cli.common import (add_lock_wait, add_overrides, add_preview, add_scale_guards, add_shot, add_threads,
+                                 apply_preview, load_shot, make_parser, parse_frame_range, path)
 
 
 def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -25,8 +25,9 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--frames", type=parse_frame_range, default=None, metavar="A-B",
                         help="publish only frames A..B (earlier frames are simulated, not published)")
     parser.add_argument("--out", type=path, default=None, metavar="DIR",
-                        help="output folder (default: out/<shot name>)")
+                        help="output folder (default: out/<shot name>, or out/<shot name>-preview with --preview)")
     add_overrides(parser, "grid.resolution=64")
+    add_preview(parser, "simulate")
     resume = parser.add_mutually_exclusive_group()
     resume.add_argument("--resume", dest="restart", action="store_false", default=False,
                         help="continue from OUT/checkpoint when it matches the shot and settings (default)")
@@ -36,6 +37,7 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     add_threads(parser)
     add_lock_wait(parser)
     args = parser.parse_args(argv)
+    apply_preview(parser, args)
     return args
 
 
@@ -43,7 +45,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parsed_args(sys.argv[1:] if argv is None else argv)
 
     def body() -> int:
-        from snowpipe.config import load_shot
         from snowpipe.plumbing.log import setup_logging
         from snowpipe.plumbing.signals import graceful_stop
         from snowpipe.simulate import run_simulation
