@@ -2,13 +2,29 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
+
+
+@pytest.fixture(autouse=True)
+def cli_logging() -> Iterator[None]:
+    """An in-process main() points the snowpipe and render loggers at that test's captured
+    stderr; put them back after every test, or a later test's log lines go to a closed stream
+    (and, as "--- Logging error ---", into its stderr checks: which test follows which depends on
+    how xdist shares them out, so it showed only in a clone without ../shared)."""
+    import logging
+
+    loggers = [logging.getLogger(name) for name in ("snowpipe", "render")]
+    saved = [(list(lg.handlers), lg.level, lg.propagate) for lg in loggers]
+    yield
+    for lg, (handlers, level, propagate) in zip(loggers, saved):
+        lg.handlers[:], lg.propagate = handlers, propagate
+        lg.setLevel(level)  # through setLevel: it clears the loggers' cached levels
 
 
 @pytest.fixture

@@ -17,7 +17,6 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 import pytest
@@ -92,18 +91,6 @@ def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
     for name in ("scene", "moved", "zup_cm"):
         sim_onto(assets / f"{name}.usda", root / "out" / name)
     return root
-
-
-@pytest.fixture(autouse=True)
-def cli_logging() -> Iterator[None]:
-    """In-process main() points the snowpipe loggers at this test's captured stderr; put them
-    back, or a later test's log lines go to a closed stream (and into its stderr checks)."""
-    loggers = [logging.getLogger(name) for name in ("snowpipe", "render")]
-    saved = [(list(lg.handlers), lg.level, lg.propagate) for lg in loggers]
-    yield
-    for lg, (handlers, level, propagate) in zip(loggers, saved):
-        lg.handlers[:], lg.propagate = handlers, propagate
-        lg.setLevel(level)  # through setLevel: it clears the loggers' cached levels
 
 
 def to_metres_z_up(points: np.ndarray, up_axis: str, meters_per_unit: float) -> np.ndarray:
