@@ -56,7 +56,7 @@ from snowpipe.plumbing.lock import check_published
 from snowpipe.publish.layout import frame_layer_path, frame_ranges, snow_layer_path
 from snowpipe.publish.stats import read_stats
 from snowpipe.publish.usd import SNOW_PRIM_PATH, VOLUME_PRIM_PATH, relative_asset_path, reload_layers_under
-from snowpipe.validate import usd_validation, vdb_grid_names
+from snowpipe.validate import usd_validation, vdb_grid_names, vdb_uses
 
 log = logging.getLogger(__name__)
 
@@ -395,29 +395,19 @@ def _validate(tmp: Path, layer: Path, snow_path: Sdf.Path, times: list[Usd.TimeC
               or own in e.split(": UnresolvableDependency: ", 1)[1]]
     if errors:
         raise OutputError(f"{layer}: fails USD validation: {errors[0].replace(tmp.name, layer.name)}")
-    _check_vdbs(stage, snow_path, times)
+    _check_vdbs(stage, out_dir, snow_path, times)
 
 
-def _check_vdbs(stage: Usd.Stage, snow_path: Sdf.Path, times: list[Usd.TimeCode]) -> None:
+def _check_vdbs(stage: Usd.Stage, out_dir: Path, snow_path: Sdf.Path, times: list[Usd.TimeCode]) -> None:
     """Every VDB the snow's volume fields point at, at the handed-off times, opens as a VDB
     and holds the grid each field names. USD validation only checks that the files exist: a
     0-byte or garbled VDB would reach lighting as a render error."""
-    wanted: dict[Path, set[str]] = {}
-    volume = UsdVol.Volume(stage.GetPrimAtPath(snow_path.AppendChild(VOLUME_PRIM_PATH.name)))
-    for field_path in (volume.GetFieldPaths().values() if volume else ()):
-        prim = stage.GetPrimAtPath(field_path)
-        if not prim.IsA(UsdVol.OpenVDBAsset):
-            continue
-        field = UsdVol.OpenVDBAsset(prim)
-        grid = field.GetFieldNameAttr().Get() or prim.GetName()
-        for time in times:
-            file_path = field.GetFilePathAttr().Get(time)
-            if file_path is None or not file_path.resolvedPath:
-                continue  # a missing file: USD validation has refused it above
-            wanted.setdefault(Path(file_path.resolvedPath), set()).add(grid)
-    for path in sorted(wanted):
+    volume = stage.GetPrimAtPath(snow_path.AppendChild(VOLUME_PRIM_PATH.name))
+    # A missing file has been refused by the USD validation before this.
+    uses = vdb_uses(out_dir, stage, volume, times, problems=[]) if volume and volume.IsA(UsdVol.Volume) else {}
+    for path in sorted(uses):
         grids = set(_grid_names(path))
-        missing = sorted(wanted[path] - grids)
+        missing = sorted(set(uses[path].classes) - grids)
         if missing:
             raise OutputError(f"{path}: VDB has no grid {', '.join(missing)} "
                               f"(has {', '.join(sorted(grids)) or 'none'})")

@@ -59,11 +59,14 @@ class SceneGeometry:
             raise ValueError(f"{self.source}: geometry has no points, so no bound")
         return self.points.min(axis=0), self.points.max(axis=0)
 
+    def area_vectors(self) -> np.ndarray:
+        """(M,3) per triangle: its outward normal times twice its area (the edges' cross product)."""
+        corners = self.points[self.triangles]
+        return np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+
     def surface_area(self) -> float:
         """Total triangle area, square metres."""
-        corners = self.points[self.triangles]
-        cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-        return float(0.5 * np.linalg.norm(cross, axis=1).sum())
+        return float(0.5 * np.linalg.norm(self.area_vectors(), axis=1).sum())
 
 
 def open_stage(path: Path) -> Usd.Stage:

@@ -375,11 +375,10 @@ def unresolved_prims(geometry: SceneGeometry, phi_static: Any, voxel_size_m: flo
     tris = np.asarray(geometry.triangles)
     if not len(tris):
         return []
-    corners = np.asarray(geometry.points)[tris]
-    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    normals = geometry.area_vectors()
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
-    probes = corners.mean(axis=1) - _PROBE_DEPTH_VOXELS * voxel_size_m * normals
+    probes = np.asarray(geometry.points)[tris].mean(axis=1) - _PROBE_DEPTH_VOXELS * voxel_size_m * normals
     phi = np.asarray(phi_static.sample(np.ascontiguousarray(probes))) / voxel_size_m
     prim = np.asarray(geometry.triangle_prim)
     order = np.argsort(prim, kind="stable")

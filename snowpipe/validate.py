@@ -40,13 +40,13 @@ from snowpipe.exceptions import OutputError
 from snowpipe.plumbing.lock import check_published
 from snowpipe.publish.layout import (FIELD_NAMES, FRAMES_DIR, SNOW_LAYER_NAME, frame_layer_path, frame_ranges,
                                      shot_layer_path, snow_layer_path)
-from snowpipe.publish.stats import read_stats, stats_problem
+from snowpipe.publish.stats import load_stats
 from snowpipe.publish.usd import MESH_PRIM_PATH, SNOW_PRIM_PATH, VOLUME_PRIM_PATH, mesh_problems, reload_layers_under
 from snowpipe.validate_vdb import (VDB_PRINT_TIMEOUT_S, VdbExpectation, quote_external, vdb_grid_names, vdb_info,
                                    vdb_problems)
 
-__all__ = ["VDB_PRINT_TIMEOUT_S", "ValidationReport", "is_output_folder", "usd_validation", "validate_output",
-           "vdb_grid_names"]
+__all__ = ["VDB_PRINT_TIMEOUT_S", "ValidationReport", "VdbUse", "is_output_folder", "usd_validation",
+           "validate_output", "vdb_grid_names", "vdb_uses"]
 
 log = logging.getLogger(__name__)
 
@@ -130,7 +130,7 @@ def validate_output(out_dir: Path) -> ValidationReport:
         check_published(out_dir)
     except OutputError as exc:
         report._problem(str(exc))
-    stats = stats_problem(out_dir)
+    published, stats = load_stats(out_dir)
     if stats is not None:  # render, dailies and handoff read it
         report._problem(f"{stats}; rerun the same `snowpipe sim` to write it again from the checkpoint")
     reload_layers_under(out_dir)  # judge the files on disk, not copies this process holds
@@ -139,7 +139,6 @@ def validate_output(out_dir: Path) -> ValidationReport:
     frames = _frame_range(snow_stage or shot_stage, report)
     report.time_codes_checked = len(frames)
     time_codes = [Usd.TimeCode(f) for f in frames]
-    published = read_stats(out_dir)
     units = _expected_units(out_dir, shot_stage, published)
 
     for stage in (shot_stage, snow_stage):
@@ -498,6 +497,44 @@ def _array(value: object, dtype: type) -> np.ndarray:
     return np.asarray(value if value is not None else [], dtype=dtype)
 
 
+@dataclass
+class VdbUse:
+    """How the published layers use one VDB file."""
+
+    classes: dict[str, str | None] = field(default_factory=dict)  # grid -> the fieldClass its field authors
+    frames: set[int] = field(default_factory=set)  # the frames whose fields point at it
+
+
+def vdb_uses(out_dir: Path, stage: Usd.Stage, volume: Usd.Prim, time_codes: list[Usd.TimeCode],
+             problems: list[str]) -> dict[Path, VdbUse]:
+    """The VDB files the fields of ``volume`` (a UsdVol.Volume) point at over ``time_codes``:
+    the grids, with their fieldClass, and the frames that read each. A field that is no
+    OpenVDBAsset, or a frame whose filePath is unauthored or does not resolve, is a line in
+    ``problems`` (frame layers anchor filePaths at ``OUT/frames``)."""
+    uses: dict[Path, VdbUse] = defaultdict(VdbUse)
+    for field_path in UsdVol.Volume(volume).GetFieldPaths().values():
+        asset = UsdVol.OpenVDBAsset(stage.GetPrimAtPath(field_path))
+        if not asset:
+            problems.append(f"{volume.GetPath()}: field {field_path} is not an OpenVDBAsset")
+            continue
+        grid = asset.GetFieldNameAttr().Get() or field_path.name
+        field_class = asset.GetFieldClassAttr().Get() or None
+        for time in time_codes:
+            file_path = asset.GetFilePathAttr().Get(time)
+            frame = int(time.GetValue())
+            if file_path is None or not file_path.path:
+                problems.append(f"frame {frame}: {field_path} has no filePath")
+            elif not file_path.resolvedPath:
+                # Unresolved, USD drops the anchor; frame layers anchor it at frames/.
+                expected = (frame_layer_path(out_dir, frame).parent / file_path.path).resolve()
+                problems.append(f"frame {frame}: {field_path}: missing VDB @{file_path.path}@ ({expected})")
+            else:
+                use = uses[Path(file_path.resolvedPath)]
+                use.classes[grid] = field_class or use.classes.get(grid)
+                use.frames.add(frame)
+    return dict(uses)
+
+
 def _check_volumes(out_dir: Path, stage: Usd.Stage, time_codes: list[Usd.TimeCode], expect: VdbExpectation,
                    report: ValidationReport) -> None:
     """Every field file exists for every frame, holds the grids that point at it with their
@@ -511,27 +548,14 @@ def _check_volumes(out_dir: Path, stage: Usd.Stage, time_codes: list[Usd.TimeCod
         for name in FIELD_NAMES:
             if name not in fields:
                 report._problem(f"{prim.GetPath()}: no field relationship {name!r}")
-        for field_path in fields.values():
-            asset = UsdVol.OpenVDBAsset(stage.GetPrimAtPath(field_path))
-            if not asset:
-                report._problem(f"{prim.GetPath()}: field {field_path} is not an OpenVDBAsset")
-                continue
-            grid = asset.GetFieldNameAttr().Get() or field_path.name
-            field_class = asset.GetFieldClassAttr().Get() or None
-            for time in time_codes:
-                file_path = asset.GetFilePathAttr().Get(time)
-                frame = int(time.GetValue())
-                if file_path is None or not file_path.path:
-                    report._problem(f"frame {frame}: {field_path} has no filePath")
-                elif not file_path.resolvedPath:
-                    # Unresolved, USD drops the anchor; frame layers anchor it at frames/.
-                    expected = (frame_layer_path(out_dir, frame).parent / file_path.path).resolve()
-                    report._problem(f"frame {frame}: {field_path}: missing VDB @{file_path.path}@ ({expected})")
-                else:
-                    path = Path(file_path.resolvedPath)
-                    classes = field_classes[path]
-                    classes[grid] = field_class or classes.get(grid)
-                    frames_of[path].add(frame)
+        problems: list[str] = []
+        for path, use in vdb_uses(out_dir, stage, prim, time_codes, problems).items():
+            classes = field_classes[path]
+            for grid, field_class in use.classes.items():
+                classes[grid] = field_class or classes.get(grid)
+            frames_of[path] |= use.frames
+        for text in problems:
+            report._problem(text)
     if field_classes and shutil.which("vdb_print") is None:
         report._warning("vdb_print is not on PATH: VDB contents were not checked, only that they exist")
         return

@@ -155,3 +155,20 @@ def test11_run_names_a_misspelt_camera_before_it_simulates(
     err = capsys.readouterr().err
     assert "shots/demo/shot.toml: render.camera = '/World/Typo': no UsdGeom.Camera prim" in err, err
     assert len(err.strip().splitlines()) == 1 and not out.exists()
+
+
+def test12_the_early_camera_check_finds_a_camera_inside_a_payload(tmp_path: Path) -> None:
+    """run's early check opens the scene without its payloads (the sim opens it whole next) and
+    loads only the camera's path: a camera that lives in a payload is found, a typo is not."""
+    from snowpipe.cli.run import _check_camera_before_the_sim
+    from snowpipe.config import load_shot
+    from snowpipe.exceptions import ConfigError
+
+    (tmp_path / "cam.usda").write_text('#usda 1.0\ndef Xform "Rig"\n{\n    def Camera "cam"\n    {\n    }\n}\n')
+    (tmp_path / "scene.usda").write_text('#usda 1.0\n(\n    defaultPrim = "World"\n)\ndef Xform "World"\n{\n'
+                                         '    def "Rig" (\n        prepend payload = @./cam.usda@</Rig>\n    )\n'
+                                         '    {\n    }\n}\n')
+    (tmp_path / "shot.toml").write_text('[shot]\nname = "cam"\nscene = "scene.usda"\n')
+    _check_camera_before_the_sim(load_shot(tmp_path, ["render.camera=/World/Rig/cam"]))
+    with pytest.raises(ConfigError, match="render.camera = '/World/Rig/cma': no UsdGeom.Camera prim"):
+        _check_camera_before_the_sim(load_shot(tmp_path, ["render.camera=/World/Rig/cma"]))

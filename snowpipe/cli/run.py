@@ -63,15 +63,18 @@ def run_shot(shot: str | Path, out_dir: Path | None = None, overrides: Sequence[
 def _check_camera_before_the_sim(cfg: Any) -> None:
     """A misspelt render.camera would otherwise be found after the whole simulation. The camera
     is the scene's (the published shot layer references it), so the scene is where to look; a
-    scene that does not open is left to the sim's ingest, which names what is wrong with it."""
-    from pxr import Tf, Usd
+    scene that does not open is left to the sim's ingest, which names what is wrong with it.
+    Only the payloads on the camera's own path are loaded: the sim opens the whole scene next."""
+    from pxr import Sdf, Tf, Usd
 
     from render.errors import RenderInputError
     from render.usdscene import check_camera
     from snowpipe.exceptions import ConfigError
 
     try:
-        stage = Usd.Stage.Open(str(cfg.scene_path))
+        stage = Usd.Stage.Open(str(cfg.scene_path), Usd.Stage.LoadNone)
+        if stage is not None:
+            stage.Load(Sdf.Path(cfg.render.camera))
     except Tf.ErrorException:
         return
     try:

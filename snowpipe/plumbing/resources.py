@@ -17,7 +17,7 @@ from typing import Sequence
 
 import numpy as np
 
-from snowpipe.config import GridSection, ShotConfig, SnowSection
+from snowpipe.config import GridSection, ShotConfig, SnowSection, ignored_settings
 from snowpipe.config_spec import field_spec
 from snowpipe.exceptions import ConfigError, ResourceError, SceneError
 
@@ -264,10 +264,9 @@ def scale_warnings(cfg: ShotConfig, est: ResourceEstimate) -> list[str]:
     between MIN_PACKAGE_RADIUS_VOXELS and RESOLVED_PACKAGE_RADIUS_VOXELS voxels; a snowfall
     thinner than the mesh's least cover (``MESH_COVER_VOXELS``), so that the published mesh is
     thicker than the snow that fell everywhere it lies."""
-    from snowpipe.config import ignored_settings
     from snowpipe.publish.vdb import MESH_COVER_VOXELS
 
-    warnings = ignored_settings(cfg)
+    warnings = []
     radius_voxels = _package_radius_voxels(cfg, est)
     if radius_voxels is not None and MIN_PACKAGE_RADIUS_VOXELS <= radius_voxels < RESOLVED_PACKAGE_RADIUS_VOXELS:
         finer = est.voxel_size_m * radius_voxels / RESOLVED_PACKAGE_RADIUS_VOXELS
@@ -291,8 +290,10 @@ def scale_warnings(cfg: ShotConfig, est: ResourceEstimate) -> list[str]:
 def check_scale(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int | None = None, *,
                 force: bool = False) -> list[str]:
     """Refuse (ResourceError, exit 2) a shot with a ``scale_refusals`` problem; with ``force`` log
-    each as a warning and go ahead. Returns the ``scale_warnings``, for the caller to log once
+    each as a warning and go ahead. Returns the settings that do nothing
+    (``snowpipe.config.ignored_settings``) and the ``scale_warnings``, for the caller to log once
     its other checks have passed (a refused run's stderr stays the one line of its error)."""
+
     problems = scale_refusals(cfg, est, max_memory_bytes)
     if problems and not force:
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
@@ -300,7 +301,7 @@ def check_scale(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int | 
     for problem in problems:
         log.warning("--force: %s", problem)
     log.debug("scale checks passed for %s: %s", cfg.shot.name, est)
-    return scale_warnings(cfg, est)
+    return ignored_settings(cfg) + scale_warnings(cfg, est)
 
 
 def _package_radius_voxels(cfg: ShotConfig, est: ResourceEstimate) -> float | None:

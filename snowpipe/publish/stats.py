@@ -32,27 +32,29 @@ def write_stats(out_dir: Path, stats: dict) -> Path:
 
 def read_stats(out_dir: Path) -> dict[str, Any]:
     """``OUT/stats.json``, or {} when it is missing, unreadable or not a JSON object."""
-    try:
-        stats = json.loads(stats_path(out_dir).read_text())
-    except (OSError, ValueError):
-        return {}
-    return stats if isinstance(stats, dict) else {}
+    return load_stats(out_dir)[0]
 
 
 def stats_problem(out_dir: Path) -> str | None:
     """Why ``OUT/stats.json`` cannot serve the readers (render's EXR headers, dailies, handoff):
     missing, not JSON, or without its settings and frame records; None when it can."""
+    return load_stats(out_dir)[1]
+
+
+def load_stats(out_dir: Path) -> tuple[dict[str, Any], str | None]:
+    """:func:`read_stats` and :func:`stats_problem` from one read of the file."""
     path = stats_path(out_dir)
     try:
         stats = json.loads(path.read_text())
     except FileNotFoundError:
-        return f"{path}: missing"
+        return {}, f"{path}: missing"
     except (OSError, ValueError) as exc:
-        return f"{path}: not readable JSON ({type(exc).__name__})"
-    if not isinstance(stats, dict) or not isinstance(stats.get("settings"), dict) \
-            or not isinstance(stats.get("frames"), list):
-        return f"{path}: has no simulated settings or frame records"
-    return None
+        return {}, f"{path}: not readable JSON ({type(exc).__name__})"
+    if not isinstance(stats, dict):
+        return {}, f"{path}: has no simulated settings or frame records"
+    if not isinstance(stats.get("settings"), dict) or not isinstance(stats.get("frames"), list):
+        return stats, f"{path}: has no simulated settings or frame records"
+    return stats, None
 
 
 def published_metadata(out_dir: Path) -> dict[str, Any]:
@@ -61,8 +63,8 @@ def published_metadata(out_dir: Path) -> dict[str, Any]:
 
     @throw SceneError when ``OUT`` has no stats.json with settings (it was never simulated).
     """
-    problem = stats_problem(out_dir)
-    settings = read_stats(out_dir).get("settings") if problem is None else None
+    stats, problem = load_stats(out_dir)
+    settings = stats.get("settings") if problem is None else None
     try:
         return {"snowpipe:shot": settings["shot"]["name"],
                 "snowpipe:temperature_c": float(settings["snow"]["temperature_c"]),
