@@ -9,9 +9,11 @@
 
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
+#include <tbb/parallel_reduce.h>
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 namespace snowpipe {
 
@@ -185,6 +187,21 @@ SurfaceMesh mesh_level_set(const openvdb::FloatGrid& grid, double adaptivity)
 openvdb::CoordBBox active_bounds(const openvdb::FloatGrid& grid)
 {
     return grid.evalActiveVoxelBoundingBox();
+}
+
+double highest_surface_z(const openvdb::FloatGrid& grid)
+{
+    const openvdb::math::Transform& xform = grid.transform();
+    openvdb::tree::LeafManager<const openvdb::FloatTree> leaves(grid.tree());
+    return tbb::parallel_reduce(
+        leaves.leafRange(), -std::numeric_limits<double>::infinity(),
+        [&](const auto& range, double top) {
+            for (auto leaf = range.begin(); leaf; ++leaf)
+                for (auto v = leaf->cbeginValueOn(); v; ++v)
+                    if (*v <= 0.0f) top = std::max(top, xform.indexToWorld(v.getCoord())[2] - double(*v));
+            return top;
+        },
+        [](double a, double b) { return std::max(a, b); });
 }
 
 } // namespace snowpipe

@@ -146,4 +146,9 @@ SurfaceMesh mesh_level_set(const openvdb::FloatGrid& grid, double adaptivity = 0
 /// Index-space bounding box of the active voxels (empty box for an empty grid).
 openvdb::CoordBBox active_bounds(const openvdb::FloatGrid& grid);
 
+/// World z of the highest point of the surface: over the voxels at or inside it, the largest
+/// z - phi, the surface's height above the voxel where it is level. -infinity for a grid with
+/// nothing inside.
+double highest_surface_z(const openvdb::FloatGrid& grid);
+
 } // namespace snowpipe

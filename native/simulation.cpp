@@ -67,26 +67,30 @@ SnowSimulation::SnowSimulation(const SimulationSettings& settings,
     m_initial_wind_s = seconds_since(wind_start);
 
     for (const auto& p : points_m) m_static_bounds.expand(p);
+    m_static_top_z = std::max(highest_surface_z(*m_phi_static), m_static_bounds.max()[2]);
     const EmissionPlan plan = plan_emission(s, m_static_bounds, m_wind->global_velocity());
     m_patch = plan.patch;
     m_total_packages = static_cast<size_t>(plan.total_packages);
 }
 
 EmissionPatch emission_patch(const SimulationSettings& s, const openvdb::BBoxd& bounds_m,
-                             const openvdb::Vec3d& u, double z_emit)
+                             const openvdb::Vec3d& u, double z_emit, double landing_top_z)
 {
     const openvdb::Vec3d lo = bounds_m.min(), hi = bounds_m.max();
     const double extent = std::max(hi[0] - lo[0], hi[1] - lo[1]);
     const double margin = std::max(2.0 * s.package_radius_m, 0.05 * extent);
     const openvdb::Vec2d footprint_lo(lo[0] - margin, lo[1] - margin);
     const openvdb::Vec2d footprint_hi(hi[0] + margin, hi[1] + margin);
-    // Packages drift with the wind while they fall, so the patch sits upwind of the footprint
-    // and is stretched by the difference in drift between landing on the ground and on the top
-    // of the scene: both then see the footprint's full share of snowfall. Its area does not
-    // depend on z_emit, so the package count stays that of snowfall_depth_m.
+    // Packages fall at v_t and drift with the wind (they leave at its velocity), so the patch
+    // sits upwind of the footprint by the drift over the fall to the top they land on, and is
+    // stretched by the drift over the bound's height below it, so that every surface from there
+    // down to the bound's bottom gets the footprint's full share of snowfall. That top is not
+    // the bound's: a sheet collides a voxel and a half above its quads, and snow lifts
+    // everything; placed for the bare quads, 8 m/s over 0.15 m left the downwind metre short.
+    // The area depends on neither z_emit nor the top: the package count stays snowfall_depth_m's.
     // u is the far-field wind: the scene's centre may sit in a building's wake.
-    const double t_low = (z_emit - lo[2]) / s.fall_speed_mps;
-    const double t_high = (z_emit - hi[2]) / s.fall_speed_mps;
+    const double t_high = (z_emit - std::max(landing_top_z, hi[2])) / s.fall_speed_mps;
+    const double t_low = t_high + (hi[2] - lo[2]) / s.fall_speed_mps;
     EmissionPatch patch;
     patch.z = z_emit;
     for (int a = 0; a < 2; ++a) {
@@ -102,7 +106,8 @@ EmissionPlan plan_emission(const SimulationSettings& s, const openvdb::BBoxd& bo
     EmissionPlan plan;
     plan.half_width_voxels = narrow_band_half_width(s.package_radius_m, s.voxel_size_m);
     plan.patch = emission_patch(s, bounds_m, wind_mps,
-                                bounds_m.max()[2] + s.package_radius_m + (plan.half_width_voxels + 2) * s.voxel_size_m);
+                                bounds_m.max()[2] + s.package_radius_m + (plan.half_width_voxels + 2) * s.voxel_size_m,
+                                bounds_m.max()[2]);
     plan.package_volume_m3 = SnowDeposition(deposit_settings(s)).package_volume();
     plan.total_packages = static_cast<uint64_t>(
         std::llround(s.snowfall_depth_m * plan.patch.area() / plan.package_volume_m3));
@@ -111,7 +116,12 @@ EmissionPlan plan_emission(const SimulationSettings& s, const openvdb::BBoxd& bo
 
 void SnowSimulation::place_patch(double z_emit)
 {
-    m_patch = snowpipe::emission_patch(m_settings, m_static_bounds, m_wind->global_velocity(), z_emit);
+    // The top the packages land on: the bare scene's, raised by the snowfall so far and half
+    // this frame's. The snow's own highest point would follow its lumps, and one voxel of
+    // height is u / v_t voxels of drift.
+    const double fallen = m_settings.snowfall_depth_m * (m_frame + 0.5) / m_settings.frame_count;
+    m_patch = snowpipe::emission_patch(m_settings, m_static_bounds, m_wind->global_velocity(), z_emit,
+                                       m_static_top_z + fallen);
 }
 
 size_t SnowSimulation::packages_for_frame(int frame_index) const
@@ -195,7 +205,8 @@ FrameTimings SnowSimulation::simulate_frame()
 
     const size_t count = packages_for_frame(m_frame);
     std::vector<SnowPackage> emitted =
-        emit_wind_packages(m_patch, m_next_id, count, m_deposition.package_volume(), s.seed);
+        emit_wind_packages(m_patch, m_next_id, count, m_deposition.package_volume(), s.seed, *m_wind,
+                           s.fall_speed_mps);
     m_next_id += count;
     m_accounting.packages_emitted += count;
     for (auto& p : emitted) {

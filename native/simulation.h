@@ -82,11 +82,13 @@ struct EmissionPlan {
 
 /// The emission patch over @a bounds_m (the scene's bound, metres, sim frame) at height
 /// @a z_emit: the footprint grown by max(2 r_wp, 5 % of the larger horizontal extent) on each
-/// side, shifted upwind and stretched by the drift of the far-field wind @a wind_mps (m/s)
-/// between landing on the bound's bottom and on its top, so that both get the footprint's full
-/// share of snowfall. Its area does not depend on @a z_emit.
+/// side, shifted upwind by the drift of the far-field wind @a wind_mps (m/s) over the fall to
+/// @a landing_top_z (the top the packages land on, snow included; at least the bound's top) and
+/// stretched by the drift over the bound's height below that, so that every surface from there
+/// down to the bound's bottom gets the footprint's full share of snowfall. Its area depends on
+/// neither @a z_emit nor @a landing_top_z.
 EmissionPatch emission_patch(const SimulationSettings& settings, const openvdb::BBoxd& bounds_m,
-                             const openvdb::Vec3d& wind_mps, double z_emit);
+                             const openvdb::Vec3d& wind_mps, double z_emit, double landing_top_z);
 
 /// The plan SnowSimulation's constructor follows for @a settings over @a bounds_m (metres, sim
 /// frame) in the far-field wind @a wind_mps (m/s). @throw std::invalid_argument for bad settings.
@@ -180,6 +182,7 @@ private:
     EmissionPatch m_patch;
     size_t m_total_packages = 0;
     openvdb::BBoxd m_static_bounds;
+    double m_static_top_z = 0.0;  ///< highest_surface_z(phi_static): a sheet's collides above its quads
     std::deque<SnowPackage> m_queue;
     Accounting m_accounting;
     DriftFrame m_last_drift;

@@ -71,7 +71,8 @@ uint64_t splitmix64(uint64_t& state)
 double uniform01(uint64_t& state) { return (splitmix64(state) >> 11) * 0x1.0p-53; }
 
 std::vector<SnowPackage> emit_wind_packages(const EmissionPatch& patch, uint64_t first_id,
-                                            size_t count, double volume_m3, uint64_t seed)
+                                            size_t count, double volume_m3, uint64_t seed,
+                                            const WindField& wind, double fall_speed_mps)
 {
     uint64_t shot_state = seed * 0xD1B54A32D192ED03ULL;
     const double offset_u = uniform01(shot_state), offset_v = uniform01(shot_state);
@@ -87,7 +88,7 @@ std::vector<SnowPackage> emit_wind_packages(const EmissionPatch& patch, uint64_t
         const double v = fraction(offset_v + fraction(n * kR2b));
         p.flake.position = openvdb::Vec3d(patch.lo[0] + u * (patch.hi[0] - patch.lo[0]),
                                           patch.lo[1] + v * (patch.hi[1] - patch.lo[1]), patch.z);
-        p.flake.velocity = openvdb::Vec3d(0.0);
+        p.flake.velocity = wind.velocity(p.flake.position) - openvdb::Vec3d(0.0, 0.0, fall_speed_mps);
         uint64_t state = seed * 0xD1B54A32D192ED03ULL ^ (p.id + 1) * 0x9E3779B97F4A7C15ULL;
         splitmix64(state);
         p.flake.flutter_phase = 2.0 * M_PI * uniform01(state);

@@ -47,8 +47,12 @@ struct EmissionPatch {
 /// additive recurrence of the plastic number) shifted by a seeded offset: any run of consecutive
 /// ids, a frame's or a buffer's, covers the patch evenly, where independent uniform points would
 /// leave clumps and gaps as deep as a few packages. Each id's position depends only on (seed, id).
+/// A package leaves at its terminal velocity, @a wind's there plus @a fall_speed_mps downward:
+/// snow reaches it long before it falls into the scene, and a package released from rest in a
+/// strong wind would land further downwind than the emission patch's drift allows for.
 std::vector<SnowPackage> emit_wind_packages(const EmissionPatch& patch, uint64_t first_id,
-                                            size_t count, double volume_m3, uint64_t seed);
+                                            size_t count, double volume_m3, uint64_t seed,
+                                            const WindField& wind, double fall_speed_mps);
 
 struct TraceSettings {
     const SnowDeposition* deposition = nullptr;  ///< stability and the site search (paper 4.1, 4.4)

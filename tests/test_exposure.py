@@ -211,8 +211,9 @@ def test07_agrees_with_the_packages_method_on_the_demo() -> None:
         # from the bench, ball and sign; and the bench seat's middle (stage (-0.4, 0.49, 0.2),
         # rotated 20 degrees, 1.4 x 0.45 m), within 0.25 x 0.1 m of its centre.
         g = np.array([[x, y] for x in np.arange(-1.8, -1.0, 2 * dx) for y in np.arange(0.6, 1.6, 2 * dx)])
-        seat = np.array([[-0.4 + u * math.cos(math.radians(20)), -0.2 + u * math.sin(math.radians(20))]
-                         for u in np.linspace(-0.25, 0.25, 11)])
+        along, across = math.cos(math.radians(20)), math.sin(math.radians(20))
+        seat = np.array([[-0.4 + u * along - v * across, -0.2 + u * across + v * along]
+                         for u in np.linspace(-0.25, 0.25, 11) for v in np.linspace(-0.1, 0.1, 5)])
         measured[method] = (np.nanmean(column_depths(sim, g, -0.5, 0.4)),
                             np.nanmean(column_depths(sim, seat, 0.3, 1.2)))
     for k, name in enumerate(("open ground", "bench seat")):

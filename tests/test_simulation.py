@@ -206,3 +206,28 @@ def test10_a_solid_thinner_than_the_grid_holds_is_named() -> None:
         phi = _native.scan_convert(np.ascontiguousarray(scene.points), np.ascontiguousarray(scene.triangles),
                                    voxel, 4, 1.5 * voxel)[0]
         assert [path for path, _ in unresolved_prims(scene, phi, voxel)] == expected, voxel
+
+
+@pytest.mark.parametrize("speed", [8.0, 12.0])
+def test11_open_ground_in_a_strong_constant_wind_gets_the_snowfall_everywhere(speed: float) -> None:
+    """A uniform wind over uniform ground moves every package alike, so the deposit is as even
+    as in still air (the analytic case: translation invariance). With u / v_t of 8-12 a centimetre
+    of height is 8-12 cm of drift, so the emission patch must be placed for the surface the
+    packages land on, a sheet's top 1.5 voxels above its quads and the snow fallen so far, not
+    the bare quads: placed for z = 0 the downwind 0.7 m of a 4 m sheet got half the snowfall at
+    8 m/s. Each 0.3 m band across the wind, away from the sheet's 0.3 m rims, is within 15 % of
+    the snowfall (the tolerance of the still-air cases above, test02 and test08), two frames so
+    that a frame's growth of half the snowfall counts."""
+    half, depth = 2.0, 0.15
+    points = np.array([[-half, -half, 0], [half, -half, 0], [half, half, 0], [-half, half, 0]], float)
+    triangles = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
+    sim = make_simulation(points, triangles, voxel_size=2 * half / 64, radius=0.1, depth=depth, frames=2,
+                          wind=(speed, 0.0, 0.0))
+    sim.simulate_frame()
+    sim.simulate_frame()
+    ys = np.linspace(-1.5, 1.5, 13)
+    for x0 in np.arange(-1.7, 1.7 - 1e-9, 0.3):
+        xs = np.linspace(x0 + 0.025, x0 + 0.275, 6)
+        measured = column_depths(sim, np.array([[x, y] for x in xs for y in ys]), -0.2, 0.6)
+        assert np.all(np.isfinite(measured))
+        assert np.mean(measured) == pytest.approx(depth, rel=0.15), (x0, np.mean(measured))
