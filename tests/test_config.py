@@ -112,6 +112,7 @@ INVALID = [
     ("render", "camera_elevation_deg", "90"), ("render", "camera_elevation_deg", "-89.5"),
     ("render", "variant", '"cuda"'),
     ("publish", "band_voxels", "1"), ("publish", "band_voxels", "65"), ("publish", "band_voxels", "3.0"),
+    ("publish", "surface_band_voxels", "1"), ("publish", "surface_band_voxels", "65"),
     ("publish", "half_float", "1"), ("publish", "half_float", '"yes"'),
     ("publish", "mesh_adaptivity", "-0.1"), ("publish", "mesh_adaptivity", "0.021"),
     ("publish", "mesh_adaptivity", "true"),
@@ -148,6 +149,7 @@ VALID = [
     ("render", "camera", '"/World/Cam_1"', "/World/Cam_1"), ("render", "camera_elevation_deg", "89", 89.0),
     ("render", "variant", '"scalar_rgb"', "scalar_rgb"),
     ("publish", "band_voxels", "2", 2), ("publish", "band_voxels", "64", 64),
+    ("publish", "surface_band_voxels", "3", 3), ("publish", "surface_band_voxels", "64", 64),
     ("publish", "half_float", "true", True), ("publish", "mesh_adaptivity", "0.02", 0.02),
 ]
 

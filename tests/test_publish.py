@@ -310,3 +310,32 @@ def test12_mesh_problems_flags_exactly_the_out_of_range_index(point_count: int, 
     indices[rng.integers(0, len(indices))] = point_count
     problems = mesh_problems(points, counts, indices, normals, extent)
     assert len(problems) == 1 and "faceVertexIndices" in problems[0]
+
+
+@pytest.mark.parametrize("surface_band", [None, 3])
+def test13_published_grids_carry_their_own_bands(tmp_path: Path, surface_band: int | None) -> None:
+    """vdb/snow.NNNN.vdb narrows `snow` to publish.band_voxels (3, OpenVDB's usual half-width)
+    and `surface` to publish.surface_band_voxels (2 by default: a collider reads the sign and the
+    distance near the surface). Inactive values are the band's width with their side's sign, and
+    the surface lies where it did: the narrowing moves no zero crossing."""
+    from types import SimpleNamespace
+
+    from snowpipe import _native
+    from snowpipe.config import PublishSection
+    from snowpipe.publish.vdb import write_frame_vdb
+
+    voxel = 0.05
+    publish = PublishSection() if surface_band is None else PublishSection(surface_band_voxels=surface_band)
+    cfg = SimpleNamespace(shot=SimpleNamespace(name="bands"), publish=publish,
+                          snow=SimpleNamespace(temperature_c=-5.0, package_radius_m=0.1))
+    sphere = sphere_level_set(0.5, voxel, 6)
+    path = write_frame_vdb(tmp_path, 1, cfg, SimpleNamespace(up_axis="Z", meters_per_unit=1.0), sphere, sphere,
+                           voxel)
+    probes = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.0, 0.5], [0.0, 0.0, 1.2]])
+    expected = {"snow": 3, "surface": 2 if surface_band is None else surface_band}
+    for name, band in expected.items():
+        grid = _native.read_vdb_grid(str(path), name, voxel, 1.0)
+        assert grid.background == pytest.approx(band * voxel, rel=1e-3), name  # halves: 11-bit significand
+        values = grid.sample(probes)
+        assert values[0] == pytest.approx(-band * voxel, rel=1e-3) and values[3] == pytest.approx(band * voxel, rel=1e-3)
+        np.testing.assert_allclose(values[1:3], sphere.sample(probes[1:3]), atol=2.0**-11 * band * voxel + 1e-6)

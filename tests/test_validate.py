@@ -44,7 +44,7 @@ def write_published_vdb(out: Path, frame: int, shot: str = "shot010", voxel_m: f
     r 0.5 m), on the fixture's Z-up centimetre stage."""
     cfg = SimpleNamespace(shot=SimpleNamespace(name=shot),
                           snow=SimpleNamespace(temperature_c=-5.0, package_radius_m=0.1),
-                          publish=SimpleNamespace(band_voxels=3, half_float=False))
+                          publish=SimpleNamespace(band_voxels=3, surface_band_voxels=2, half_float=False))
     sphere = _sphere(voxel_m)
     write_frame_vdb(out, frame, cfg, SimpleNamespace(up_axis="Z", meters_per_unit=CM), sphere, sphere, voxel_m)
 

@@ -50,7 +50,8 @@ def stage_wind_grid(fluid: Any, geometry: Any) -> Any:
 def write_frame_vdb(out_dir: Path, frame: int, cfg: Any, geometry: Any, snow: Any, surface: Any,
                     voxel_size_m: float, fluid: Any = None, wind_grid: Any = None) -> Path:
     """vdb/snow.NNNN.vdb with grids ``snow`` (phi_snow) and ``surface`` (phi_dynamic), in stage
-    space, narrowed to ``publish.band_voxels`` and stored as halves with ``publish.half_float``.
+    space, narrowed to ``publish.band_voxels`` (``snow``) and ``publish.surface_band_voxels``
+    (``surface``), and stored as halves with ``publish.half_float``.
     With a ``fluid`` wind (``_native.FluidWind``) also the Vec3f grid ``wind``: ``wind_grid``
     (``stage_wind_grid`` taken when the frame ended), or else the wind's velocity now.
     ``cfg``: the ShotConfig; ``voxel_size_m``: the sim's voxel edge, metres."""
@@ -70,9 +71,9 @@ def write_frame_vdb(out_dir: Path, frame: int, cfg: Any, geometry: Any, snow: An
         metadata["snowpipe:fluid_cell_size_m"] = repr(float(fluid.cell_size))
         if wind_grid is None:
             wind_grid = stage_wind_grid(fluid, geometry)
-    band = cfg.publish.band_voxels
+    grids = [snow.narrowed(cfg.publish.band_voxels), surface.narrowed(cfg.publish.surface_band_voxels)]
     with atomic_path(final) as tmp:
-        native().write_vdb(str(tmp), [snow.narrowed(band), surface.narrowed(band)], ["snow", "surface"], metadata,
+        native().write_vdb(str(tmp), grids, ["snow", "surface"], metadata,
                            np.ascontiguousarray(sim_to_stage), 1.0 / geometry.meters_per_unit, wind_grid,
                            cfg.publish.half_float)
     return final
