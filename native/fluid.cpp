@@ -547,7 +547,51 @@ void FluidSolver::set_state(const FluidSolverState& s)
     I.refresh();
 }
 
-size_t FluidSolver::classify_solids(const openvdb::FloatGrid& phi, double hysteresis_m)
+namespace {
+
+/// classify_solids' @a ground_continues (fluid.h), on a C-order mask of @a n cells.
+void continue_ground(std::vector<uint8_t>& mask, const openvdb::Coord& n)
+{
+    const auto at = [&](int i, int j, int k) -> uint8_t& { return mask[(size_t(i) * n[1] + j) * n[2] + k]; };
+    int lo[2] = {n[0], n[1]}, hi[2] = {-1, -1};
+    for (int i = 0; i < n[0]; ++i)
+        for (int j = 0; j < n[1]; ++j)
+            for (int k = 0; k < n[2]; ++k)
+                if (at(i, j, k)) {
+                    lo[0] = std::min(lo[0], i), hi[0] = std::max(hi[0], i);
+                    lo[1] = std::min(lo[1], j), hi[1] = std::max(hi[1], j);
+                    break;
+                }
+    if (hi[0] < 0) return;
+    // A rim with air down to the floor has no ground: the scene stands on the domain's floor.
+    // Where it has one, the ground goes on at the height most of the scene's columns stand on,
+    // its snow included: the rim's own height lags, as snow slides off the edge.
+    int rim = n[2];
+    std::vector<int> runs;
+    runs.reserve(size_t(hi[0] - lo[0] + 1) * size_t(hi[1] - lo[1] + 1));
+    for (int i = lo[0]; i <= hi[0]; ++i)
+        for (int j = lo[1]; j <= hi[1]; ++j) {
+            int run = 0;
+            while (run < n[2] && at(i, j, run)) ++run;
+            runs.push_back(run);
+            if (i == lo[0] || i == hi[0] || j == lo[1] || j == hi[1]) rim = std::min(rim, run);
+        }
+    if (rim == 0) return;
+    std::nth_element(runs.begin(), runs.begin() + runs.size() / 2, runs.end());
+    const int ground = runs[runs.size() / 2];
+    // Only a floor at most a tenth as thick as it is wide reads as ground: a lone block standing
+    // on the floor is an obstacle.
+    const int narrower = std::min(hi[0] - lo[0], hi[1] - lo[1]) + 1;
+    if (10 * ground > narrower) return;
+    for (int i = 0; i < n[0]; ++i)
+        for (int j = 0; j < n[1]; ++j)
+            if (i < lo[0] || i > hi[0] || j < lo[1] || j > hi[1])
+                for (int k = 0; k < ground; ++k) at(i, j, k) = 1;
+}
+
+} // namespace
+
+size_t FluidSolver::classify_solids(const openvdb::FloatGrid& phi, double hysteresis_m, bool ground_continues)
 {
     Impl& I = *m_impl;
     std::vector<uint8_t> mask(I.cell_count(), 0);
@@ -566,6 +610,7 @@ size_t FluidSolver::classify_solids(const openvdb::FloatGrid& phi, double hyster
                     mask[c] = (solid_before ? v < band : v < -band) ? 1 : 0;
                 }
     });
+    if (ground_continues) continue_ground(mask, openvdb::Coord(I.n[0], I.n[1], I.n[2]));
     return I.set_mask(mask);
 }
 

@@ -138,8 +138,14 @@ public:
     /// With @a hysteresis_m > 0 (metres) a fluid cell turns solid only below -hysteresis_m and a
     /// solid cell turns fluid only above +hysteresis_m, so a surface that lies on a row of cell
     /// centres does not flicker with renormalization noise.
+    /// With @a ground_continues the scene's ground goes on past it: where every column on the
+    /// rim of the box of columns holding a solid cell is solid from the floor up, every column
+    /// outside that box is solid up to the median floor-connected run inside it (snow
+    /// included), if that is at most a tenth of the box's width: a ground sheet or slab, not a
+    /// lone block. The wind then meets no leading edge to climb.
     /// @return the number of cells whose class changed
-    size_t classify_solids(const openvdb::FloatGrid& phi, double hysteresis_m = 0.0);
+    size_t classify_solids(const openvdb::FloatGrid& phi, double hysteresis_m = 0.0,
+                           bool ground_continues = false);
     const std::vector<uint8_t>& solid_mask() const;
 
     /// Set every free face to @a velocity_mps (fixed faces keep their boundary/solid value).

@@ -53,7 +53,7 @@ FluidSolver make_wind_solver(const FluidWindParams& p)
 FluidWind::FluidWind(const FluidWindParams& params, const openvdb::FloatGrid* phi_dynamic)
     : m_params(params), m_solver(make_wind_solver(params))
 {
-    if (phi_dynamic) m_solver.classify_solids(*phi_dynamic);
+    if (phi_dynamic) m_solver.classify_solids(*phi_dynamic, 0.0, /*ground_continues=*/true);
     m_solver.fill_velocity(params.wind_mps);
     m_solver.project();
     if (phi_dynamic) {
@@ -89,8 +89,11 @@ double FluidWind::cell_size() const { return m_solver.cell_size(); }
 
 size_t FluidWind::update_solids(const openvdb::FloatGrid& phi_dynamic)
 {
+    // The scene's ground stands for ground that goes on: the domain's margin continues it, so
+    // the wind meets no step at its edge. Over a 4 m ground sheet at 8 m/s the one-cell step
+    // lifted the air at 0.7 m/s over the upwind edge, and the upwind metre stayed bare.
     const size_t changed = m_solver.classify_solids(
-        phi_dynamic, m_params.classify_hysteresis_voxels * phi_dynamic.voxelSize()[0]);
+        phi_dynamic, m_params.classify_hysteresis_voxels * phi_dynamic.voxelSize()[0], true);
     m_solver.stats().reclassified_cells += changed;
     m_changed_since_solve += changed;
     if (!m_initial_solve_pending && !changed) return changed;

@@ -228,6 +228,24 @@ def test11_outside_domain_is_the_global_wind(cube_wind):
     assert np.linalg.norm(g, axis=-1).max() <= cube_wind.max_speed + 1e-6
 
 
+def test11b_a_ground_slab_goes_on_past_the_scene():
+    """A scene's ground stands for ground that goes on (FluidWind classifies with
+    ground_continues): the domain's margin is solid up to the slab's top, so a uniform stream
+    over it meets no step and, as over any flat floor, stays level. The threshold is a noise
+    bound: 2 % of the wind, where the slab's one-cell step at its leading edge lifted the air
+    over it at about 0.15 of the wind (0.7 m/s at 8 m/s over fig10-like ground). The lone cube
+    of test08 keeps its 64 solid cells: a block as tall as it is wide is no ground."""
+    slab = _box_phi((2.0, 1.0, -1.0), (10.0, 5.0, 0.25), PHI_ORIGIN, PHI_VOXEL, PHI_SHAPE)
+    w = _native.FluidWind((0.0, 0.0, 0.0), (12.0, 6.0, 4.0), (5.0, 0.0, 0.0), resolution=48,
+                          viscosity=0.05, phi=slab, phi_origin=PHI_ORIGIN, phi_voxel_size=PHI_VOXEL)
+    solid = w.solid_mask()
+    assert solid[:, :, 0].all() and not solid[:, :, 1:].any()  # h = 0.25: the slab is one cell
+    h = w.cell_size
+    xs = np.arange(0.5, 4.0, h / 2)
+    pts = np.stack([xs, np.full_like(xs, 3.0), np.full_like(xs, 1.5 * h)], 1).astype(np.float32)
+    assert np.abs(w.sample(pts)[:, 2]).max() < 0.02 * 5.0
+
+
 def test12_new_snow_reclassifies_and_resolves():
     dmin, dmax = (0.0, 0.0, 0.0), (6.0, 3.0, 2.0)
     base = _box_phi((2.0, 1.0, -1.0), (2.5, 2.0, 0.5), PHI_ORIGIN, PHI_VOXEL, (141, 81, 61))

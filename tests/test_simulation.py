@@ -208,6 +208,17 @@ def test10_a_solid_thinner_than_the_grid_holds_is_named() -> None:
         assert [path for path, _ in unresolved_prims(scene, phi, voxel)] == expected, voxel
 
 
+def _assert_even_across_the_wind(sim, depth: float) -> None:
+    """Each 0.3 m band across an x wind over a 4 x 4 m ground centred on the origin, away from
+    its 0.3 m rims, holds the snowfall ``depth`` within 15 % (the tolerance of test02 and test08)."""
+    ys = np.linspace(-1.5, 1.5, 13)
+    for x0 in np.arange(-1.7, 1.7 - 1e-9, 0.3):
+        xs = np.linspace(x0 + 0.025, x0 + 0.275, 6)
+        measured = column_depths(sim, np.array([[x, y] for x in xs for y in ys]), -0.2, 0.6)
+        assert np.all(np.isfinite(measured))
+        assert np.mean(measured) == pytest.approx(depth, rel=0.15), (x0, np.mean(measured))
+
+
 @pytest.mark.parametrize("speed", [8.0, 12.0])
 def test11_open_ground_in_a_strong_constant_wind_gets_the_snowfall_everywhere(speed: float) -> None:
     """A uniform wind over uniform ground moves every package alike, so the deposit is as even
@@ -225,9 +236,30 @@ def test11_open_ground_in_a_strong_constant_wind_gets_the_snowfall_everywhere(sp
                           wind=(speed, 0.0, 0.0))
     sim.simulate_frame()
     sim.simulate_frame()
-    ys = np.linspace(-1.5, 1.5, 13)
-    for x0 in np.arange(-1.7, 1.7 - 1e-9, 0.3):
-        xs = np.linspace(x0 + 0.025, x0 + 0.275, 6)
-        measured = column_depths(sim, np.array([[x, y] for x in xs for y in ys]), -0.2, 0.6)
-        assert np.all(np.isfinite(measured))
-        assert np.mean(measured) == pytest.approx(depth, rel=0.15), (x0, np.mean(measured))
+    _assert_even_across_the_wind(sim, depth)
+
+
+def test12_a_fluid_wind_over_a_ground_sheet_leaves_no_bare_upwind_strip(tmp_path) -> None:
+    """The fluid's domain reaches past the scene, and there the scene's ground goes on
+    (FluidWind's ground_continues): a uniform 3 m/s stream over a 4 m ground sheet stays level,
+    as over any flat floor (the analytic case), so the snow is as even as in still air. Before,
+    the air climbed the sheet's one-cell step at its leading edge and the upwind 0.5 m got under
+    half the snowfall. Each 0.3 m band across the wind away from the 0.3 m rims is within 15 %
+    of the snowfall, the tolerance of test08 and test11."""
+    from snowpipe.config import load_shot
+    from snowpipe.ingest import load_scene
+    from snowpipe.snowmodel import build_simulation
+
+    (tmp_path / "ground.usda").write_text(
+        '#usda 1.0\n(\n    upAxis = "Z"\n    metersPerUnit = 1\n)\ndef Mesh "Ground"\n{\n'
+        '    int[] faceVertexCounts = [4]\n    int[] faceVertexIndices = [0, 1, 2, 3]\n'
+        '    point3f[] points = [(-2, -2, 0), (2, -2, 0), (2, 2, 0), (-2, 2, 0)]\n}\n')
+    (tmp_path / "shot.toml").write_text(
+        '[shot]\nname = "sheet"\nscene = "ground.usda"\nframes = [1, 2]\n\n'
+        '[snow]\npackage_radius_m = 0.1\nsnowfall_depth_m = 0.15\n\n[grid]\nresolution = 64\n\n'
+        '[wind]\nmode = "fluid"\nvelocity_mps = [3.0, 0.0, 0.0]\nfluid_resolution = 64\n')
+    cfg = load_shot(tmp_path / "shot.toml")
+    sim = build_simulation(cfg, load_scene(cfg.scene_path))
+    sim.simulate_frame()
+    sim.simulate_frame()
+    _assert_even_across_the_wind(sim, 0.15)
