@@ -564,9 +564,10 @@ void continue_ground(std::vector<uint8_t>& mask, const openvdb::Coord& n)
                 }
     if (hi[0] < 0) return;
     // A rim with air down to the floor has no ground: the scene stands on the domain's floor.
+    // A tenth of it may: a sheet's rounded corners leave the box's corner columns empty.
     // Where it has one, the ground goes on at the height most of the scene's columns stand on,
     // its snow included: the rim's own height lags, as snow slides off the edge.
-    int rim = n[2];
+    size_t rim = 0, rim_on_floor = 0;
     std::vector<int> runs;
     runs.reserve(size_t(hi[0] - lo[0] + 1) * size_t(hi[1] - lo[1] + 1));
     for (int i = lo[0]; i <= hi[0]; ++i)
@@ -574,18 +575,19 @@ void continue_ground(std::vector<uint8_t>& mask, const openvdb::Coord& n)
             int run = 0;
             while (run < n[2] && at(i, j, run)) ++run;
             runs.push_back(run);
-            if (i == lo[0] || i == hi[0] || j == lo[1] || j == hi[1]) rim = std::min(rim, run);
+            if (i == lo[0] || i == hi[0] || j == lo[1] || j == hi[1]) ++rim, rim_on_floor += run > 0;
         }
-    if (rim == 0) return;
+    if (10 * rim_on_floor < 9 * rim) return;
     std::nth_element(runs.begin(), runs.begin() + runs.size() / 2, runs.end());
     const int ground = runs[runs.size() / 2];
     // Only a floor at most a tenth as thick as it is wide reads as ground: a lone block standing
     // on the floor is an obstacle.
     const int narrower = std::min(hi[0] - lo[0], hi[1] - lo[1]) + 1;
     if (10 * ground > narrower) return;
+    // Outside the box, and on its rim, whose empty corners would be pits in the ground.
     for (int i = 0; i < n[0]; ++i)
         for (int j = 0; j < n[1]; ++j)
-            if (i < lo[0] || i > hi[0] || j < lo[1] || j > hi[1])
+            if (i <= lo[0] || i >= hi[0] || j <= lo[1] || j >= hi[1])
                 for (int k = 0; k < ground; ++k) at(i, j, k) = 1;
 }
 

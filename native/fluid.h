@@ -138,8 +138,8 @@ public:
     /// With @a hysteresis_m > 0 (metres) a fluid cell turns solid only below -hysteresis_m and a
     /// solid cell turns fluid only above +hysteresis_m, so a surface that lies on a row of cell
     /// centres does not flicker with renormalization noise.
-    /// With @a ground_continues the scene's ground goes on past it: where every column on the
-    /// rim of the box of columns holding a solid cell is solid from the floor up, every column
+    /// With @a ground_continues the scene's ground goes on past it: where nine in ten columns on
+    /// the rim of the box of columns holding a solid cell are solid from the floor up, every column
     /// outside that box is solid up to the median floor-connected run inside it (snow
     /// included), if that is at most a tenth of the box's width: a ground sheet or slab, not a
     /// lone block. The wind then meets no leading edge to climb.

@@ -228,18 +228,33 @@ def test11_outside_domain_is_the_global_wind(cube_wind):
     assert np.linalg.norm(g, axis=-1).max() <= cube_wind.max_speed + 1e-6
 
 
-def test11b_a_ground_slab_goes_on_past_the_scene():
+def _sheet_phi(lo_xy, hi_xy, half_thickness, origin, voxel, shape):
+    """Signed distance (metres) of an open rectangle at z = 0 collided as a sheet: the distance
+    to the rectangle less ``half_thickness``, so its edges and corners are rounded."""
+    idx = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), -1)
+    p = np.asarray(origin) + voxel * idx
+    q = np.maximum(np.maximum(np.asarray(lo_xy) - p[..., :2], p[..., :2] - np.asarray(hi_xy)), 0.0)
+    return (np.sqrt((q ** 2).sum(-1) + p[..., 2] ** 2) - half_thickness).astype(np.float32)
+
+
+@pytest.mark.parametrize("ground", ["slab", "sheet"])
+def test11b_a_ground_goes_on_past_the_scene(ground):
     """A scene's ground stands for ground that goes on (FluidWind classifies with
-    ground_continues): the domain's margin is solid up to the slab's top, so a uniform stream
+    ground_continues): the domain's margin is solid up to the ground's top, so a uniform stream
     over it meets no step and, as over any flat floor, stays level. The threshold is a noise
-    bound: 2 % of the wind, where the slab's one-cell step at its leading edge lifted the air
-    over it at about 0.15 of the wind (0.7 m/s at 8 m/s over fig10-like ground). The lone cube
-    of test08 keeps its 64 solid cells: a block as tall as it is wide is no ground."""
-    slab = _box_phi((2.0, 1.0, -1.0), (10.0, 5.0, 0.25), PHI_ORIGIN, PHI_VOXEL, PHI_SHAPE)
+    bound: 2 % of the wind, where the one-cell step at the ground's leading edge lifted the air
+    over it at about 0.15 of the wind (0.7 m/s at 8 m/s over fig10-like ground). The sheet's
+    rounded corners leave the corner columns of its box empty (fig12_drift's ground did so and
+    got no continuation); they are filled too. The lone cube of test08 keeps its 64 solid
+    cells: a block as tall as it is wide is no ground."""
+    if ground == "slab":
+        phi = _box_phi((2.0, 1.0, -1.0), (10.0, 5.0, 0.25), PHI_ORIGIN, PHI_VOXEL, PHI_SHAPE)
+    else:
+        phi = _sheet_phi((2.0, 1.0), (10.0, 5.0), 0.2, PHI_ORIGIN, PHI_VOXEL, PHI_SHAPE)
     w = _native.FluidWind((0.0, 0.0, 0.0), (12.0, 6.0, 4.0), (5.0, 0.0, 0.0), resolution=48,
-                          viscosity=0.05, phi=slab, phi_origin=PHI_ORIGIN, phi_voxel_size=PHI_VOXEL)
+                          viscosity=0.05, phi=phi, phi_origin=PHI_ORIGIN, phi_voxel_size=PHI_VOXEL)
     solid = w.solid_mask()
-    assert solid[:, :, 0].all() and not solid[:, :, 1:].any()  # h = 0.25: the slab is one cell
+    assert solid[:, :, 0].all() and not solid[:, :, 1:].any()  # h = 0.25: the ground is one cell
     h = w.cell_size
     xs = np.arange(0.5, 4.0, h / 2)
     pts = np.stack([xs, np.full_like(xs, 3.0), np.full_like(xs, 1.5 * h)], 1).astype(np.float32)

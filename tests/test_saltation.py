@@ -32,10 +32,11 @@ CUBE_REDUCED = {"shot.frames": (1, 6)}
 #: Why the side and lee observations are not reproduced (measured at the shot's level set 64 /
 #: fluid 48; README, Known limitations): the fluid is laminar and coarse (the cube is three cells
 #: wide). Its walls are free-slip, yet its near-ground wind beside the cube is still slower than
-#: the far field's (0.7x at one cell up), not faster as around a real cube, so u* there stays
+#: the far field's (0.78x at one cell up), not faster as around a real cube, so u* there stays
 #: below the far field's and the drift drops snow beside the cube instead of scouring it: the
-#: side bands are 0.8x the far field only because the falling packages' shadow leaves them
-#: 0.64x. The wake's recirculation carries no flux into the lee.
+#: side bands are 0.59x the far field only because the falling packages' shadow leaves them
+#: 0.46x (the drift adds snow there). The wake's recirculation carries no flux into the lee
+#: (0.98x the far field; 0.84x without drift).
 NO_SIDE_SPEED_UP = ("the fluid's near-ground wind beside the cube is slower than the far field's "
                     "(no speed-up, so no higher u*); see NO_SIDE_SPEED_UP's comment")
 
