@@ -67,7 +67,7 @@ SnowSimulation::SnowSimulation(const SimulationSettings& settings,
     m_initial_wind_s = seconds_since(wind_start);
 
     for (const auto& p : points_m) m_static_bounds.expand(p);
-    m_static_top_z = std::max(highest_surface_z(*m_phi_static), m_static_bounds.max()[2]);
+    m_static_top_z = highest_surface_z(*m_phi_static);  // emission_patch keeps it at least the bound's top
     const EmissionPlan plan = plan_emission(s, m_static_bounds, m_wind->global_velocity());
     m_patch = plan.patch;
     m_total_packages = static_cast<size_t>(plan.total_packages);

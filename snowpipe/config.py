@@ -167,7 +167,7 @@ class PublishSection:
     # `surface` (phi_dynamic) is what colliders read: the sign and the distance near the surface,
     # which 2 voxels hold. `snow`, the grid users mesh, filter and offset, keeps OpenVDB's usual 3
     # (a 2-voxel band reads 0.8 % apart after two Gaussian passes). Issue 13's 512-voxel fig10
-    # frame is 50.9 MB with both at 3 and 46.9 MB with this at 2, against its target of 50 MB.
+    # frame is 50.9 MB with both at 3 and 47.2 MB with this at 2, against its target of 50 MB.
     surface_band_voxels: int = spec_field(integer(2, 64, unit="voxels each side of the surface"), 2)
     # 16-bit halves keep about three significant digits: a thousandth of a voxel over a 3-voxel band.
     half_float: bool = spec_field(Bool(), True)

@@ -293,7 +293,6 @@ def check_scale(cfg: ShotConfig, est: ResourceEstimate, max_memory_bytes: int | 
     each as a warning and go ahead. Returns the settings that do nothing
     (``snowpipe.config.ignored_settings``) and the ``scale_warnings``, for the caller to log once
     its other checks have passed (a refused run's stderr stays the one line of its error)."""
-
     problems = scale_refusals(cfg, est, max_memory_bytes)
     if problems and not force:
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
