@@ -172,12 +172,29 @@ SurfaceMesh mesh_level_set(const openvdb::FloatGrid& grid, double adaptivity)
     mesh.points.assign(points.begin(), points.end());
     mesh.triangles = std::move(triangles);
     mesh.quads = std::move(quads);
+    // Each vertex takes the area-weighted normal of its faces, not phi's gradient: across snow
+    // thinner than the gradient's two-voxel stencil the gradient reads the layer's far side too,
+    // and at fig12_drift's first frame 13 % of face corners had a gradient normal facing away from
+    // their face, which a renderer shades black. Summed face vectors agree with every face around
+    // a vertex that does not fold back by more than 90 degrees.
+    std::vector<openvdb::Vec3d> sums(mesh.points.size(), openvdb::Vec3d(0.0));
+    const auto p = [&](unsigned i) { return openvdb::Vec3d(mesh.points[i]); };
+    for (const auto& t : mesh.triangles) {
+        const openvdb::Vec3d n = (p(t[1]) - p(t[0])).cross(p(t[2]) - p(t[0]));  // twice its area
+        for (int k = 0; k < 3; ++k) sums[t[k]] += n;
+    }
+    for (const auto& q : mesh.quads) {
+        const openvdb::Vec3d n = (p(q[2]) - p(q[0])).cross(p(q[3]) - p(q[1]));  // twice its area
+        for (int k = 0; k < 4; ++k) sums[q[k]] += n;
+    }
     mesh.normals.resize(mesh.points.size());
     tbb::parallel_for(tbb::blocked_range<size_t>(0, mesh.points.size(), 1024),
                       [&](const tbb::blocked_range<size_t>& r) {
         LevelSetSampler sampler(grid);
         for (size_t i = r.begin(); i < r.end(); ++i) {
-            openvdb::Vec3d n = sampler.normal(openvdb::Vec3d(mesh.points[i]));
+            const double length = sums[i].length();
+            // A vertex whose faces cancel (a zero-area sliver) keeps the gradient's direction.
+            const openvdb::Vec3d n = length > 0.0 ? sums[i] / length : sampler.normal(p(unsigned(i)));
             mesh.normals[i] = openvdb::Vec3f(n);
         }
     });

@@ -132,12 +132,14 @@ double inside_volume(const openvdb::FloatGrid& grid);
 double inside_volume_difference(const openvdb::FloatGrid& a, const openvdb::FloatGrid& b);
 
 /// Triangle mesh of the zero level set (volumeToMesh), faces wound outward (counter-clockwise
-/// seen from outside), with unit outward normals from the level set gradient. @a adaptivity in
+/// seen from outside), with unit outward vertex normals: the area-weighted normal of the faces
+/// around each vertex, so that they agree with the winding (phi's gradient does not across a
+/// layer thinner than its stencil). @a adaptivity in
 /// [0, 1] is volumeToMesh's: 0 gives one vertex per surface voxel, more merges voxels where the
 /// surface is flat (fewer, larger polygons; the vertices stay on the surface).
 struct SurfaceMesh {
     std::vector<openvdb::Vec3f> points;    ///< metres, sim frame
-    std::vector<openvdb::Vec3f> normals;   ///< unit, outward
+    std::vector<openvdb::Vec3f> normals;   ///< unit, outward, area-weighted from the faces
     std::vector<openvdb::Vec3I> triangles;
     std::vector<openvdb::Vec4I> quads;
 };

@@ -9,7 +9,7 @@ import pytest
 from snowpipe import _native
 from snowpipe.geometry.tessellate import sphere
 
-from conftest import SHARED, box_mesh, sphere_level_set
+from conftest import SHARED, box_mesh, make_simulation, sphere_level_set
 
 VOXEL = 0.02
 HALF_WIDTH = 4
@@ -161,6 +161,49 @@ def test07_meshing_winds_faces_outward() -> None:
     face_normals = np.cross(b - a, c - a)
     assert np.mean(np.einsum("ij,ij->i", face_normals, (a + b + c) / 3) > 0) > 0.99
     np.testing.assert_allclose(np.linalg.norm(points, axis=1), 0.4, atol=0.1 * VOXEL)
+
+
+def _corner_agreement(points: np.ndarray, normals: np.ndarray, triangles: np.ndarray,
+                      quads: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per face corner: the vertex normal's dot with its face's normal, and whether every face
+    around that vertex lies within 90 degrees of this face (the vertex does not fold back)."""
+    p = points.astype(np.float64)
+    faces = [(quads, np.cross(p[quads[:, 2]] - p[quads[:, 0]], p[quads[:, 3]] - p[quads[:, 1]]))]
+    if len(triangles):
+        faces.append((triangles, np.cross(p[triangles[:, 1]] - p[triangles[:, 0]], p[triangles[:, 2]] - p[triangles[:, 0]])))
+    corner_vertex = np.concatenate([f.reshape(-1) for f, _ in faces])
+    corner_face_n = np.concatenate([np.repeat(n, f.shape[1], axis=0) for f, n in faces])
+    corner_face = np.concatenate([np.repeat(np.arange(len(f)) + sum(len(g) for g, _ in faces[:k]), f.shape[1])
+                                  for k, (f, _) in enumerate(faces)])
+    unit = corner_face_n / np.linalg.norm(corner_face_n, axis=1, keepdims=True)
+    dot = np.einsum("ij,ij->i", normals[corner_vertex].astype(np.float64), unit)
+    # The least dot of this face with any face that shares the corner's vertex.
+    order = np.argsort(corner_vertex, kind="stable")
+    starts = np.r_[0, np.flatnonzero(np.diff(corner_vertex[order])) + 1]
+    flat = np.ones(len(corner_vertex), bool)
+    for a, b in zip(starts, np.r_[starts[1:], len(order)]):
+        ring = order[a:b]
+        flat[ring] = (unit[ring] @ unit[ring].T > 0.0).all(axis=1)
+    return dot, flat
+
+
+def test07b_mesh_normals_agree_with_the_winding_on_thin_snow() -> None:
+    """A renderer shades a face whose vertex normals face away from it black. The mesh's normals
+    are the area-weighted sums of the face normals around each vertex, and a sum of vectors that
+    all lie within 90 degrees of a face does too: at every corner whose faces do not fold back,
+    the normal lies on the face's outer side, with no tolerance. The case is a first frame's
+    dusting, snow thinner than a voxel meshed with one voxel of cover (publish), where phi's
+    gradient reads the layer's far side (at fig12_drift's frame 1, 13 % of corners faced away)."""
+    points = np.array([[-0.5, -0.5, 0.0], [0.5, -0.5, 0.0], [0.5, 0.5, 0.0], [-0.5, 0.5, 0.0]])
+    sim = make_simulation(points, np.array([[0, 1, 2], [0, 2, 3]], np.int32), voxel_size=0.025,
+                          radius=0.02, depth=0.01, frames=1)
+    sim.simulate_frame()
+    mesh_points, normals, triangles, quads = sim.phi_snow(1.0).mesh()
+    assert len(quads) > 1000
+    dot, flat = _corner_agreement(mesh_points, normals, triangles, quads)
+    assert flat.mean() > 0.9  # the check covers nearly every corner
+    assert (dot[flat] > 0.0).all(), np.count_nonzero(dot[flat] <= 0.0)
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-6)
 
 
 def test08_level_set_volume_and_band() -> None:
