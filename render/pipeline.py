@@ -37,13 +37,13 @@ import numpy as np
 from render import camera, display, images, tonemap, usdscene
 from render.errors import RenderInputError
 from render.settings import RenderSettings
+from snowpipe.geometry.walker import SNOW_ALBEDO
 from snowpipe.plumbing.fsutil import atomic_write_text as write_text
 
 log = logging.getLogger(__name__)
 
 RENDER_DIR = "render"
 MANIFEST = "render.json"
-SNOW_ALBEDO = 0.9
 CONTACT_SHEET = "contact_sheet.png"
 CONTACT_TILES_PER_SEQUENCE = 8
 SEQUENCES = ("turntable", "buildup")

@@ -24,9 +24,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from snowpipe.geometry.walker import SNOW_ALBEDO
+
 CURVE_NAME = "ACES filmic (Narkowicz 2015)"
 TARGET_SRGB = 200.0 / 255.0
-SNOW_ALBEDO = 0.9
 # A pixel counts as snow (or sunlit) when this much of it is: edges and penumbrae mix.
 FULL_COVERAGE = 0.99
 MIN_METER_PIXELS = 16  # fewer sunlit snow pixels than this: meter analytically instead

@@ -31,7 +31,7 @@ from snowpipe.publish.layout import frame_published, published_frame_files, publ
 from snowpipe.publish.stats import frame_record, read_stats, scene_record, stats_problem, write_stats
 from snowpipe.publish.usd import StageInfo, assemble, publish_frame
 from snowpipe.publish.queue import FrameSnapshot, PublishQueue, take_snapshot
-from snowpipe.publish.vdb import MESH_COVER_VOXELS, snow_mesh, stage_wind_grid, write_frame_vdb
+from snowpipe.publish.vdb import MESH_COVER_VOXELS, snow_mesh, stage_extent, stage_wind_grid, write_frame_vdb
 from snowpipe.snowmodel import build_simulation, make_wind_field, set_threads
 from snowpipe.wind import is_fluid, wind_stats
 
@@ -264,6 +264,7 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
                 mark_publishing(out_dir, lease)
                 write_frame_vdb(out_dir, frame, cfg, geometry, snow, snap.phi_dynamic, dx,
                                 wind if is_fluid(wind) else None, snap.wind_grid)
+                volume_extent = stage_extent((snow, snap.phi_dynamic), geometry)
                 queue.step()
                 depth = write_frame_depth(out_dir, frame, snap, geometry, ground=ground)
                 if "drift" in progress:
@@ -271,7 +272,7 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
                 kill_point("publish", frame)
                 queue.step()
                 mesh = snow_mesh(snap.snow(MESH_COVER_VOXELS), geometry, cfg.publish.mesh_adaptivity)
-                publish_frame(out_dir, frame, info, mesh, wind=is_fluid(wind))
+                publish_frame(out_dir, frame, info, mesh, wind=is_fluid(wind), volume_extent=volume_extent)
                 result.frames_published.append(frame)
                 published.add(frame)
                 record["wall_time_s"]["publish"] = time.perf_counter() - t0

@@ -216,6 +216,43 @@ def test05_composed_stage_gives_each_frames_mesh(tmp_path: Path) -> None:
         assert asset_path == f"../vdb/snow.{frame:04d}.vdb"
 
 
+def test05b_composed_stage_carries_display_color_and_volume_extents(tmp_path: Path) -> None:
+    """What usdview or a lighting scene shows before a material is bound: /Snow/Mesh is drawn in
+    snow's albedo (displayColor, constant, through the clips' topology), and /Snow/Volume, a
+    boundable Gprim, has each frame's extent (bounding-box queries and culling need one): the
+    given box of the fields' voxels, or else the mesh's."""
+    scene = write_scene(tmp_path / "scene.usda")
+    out = tmp_path / "out" / "shot010"
+    info = StageInfo("shot010", scene, "Z", CM, 24.0, 1, 3)
+    boxes = {2: np.array([[-30.0, -20.0, -5.0], [40.0, 50.0, 15.0]])}
+    for frame in (1, 2, 3):
+        publish_frame(out, frame, info, mesh_for_frame(frame), volume_extent=boxes.get(frame))
+    assemble(out, info, (1, 2, 3))
+    stage = Usd.Stage.Open(str(shot_layer_path(out)))
+    color = UsdGeom.Mesh(stage.GetPrimAtPath("/Snow/Mesh")).GetDisplayColorPrimvar()
+    assert color.GetInterpolation() == UsdGeom.Tokens.constant
+    np.testing.assert_allclose(np.asarray(color.Get(2)), [[0.9, 0.9, 0.9]], rtol=1e-6)
+    volume = UsdVol.Volume(stage.GetPrimAtPath("/Snow/Volume"))
+    np.testing.assert_allclose(np.asarray(volume.GetExtentAttr().Get(2)), boxes[2])
+    mesh = mesh_for_frame(3)
+    np.testing.assert_allclose(np.asarray(volume.GetExtentAttr().Get(3)),
+                               [mesh.points.min(axis=0), mesh.points.max(axis=0)])
+
+
+def test05c_stage_extent_bounds_the_grids_in_stage_space() -> None:
+    """stage_extent, /Snow/Volume's extent from the published grids: a sphere of radius 0.5 m
+    (sim frame) in a Y-up centimetre stage spans +-50 cm on every axis, plus the band's voxels."""
+    from types import SimpleNamespace
+
+    from snowpipe.publish.vdb import stage_extent
+
+    sphere = sphere_level_set(0.5, 0.05)
+    lo, hi = stage_extent([sphere], SimpleNamespace(up_axis="Y", meters_per_unit=CM))
+    band_cm = sphere.background / CM
+    assert np.all(lo <= -50.0) and np.all(hi >= 50.0)
+    assert np.all(lo >= -50.0 - band_cm - 5.0) and np.all(hi <= 50.0 + band_cm + 5.0)  # + a voxel
+
+
 def test06_subframe_samples_never_mix_two_frames_topology(tmp_path: Path) -> None:
     out, _ = build_output(tmp_path, with_vdbs=False)
     stage = Usd.Stage.Open(str(shot_layer_path(out)))

@@ -39,6 +39,9 @@ COLLIDER_ATTR = "snowpipe:collider"
 RECEIVE_ATTR = "snowpipe:receive"
 #: What a prim without an authored displayColor is drawn in (Hydra's default is a mid grey too).
 DEFAULT_GREY = (0.5, 0.5, 0.5)
+#: Fresh snow's albedo in the visible, about 0.9 (Warren 1982): the published mesh's displayColor
+#: and the turntables' Lambertian snow, so that what lighting sees first is what dailies showed.
+SNOW_ALBEDO = 0.9
 
 Color = tuple[float, float, float]
 

@@ -19,6 +19,7 @@ import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdUtils, UsdVol, Vt
 
 from snowpipe.exceptions import OutputError, SceneError
+from snowpipe.geometry.walker import SNOW_ALBEDO
 from snowpipe.plumbing.fsutil import atomic_path
 from snowpipe.publish.layout import (FIELD_NAMES, FRAMES_DIR, SHOT_LAYER_NAME, SNOW_LAYER_NAME, frame_layer_path,
                                      shot_layer_path, snow_layer_path, vdb_path)
@@ -107,7 +108,7 @@ def mesh_problems(
 
 
 def publish_frame(out_dir: Path, frame: int, info: StageInfo, mesh: SnowMesh,
-                  wind: bool = False) -> Path:
+                  wind: bool = False, volume_extent: np.ndarray | None = None) -> Path:
     """Write ``frames/snow.NNNN.usdc`` for one frame atomically and return its path.
 
     The mesh topology changes every frame, so points, counts, indices, normals and extent are
@@ -115,7 +116,9 @@ def publish_frame(out_dir: Path, frame: int, info: StageInfo, mesh: SnowMesh,
     ``UsdUtils.StitchClips`` needs to place it. The frame's VDB is expected at ``vdb_path``
     (written by the native core); the layer points at it with a relative asset path. With
     ``wind`` (a fluid shot, whose VDB holds the wind grid too), /Snow/Volume also gets a
-    ``wind`` field (a Vec3f grid) in the same file.
+    ``wind`` field (a Vec3f grid) in the same file. ``volume_extent``: the stage-space corners
+    (2, 3) of the VDB fields' active voxels (``publish.vdb.stage_extent``), /Snow/Volume's
+    extent; without it the mesh's.
 
     @throw OutputError  the mesh is malformed or the layer cannot be written (names the path).
     """
@@ -133,9 +136,9 @@ def publish_frame(out_dir: Path, frame: int, info: StageInfo, mesh: SnowMesh,
     stage = Usd.Stage.Open(layer)
     time = Usd.TimeCode(frame)
     UsdGeom.Xform.Define(stage, SNOW_PRIM_PATH)
-    _author_mesh(stage, time, points, counts, indices, normals)
+    mesh_extent = _author_mesh(stage, time, points, counts, indices, normals)
     vdb_asset = relative_asset_path(vdb_path(out_dir, frame), final.parent)
-    _author_volume(stage, time, vdb_asset)
+    _author_volume(stage, time, vdb_asset, mesh_extent if volume_extent is None else volume_extent)
     if wind:
         _author_wind_field(stage, time, vdb_asset)
     _set_layer_metadata(layer, info, frame, frame, SNOW_PRIM_PATH.name)
@@ -215,7 +218,8 @@ def _author_mesh(
     counts: np.ndarray,
     indices: np.ndarray,
     normals: np.ndarray,
-) -> None:
+) -> np.ndarray:
+    """/Snow/Mesh at ``time``; returns its extent (2, 3)."""
     mesh = UsdGeom.Mesh.Define(stage, MESH_PRIM_PATH)
     # Uniform attributes cannot vary over time: they are defaults, identical in every frame.
     mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
@@ -225,13 +229,20 @@ def _author_mesh(
     mesh.CreateFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(indices), time)
     mesh.CreateNormalsAttr().Set(Vt.Vec3fArray.FromNumpy(normals), time)
     mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    # What usdview and a layout or lighting scene show before any material is bound: snow-white,
+    # not Hydra's grey. A default, as it is the same every frame (the clips' topology carries it).
+    mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([(SNOW_ALBEDO,) * 3]))
     # An empty frame still gets a (degenerate) extent so every clip has the same attributes.
     lo, hi = (points.min(axis=0), points.max(axis=0)) if len(points) else (np.zeros(3), np.zeros(3))
-    mesh.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(np.array([lo, hi], dtype=np.float32)), time)
+    extent = np.array([lo, hi], dtype=np.float32)
+    mesh.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(extent), time)
+    return extent
 
 
-def _author_volume(stage: Usd.Stage, time: Usd.TimeCode, vdb_asset: str) -> None:
+def _author_volume(stage: Usd.Stage, time: Usd.TimeCode, vdb_asset: str, extent: np.ndarray) -> None:
     volume = UsdVol.Volume.Define(stage, VOLUME_PRIM_PATH)
+    # A Volume is boundable: without an extent, bounding-box queries and culling see nothing.
+    volume.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(np.asarray(extent, np.float32).reshape(2, 3)), time)
     for name in FIELD_NAMES:
         field = UsdVol.OpenVDBAsset.Define(stage, VOLUME_PRIM_PATH.AppendChild(name))
         field.CreateFieldNameAttr(name)

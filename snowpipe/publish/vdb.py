@@ -39,6 +39,20 @@ def snow_mesh(snow_level_set: Any, geometry: Any, adaptivity: float = 0.0) -> Sn
     )
 
 
+def stage_extent(grids: Any, geometry: Any) -> np.ndarray:
+    """The stage-space corners (2, 3) of the box holding every native FloatGrid in ``grids``'
+    active voxels (sim frame): /Snow/Volume's extent. Empty grids add nothing; all empty: zeros."""
+    corners = []
+    for grid in grids:
+        if grid.active_voxel_count:
+            lo, hi = (np.asarray(c, np.float64) for c in grid.world_bounds())
+            corners.append(np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(3, -1).T)
+    if not corners:
+        return np.zeros((2, 3))
+    points = units.sim_to_stage(np.concatenate(corners), geometry.up_axis, geometry.meters_per_unit)
+    return np.array([points.min(axis=0), points.max(axis=0)])
+
+
 def stage_wind_grid(fluid: Any, geometry: Any) -> Any:
     """A ``fluid`` wind's (``_native.FluidWind``) cell-centred velocity now, as the VDB's Vec3f
     grid ``wind`` (stage units per second, stage axes, solid cells inactive): a copy, so the
