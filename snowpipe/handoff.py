@@ -24,7 +24,8 @@
     }
 
 A payload cannot pick a time, so a static handoff points at one frame's layer (by default
-the last published frame); ``animated`` points at ``snow.usda`` and its value clips. The snow
+the last published frame); ``animated`` points at ``snow.usda`` and its value clips, shifted on
+the asset's timeline by the payload's layer offset (``time_offset``). The snow
 is published in the sim scene's world space, in its units and up axis. Under the asset's
 default prim it would pick up that prim's transform, so the variant's ``xformOp:transform``
 undoes the default prim's pose (at the time the sim read its scene, from stats.json)
@@ -38,6 +39,7 @@ off onto the asset the shot was simulated on, or onto one that places it the sam
 from __future__ import annotations
 
 import hashlib
+import math
 import logging
 import re
 import shutil
@@ -108,13 +110,17 @@ def snow_to_asset_matrix(snow_up: str, snow_mpu: float, asset_up: str, asset_mpu
 
 def write_handoff(out_dir: Path | str, asset: Path | str, layer: Path | str, frame: int | None = None,
                   variant_set: str = DEFAULT_VARIANT_SET, variant: str | None = None, animated: bool = False,
-                  prim_name: str = DEFAULT_PRIM_NAME, force: bool = False) -> HandoffResult:
+                  prim_name: str = DEFAULT_PRIM_NAME, force: bool = False,
+                  time_offset: float = 0.0) -> HandoffResult:
     """Write ``layer``: ``asset`` plus a variant set with OUT's snow as a payload (module doc).
 
     ``frame`` (static handoff) defaults to the last published frame; ``animated`` hands off
     the whole buildup instead. ``variant`` defaults to the shot's name. ``layer`` may replace
     an earlier handoff layer that is as snowpipe wrote it (its digest matches), or, with
     ``force``, one edited since (or written before digests were recorded); never any other file.
+    ``time_offset`` (animated only, in the snow's time codes) shifts the buildup on the asset's
+    timeline through the payload's layer offset: snow frame f plays at f + time_offset, so a
+    buildup simulated over frames 1-24 lands on a shot that starts at 1001 with 1000.
 
     @throw OutputError for an unfinished or half-published OUT, an unpublished ``frame``, a VDB
     the layer would point at that is not a readable VDB with its grids, or a ``layer`` that
@@ -131,6 +137,11 @@ def write_handoff(out_dir: Path | str, asset: Path | str, layer: Path | str, fra
     frames = published_frames(out_dir)
     if animated and frame is not None:
         raise OutputError("--frame and --animated exclude each other: an animated handoff has every frame")
+    if not math.isfinite(time_offset):
+        raise OutputError(f"--time-offset {time_offset}: expected a finite number of frames")
+    if time_offset and not animated:
+        raise OutputError(f"--time-offset {time_offset:g} needs --animated: a single frame's snow holds "
+                          "at every time")
     if not animated:
         frame = frames[-1] if frame is None else int(frame)
         if frame not in frames or not frame_layer_path(out_dir, frame).is_file():
@@ -165,18 +176,19 @@ def write_handoff(out_dir: Path | str, asset: Path | str, layer: Path | str, fra
     target = snow_layer_path(out_dir) if animated else frame_layer_path(out_dir, frame)
     payload = relative_asset_path(target, layer.parent)
     spec = _handoff_layer(asset_stage, default_prim.GetName())
-    _set_provenance(spec, out_dir, layer, frame, variant_set, variant, animated, snow_stage)
+    _set_provenance(spec, out_dir, layer, frame, variant_set, variant, animated, snow_stage, time_offset)
     if animated:
-        _copy_time_range(spec, asset_stage, snow_stage)
+        _copy_time_range(spec, asset_stage, snow_stage, time_offset)
     elif not spec.pseudoRoot.HasInfo("startTimeCode"):
         # The frame layer holds its values as time samples, which a read at the default time
         # (usdview on a layer with no time range) does not see: open this layer at that frame.
         spec.startTimeCode = spec.endTimeCode = float(frame)
-    _author_variants(spec, default_prim.GetPath(), variant_set, variant, prim_name, payload, transform)
+    _author_variants(spec, default_prim.GetPath(), variant_set, variant, prim_name, payload, transform,
+                     time_offset)
     # Last: a stage on the anonymous layer could not resolve the relative path (and would warn).
     spec.subLayerPaths.append(relative_asset_path(asset, layer.parent))
     _set_digest(spec)  # last: it covers everything above
-    times = [Usd.TimeCode(f) for f in frames] if animated else [Usd.TimeCode(frame)]
+    times = [Usd.TimeCode(f + time_offset) for f in frames] if animated else [Usd.TimeCode(frame)]
     try:
         with atomic_path(layer) as tmp:
             if not spec.Export(str(tmp)):
@@ -339,11 +351,12 @@ def _handoff_layer(asset_stage: Usd.Stage, default_prim: str) -> Sdf.Layer:
     return spec
 
 
-def _copy_time_range(spec: Sdf.Layer, asset_stage: Usd.Stage, snow_stage: Usd.Stage) -> None:
-    """An animated handoff plays the buildup: give the layer the shot's range if the asset has none."""
+def _copy_time_range(spec: Sdf.Layer, asset_stage: Usd.Stage, snow_stage: Usd.Stage, time_offset: float) -> None:
+    """An animated handoff plays the buildup: give the layer the shot's range, shifted by
+    ``time_offset``, if the asset has none."""
     if not spec.pseudoRoot.HasInfo("startTimeCode"):
-        spec.startTimeCode = snow_stage.GetStartTimeCode()
-        spec.endTimeCode = snow_stage.GetEndTimeCode()
+        spec.startTimeCode = snow_stage.GetStartTimeCode() + time_offset
+        spec.endTimeCode = snow_stage.GetEndTimeCode() + time_offset
     ours, theirs = asset_stage.GetTimeCodesPerSecond(), snow_stage.GetTimeCodesPerSecond()
     if ours != theirs:
         log.warning("the asset runs at %g time codes per second and the snow at %g: USD rescales the "
@@ -351,7 +364,7 @@ def _copy_time_range(spec: Sdf.Layer, asset_stage: Usd.Stage, snow_stage: Usd.St
 
 
 def _set_provenance(spec: Sdf.Layer, out_dir: Path, layer: Path, frame: int | None, variant_set: str,
-                    variant: str, animated: bool, snow_stage: Usd.Stage) -> None:
+                    variant: str, animated: bool, snow_stage: Usd.Stage, time_offset: float) -> None:
     info: dict[str, Any] = {
         "out": relative_asset_path(out_dir, layer.parent), "variantSet": variant_set, "variant": variant,
         "animated": animated, "version": __version__,
@@ -359,11 +372,13 @@ def _set_provenance(spec: Sdf.Layer, out_dir: Path, layer: Path, frame: int | No
     }
     if frame is not None:
         info["frame"] = int(frame)
+    if time_offset:
+        info["timeOffset"] = float(time_offset)
     spec.customLayerData = {PROVENANCE_KEY: info}
 
 
 def _author_variants(spec: Sdf.Layer, prim_path: Sdf.Path, variant_set: str, variant: str, prim_name: str,
-                     payload: str, transform: Gf.Matrix4d) -> None:
+                     payload: str, transform: Gf.Matrix4d, time_offset: float) -> None:
     stage = Usd.Stage.Open(spec, Usd.Stage.LoadNone)
     stage.SetEditTarget(Usd.EditTarget(spec))
     over = stage.OverridePrim(prim_path)
@@ -373,7 +388,7 @@ def _author_variants(spec: Sdf.Layer, prim_path: Sdf.Path, variant_set: str, var
     sets.SetVariantSelection(variant)
     with sets.GetVariantEditContext():
         snow = UsdGeom.Xform.Define(stage, prim_path.AppendChild(prim_name))
-        snow.GetPrim().GetPayloads().AddPayload(Sdf.Payload(payload, SNOW_PRIM_PATH))
+        snow.GetPrim().GetPayloads().AddPayload(Sdf.Payload(payload, SNOW_PRIM_PATH, Sdf.LayerOffset(time_offset)))
         if not Gf.IsClose(transform, Gf.Matrix4d(1.0), 1e-12):
             snow.AddTransformOp().Set(transform)
 

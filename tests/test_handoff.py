@@ -210,6 +210,26 @@ def test06_animated_handoff_plays_the_buildup(project: Path, tmp_path: Path) -> 
     assert_lines_up(result.layer, project / "out" / "moved", FRAMES)
 
 
+def test06b_a_time_offset_puts_the_buildup_on_the_shots_frames(project: Path, tmp_path: Path) -> None:
+    """A buildup simulated over frames 1-3 handed to a shot that starts at 1001 (time_offset
+    1000, the payload's layer offset): asset frame 1000 + f shows snow frame f, lined up as the
+    sim's own stage shows it, and the layer's range and provenance say so. Without --animated
+    an offset is refused (one frame's snow holds at every time) and nothing is written."""
+    out = project / "out" / "moved"
+    result = write_handoff(out, project / "assets" / "moved.usda", tmp_path / "a.usda", animated=True,
+                           time_offset=1000.0)
+    stage = Usd.Stage.Open(str(result.layer))
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (1001, 1003)
+    assert stage.GetRootLayer().customLayerData["snowpipe"]["timeOffset"] == 1000.0
+    for frame in FRAMES:
+        want = published_snow_m(out, frame)
+        got = world_points_m(stage, "/World/Snow/Mesh", frame + 1000)
+        assert got.shape == want.shape and np.abs(got - want).max() < TOLERANCE_M, frame
+    with pytest.raises(OutputError, match=r"--time-offset 1000 needs --animated"):
+        write_handoff(out, project / "assets" / "moved.usda", tmp_path / "b.usda", time_offset=1000.0)
+    assert not (tmp_path / "b.usda").exists()
+
+
 @pytest.mark.parametrize("animated", [False, True])
 def test07_the_layer_passes_usd_validation(project: Path, tmp_path: Path, animated: bool) -> None:
     layer = write_handoff(project / "out" / "zup_cm", project / "assets" / "zup_cm.usda", tmp_path / "v.usda",

@@ -37,6 +37,9 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         help="hand off frame N's snow (default: the last published frame)")
     timing.add_argument("--animated", action="store_true",
                         help="hand off the whole buildup (snow.usda and its value clips)")
+    parser.add_argument("--time-offset", type=float, default=0.0, metavar="FRAMES",
+                        help="with --animated: play snow frame f at the asset's time f + FRAMES (the "
+                             "payload's layer offset), e.g. 1000 for a shot that starts at 1001")
     parser.add_argument("--variant-set", default=DEFAULT_VARIANT_SET, metavar="NAME",
                         help=f"the variant set's name (default {DEFAULT_VARIANT_SET!r})")
     parser.add_argument("--variant", default=None, metavar="NAME",
@@ -61,7 +64,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         with usd_diagnostics_as_log(logging.getLogger("snowpipe.handoff")):
             result = write_handoff(args.out_dir, args.asset, args.out, frame=args.frame,
                                    variant_set=args.variant_set, variant=args.variant,
-                                   animated=args.animated, prim_name=args.prim, force=args.force)
+                                   animated=args.animated, prim_name=args.prim, force=args.force,
+                                   time_offset=args.time_offset)
         print(result.layer)
         return 0
 
