@@ -225,7 +225,12 @@ double SnowDeposition::propagate(openvdb::FloatGrid& phi_dynamic, const DepositS
                     ? h_max : stable_height(surface_angle_deg(n), m_settings.angle_of_repose_deg, r);
                 if (cap <= 0.0) continue;
                 if (can_receive && !(*can_receive)(cp)) continue;
-                const float shape = static_cast<float>(shape_function(d, 1.0, r, alpha));
+                // Snow settles under gravity: a voxel's surface takes F_s(d) times n.z along its own
+                // normal, a rise of F_s(d) straight up (the package's volume still sets h, so a
+                // uniform slope is raised as before). In full along its own normal, a steep slope
+                // near theta_AOR grew outward into the air with every deposit beside it: a plate's
+                // rim grew cornices in some stretches and receded at theta_AOR in the next.
+                const float shape = static_cast<float>(shape_function(d, 1.0, r, alpha) * n[2]);
                 if (shape <= 0.0f) continue;
                 if (std::abs(phi) < dx) normal_sum += n;
                 const Footprint::Cell cell{ijk, phi, shape, static_cast<float>(cap)};

@@ -7,10 +7,12 @@
 ///
 /// Two departures from the paper, both so that the snow stays where it lands:
 /// - **Conforming deposits.** The paper places F_s over the tangent plane at x_i and unions it
-///   into phi_dynamic. We raise phi_dynamic along its own normal by F_s(d), d the distance from
-///   the site to each surface point (phi -= F_s(d) at every band voxel, evaluated at the voxel's
-///   closest surface point). On level ground that is the paper's cap; on a curved or bumpy surface
-///   the grid gains what the deposit says instead of a cap half buried in the surface.
+///   into phi_dynamic. We raise the surface itself by F_s(d) straight up, d the distance from the
+///   site to each surface point (phi -= F_s(d) n.z at every band voxel, n and d taken at the
+///   voxel's closest surface point). On level ground that is the paper's cap; on a curved or
+///   bumpy surface the grid gains what the deposit says instead of a cap half buried in the
+///   surface; and a steep surface takes little, so a rim's wall stays at 90 - theta_AOR instead
+///   of growing outward over the edge, and snow does not grow sideways under an overhang.
 /// - **Thin deposits.** A package carries V = pi r^2 C_alpha h (the paper's V_s for a deposit of
 ///   height h = snow.deposit_height_voxels), not a sphere of radius r: r stays the footprint and
 ///   the radius in the wind, and one propagation adds a layer about a voxel thick, so that many

@@ -151,6 +151,50 @@ def test10_plane_keeps_what_falls_on_it(temperature: float) -> None:
     assert sim.snow_volume() >= 0.95 * depth * area
 
 
+def _plate_rim(temperature: float) -> tuple[dict[float, np.ndarray], float, float]:
+    """fig10's plate at its own r_wp, voxel and snowfall (0.1 m, 1.25 cm, 0.25 m in 12 frames), on
+    a 0.8 m plate: where the snow's wall stands at heights 0.3 and 0.8 of the snowfall, relative
+    to the plate's edge (m, negative: inside), at 84 places along the rim; theta_AOR; the voxel."""
+    half, voxel, depth = 0.4, 0.0125, 0.25
+    points, triangles = box_mesh((-half, -half, -0.025), (half, half, 0.0))
+    sim = make_simulation(points, triangles, voxel_size=voxel, radius=0.1, depth=depth, frames=12,
+                          temperature=temperature)
+    for _ in range(12):
+        sim.simulate_frame()
+    phi, out = sim.phi_dynamic, np.arange(half - 0.3, half + 0.1, voxel / 4)
+    walls = {}
+    for z in (0.3 * depth, 0.8 * depth):
+        found = []
+        for axis, side in ((0, 1), (0, -1), (1, 1), (1, -1)):
+            for along in np.arange(-0.2, 0.201, 0.02):  # clear of the corners, where two walls meet
+                probes = np.zeros((len(out), 3))
+                probes[:, axis], probes[:, 1 - axis], probes[:, 2] = side * out, along, z
+                inside = np.flatnonzero(np.asarray(phi.sample(probes)) < 0)
+                found.append(out[inside[-1]] - half if len(inside) else np.nan)
+        walls[z] = np.array(found)
+    return walls, sim.angle_of_repose_deg, voxel
+
+
+@pytest.mark.parametrize("temperature", (-5.0, -15.0))
+def test10b_a_plates_rim_slopes_at_the_angle_of_repose_all_along(temperature: float) -> None:
+    """Paper 4.1: snow steeper than 90 - theta_AOR does not stay, so deep snow on a plate ends in
+    a wall at that slope, the same all along a straight rim (fig10's ragged rim grew cornices in
+    some stretches and receded in the next): the mean wall between 0.3 and 0.8 of the snowfall
+    slopes at 90 - theta_AOR within 3 deg (each height's mean wall is read to a quarter voxel,
+    3 mm over 0.125 m: 1.4 deg each), its place along the rim varies by less than half a voxel
+    (the level set's resolution; standard deviation), and no stretch of it hangs past the
+    plate's edge. (At -2 C, 84 deg, the wall is within a voxel of plumb over the snowfall and its
+    place is not resolved to half a voxel.)"""
+    walls, aor, voxel = _plate_rim(temperature)
+    (low, z_low), (high, z_high) = ((walls[z], z) for z in sorted(walls))
+    assert not np.isnan(low).any() and not np.isnan(high).any()
+    slope = math.degrees(math.atan2(z_high - z_low, low.mean() - high.mean()))
+    assert abs(slope - (90.0 - aor)) < 3.0, (slope, 90.0 - aor)
+    for wall in (low, high):
+        assert wall.std() < 0.5 * voxel, wall.std()
+        assert wall.max() < 0.5 * voxel, wall.max()
+
+
 def _sphere_cap_edge(temperature: float) -> tuple[float, float]:
     """Lowest latitude whose snow is thicker than a twentieth of a voxel, for a sphere of radius
     0.5 m at 256 voxels across it, and theta_AOR."""

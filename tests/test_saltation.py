@@ -35,8 +35,8 @@ CUBE_REDUCED = {"shot.frames": (1, 6)}
 #: the far field's (0.78x at one cell up), not faster as around a real cube, so u* there stays
 #: below the far field's and the drift drops snow beside the cube instead of scouring it: the
 #: side bands are 0.59x the far field only because the falling packages' shadow leaves them
-#: 0.46x (the drift adds snow there). The wake's recirculation carries no flux into the lee
-#: (0.98x the far field; 0.84x without drift).
+#: 0.50x (the drift adds snow there). The wake's recirculation carries no flux into the lee
+#: (0.87x the far field; 0.84x without drift).
 NO_SIDE_SPEED_UP = ("the fluid's near-ground wind beside the cube is slower than the far field's "
                     "(no speed-up, so no higher u*); see NO_SIDE_SPEED_UP's comment")
 
