@@ -39,8 +39,8 @@ off onto the asset the shot was simulated on, or onto one that places it the sam
 from __future__ import annotations
 
 import hashlib
-import math
 import logging
+import math
 import re
 import shutil
 from dataclasses import dataclass

@@ -31,7 +31,7 @@ from snowpipe.publish.layout import frame_published, published_frame_files, publ
 from snowpipe.publish.stats import frame_record, read_stats, scene_record, stats_problem, write_stats
 from snowpipe.publish.usd import StageInfo, assemble, publish_frame
 from snowpipe.publish.queue import FrameSnapshot, PublishQueue, take_snapshot
-from snowpipe.publish.vdb import MESH_COVER_VOXELS, snow_mesh, stage_extent, stage_wind_grid, write_frame_vdb
+from snowpipe.publish.vdb import MESH_COVER_VOXELS, snow_mesh, stage_wind_grid, write_frame_vdb
 from snowpipe.snowmodel import build_simulation, make_wind_field, set_threads
 from snowpipe.wind import is_fluid, wind_stats
 
@@ -262,9 +262,8 @@ def _run_locked(cfg: ShotConfig, out_dir: Path, frames: tuple[int, int], threads
             with log_context(frame=frame, phase="publish"):
                 lease.check()
                 mark_publishing(out_dir, lease)
-                write_frame_vdb(out_dir, frame, cfg, geometry, snow, snap.phi_dynamic, dx,
-                                wind if is_fluid(wind) else None, snap.wind_grid)
-                volume_extent = stage_extent((snow, snap.phi_dynamic), geometry)
+                _, volume_extent = write_frame_vdb(out_dir, frame, cfg, geometry, snow, snap.phi_dynamic, dx,
+                                                   wind if is_fluid(wind) else None, snap.wind_grid)
                 queue.step()
                 depth = write_frame_depth(out_dir, frame, snap, geometry, ground=ground)
                 if "drift" in progress:

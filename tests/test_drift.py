@@ -113,11 +113,12 @@ def test01_windward_band_is_deeper_than_the_far_field(windy, name):
 
 def test02_windward_band_is_deeper_than_in_calm_air(windy, calm):
     """Summed over the buildings, the windward band is deeper than in calm air by more than twice
-    the sum's noise: one building's band varies by about 10% from seed to seed (module doc), a
-    sum of three by about 6%, so windy > 1.12x calm. (Seen 1.18-1.23x over seeds 1-3; 1.22-1.27x
-    before deposits rose straight up, when steep drift faces also grew outward into the air.)"""
+    the ratio's noise: one building's band varies by about 10% from seed to seed (module doc), a
+    sum of three by about 6%, and a ratio of two such sums by about 8%, so windy > 1.16x calm.
+    (Seen 1.18-1.23x over seeds 1-3; 1.22-1.27x before deposits rose straight up, when steep
+    drift faces also grew outward into the air.)"""
     ww_windy, ww_calm = _summed(_windward, windy), _summed(_windward, calm)
-    assert ww_windy > 1.12 * ww_calm, (ww_windy, ww_calm)
+    assert ww_windy > 1.16 * ww_calm, (ww_windy, ww_calm)
 
 
 @pytest.mark.parametrize("name", list(BUILDINGS))

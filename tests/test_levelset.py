@@ -173,8 +173,6 @@ def _corner_agreement(points: np.ndarray, normals: np.ndarray, triangles: np.nda
         faces.append((triangles, np.cross(p[triangles[:, 1]] - p[triangles[:, 0]], p[triangles[:, 2]] - p[triangles[:, 0]])))
     corner_vertex = np.concatenate([f.reshape(-1) for f, _ in faces])
     corner_face_n = np.concatenate([np.repeat(n, f.shape[1], axis=0) for f, n in faces])
-    corner_face = np.concatenate([np.repeat(np.arange(len(f)) + sum(len(g) for g, _ in faces[:k]), f.shape[1])
-                                  for k, (f, _) in enumerate(faces)])
     unit = corner_face_n / np.linalg.norm(corner_face_n, axis=1, keepdims=True)
     dot = np.einsum("ij,ij->i", normals[corner_vertex].astype(np.float64), unit)
     # The least dot of this face with any face that shares the corner's vertex.

@@ -366,8 +366,8 @@ def test13_published_grids_carry_their_own_bands(tmp_path: Path, surface_band: i
     cfg = SimpleNamespace(shot=SimpleNamespace(name="bands"), publish=publish,
                           snow=SimpleNamespace(temperature_c=-5.0, package_radius_m=0.1))
     sphere = sphere_level_set(0.5, voxel, 6)
-    path = write_frame_vdb(tmp_path, 1, cfg, SimpleNamespace(up_axis="Z", meters_per_unit=1.0), sphere, sphere,
-                           voxel)
+    path, extent = write_frame_vdb(tmp_path, 1, cfg, SimpleNamespace(up_axis="Z", meters_per_unit=1.0), sphere,
+                                   sphere, voxel)
     probes = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.0, 0.5], [0.0, 0.0, 1.2]])
     expected = {"snow": 3, "surface": 2 if surface_band is None else surface_band}
     for name, band in expected.items():
@@ -376,3 +376,8 @@ def test13_published_grids_carry_their_own_bands(tmp_path: Path, surface_band: i
         values = grid.sample(probes)
         assert values[0] == pytest.approx(-band * voxel, rel=1e-3) and values[3] == pytest.approx(band * voxel, rel=1e-3)
         np.testing.assert_allclose(values[1:3], sphere.sample(probes[1:3]), atol=2.0**-11 * band * voxel + 1e-6)
+    # /Snow/Volume's extent is the box of the grids as published: it holds the sphere and reaches
+    # no further than the widest published band and a voxel (the sim's 6-voxel band would: 0.8 m).
+    widest = max(expected.values()) * voxel
+    assert np.all(extent[0] <= -0.5) and np.all(extent[1] >= 0.5)
+    assert np.all(extent[0] >= -0.5 - widest - voxel) and np.all(extent[1] <= 0.5 + widest + voxel)

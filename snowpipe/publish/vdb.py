@@ -62,13 +62,14 @@ def stage_wind_grid(fluid: Any, geometry: Any) -> Any:
 
 
 def write_frame_vdb(out_dir: Path, frame: int, cfg: Any, geometry: Any, snow: Any, surface: Any,
-                    voxel_size_m: float, fluid: Any = None, wind_grid: Any = None) -> Path:
+                    voxel_size_m: float, fluid: Any = None, wind_grid: Any = None) -> tuple[Path, np.ndarray]:
     """vdb/snow.NNNN.vdb with grids ``snow`` (phi_snow) and ``surface`` (phi_dynamic), in stage
     space, narrowed to ``publish.band_voxels`` (``snow``) and ``publish.surface_band_voxels``
     (``surface``), and stored as halves with ``publish.half_float``.
     With a ``fluid`` wind (``_native.FluidWind``) also the Vec3f grid ``wind``: ``wind_grid``
     (``stage_wind_grid`` taken when the frame ended), or else the wind's velocity now.
-    ``cfg``: the ShotConfig; ``voxel_size_m``: the sim's voxel edge, metres."""
+    ``cfg``: the ShotConfig; ``voxel_size_m``: the sim's voxel edge, metres. Returns the file and
+    the published grids' ``stage_extent`` (/Snow/Volume's extent)."""
     final = vdb_path(out_dir, frame)
     sim_to_stage = units.sim_to_stage_matrix(geometry.up_axis, geometry.meters_per_unit)
     metadata = {
@@ -90,4 +91,4 @@ def write_frame_vdb(out_dir: Path, frame: int, cfg: Any, geometry: Any, snow: An
         native().write_vdb(str(tmp), grids, ["snow", "surface"], metadata,
                            np.ascontiguousarray(sim_to_stage), 1.0 / geometry.meters_per_unit, wind_grid,
                            cfg.publish.half_float)
-    return final
+    return final, stage_extent(grids, geometry)
