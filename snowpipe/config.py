@@ -26,6 +26,7 @@ from typing import Any, Callable, Sequence
 from snowpipe.config_spec import (REQUIRED, Array, Bool, Choice, Invalid, Text, integer, is_int, real,
                                   spec_field, toml_scalar)
 from snowpipe.exceptions import ConfigError
+from snowpipe.plumbing.log import held_warnings
 
 log = logging.getLogger(__name__)
 
@@ -552,14 +553,22 @@ def load_shot(path: Path | str, overrides: Sequence[str] = ()) -> ShotConfig:
         raise ConfigError(f"{toml_path}: a folder, not a shot config file (give a shot folder or its {SHOT_FILE})")
     if not toml_path.is_file():
         raise ConfigError(f"{toml_path}: shot config not found (give a shot folder or its {SHOT_FILE})")
-    raw = _upgrade(_read_toml(toml_path), str(toml_path))
-    sources: dict[str, str] = {}  # dotted key -> the --set text that gave it
-    for text in overrides:
-        key, value = parse_override(text)
-        if not isinstance(value, str) and _takes_text(key):
-            value = text.partition("=")[2].strip()  # shot.name=101 names a shot "101", not a number
-        _set_dotted(raw, sources, key, value, f"--set {text!r}")
-    return _build(raw, sources, toml_path)
+    # An upgrade's advice waits for the file to load: a refused file gets only its error line.
+    with held_warnings(__name__) as advice:
+        raw = _upgrade(_read_toml(toml_path), str(toml_path))
+        # The file's own clash first: an override of one grid key drops the file's other one.
+        if isinstance(raw.get("grid"), dict):
+            _check_grid_choice(raw["grid"], {}, str(toml_path))
+        sources: dict[str, str] = {}  # dotted key -> the --set text that gave it
+        for text in overrides:
+            key, value = parse_override(text)
+            if not isinstance(value, str) and _takes_text(key):
+                value = text.partition("=")[2].strip()  # shot.name=101 names a shot "101", not a number
+            _set_dotted(raw, sources, key, value, f"--set {text!r}")
+        cfg = _build(raw, sources, toml_path)
+    advice.emit_held()
+    return cfg
+
 
 
 def hashed_settings(cfg: ShotConfig) -> dict[str, Any]:

@@ -33,8 +33,9 @@ and converts the snow's units and axes to the asset's. The snow then follows the
 wherever it is placed. The layer is validated (UsdCore, UsdGeom, UsdUtils), and every VDB it
 points at is checked to open with its grids, before it is renamed into place. Its
 customLayerData records a digest of its content, so a rerun replaces it only while nobody has
-edited it (or with ``force``). The sim scene's world space is assumed to be the asset's: hand
-off onto the asset the shot was simulated on, or onto one that places it the same way.
+edited it (or with ``force``). The sim scene's world space is taken to be the asset's: hand
+off onto the asset the shot was simulated on, or onto one that places it the same way. An
+asset whose geometry does not span the simulated scene is refused (``check_placement``).
 """
 from __future__ import annotations
 
@@ -47,14 +48,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdVol, Vt
 
 from snowpipe import __version__, units
 from snowpipe.core import native
 from snowpipe.exceptions import OutputError, SceneError
 from snowpipe.plumbing.fsutil import atomic_path
-from snowpipe.ingest import scene_time_code
+from snowpipe.ingest import load_scene, scene_time_code
 from snowpipe.plumbing.lock import check_published
+from snowpipe.plumbing.log import held_warnings
 from snowpipe.publish.layout import frame_layer_path, frame_ranges, snow_layer_path
 from snowpipe.publish.stats import read_stats
 from snowpipe.publish.usd import SNOW_PRIM_PATH, VOLUME_PRIM_PATH, relative_asset_path, reload_layers_under
@@ -111,7 +114,7 @@ def snow_to_asset_matrix(snow_up: str, snow_mpu: float, asset_up: str, asset_mpu
 def write_handoff(out_dir: Path | str, asset: Path | str, layer: Path | str, frame: int | None = None,
                   variant_set: str = DEFAULT_VARIANT_SET, variant: str | None = None, animated: bool = False,
                   prim_name: str = DEFAULT_PRIM_NAME, force: bool = False,
-                  time_offset: float = 0.0) -> HandoffResult:
+                  time_offset: float = 0.0, check_placement: bool = True) -> HandoffResult:
     """Write ``layer``: ``asset`` plus a variant set with OUT's snow as a payload (module doc).
 
     ``frame`` (static handoff) defaults to the last published frame; ``animated`` hands off
@@ -121,14 +124,16 @@ def write_handoff(out_dir: Path | str, asset: Path | str, layer: Path | str, fra
     ``time_offset`` (animated only, in the snow's time codes) shifts the buildup on the asset's
     timeline through the payload's layer offset: snow frame f plays at f + time_offset, so a
     buildup simulated over frames 1-24 lands on a shot that starts at 1001 with 1000.
+    ``check_placement`` refuses an asset whose geometry, read as the sim read its scene, does not
+    span the scene the shot was simulated on (:func:`_check_placement`).
 
     @throw OutputError for an unfinished or half-published OUT, an unpublished ``frame``, a VDB
     the layer would point at that is not a readable VDB with its grids, or a ``layer`` that
     exists and is not a handoff layer, is one of the asset's layers, or (without ``force``) was
     edited since snowpipe wrote it.
     @throw SceneError when the asset cannot be opened, has no usable default prim, already
-    carries OUT's snow (OUT's own layers, or a handoff layer of OUT), or already has the
-    variant set or the snow prim.
+    carries OUT's snow (OUT's own layers, or a handoff layer of OUT), already has the
+    variant set or the snow prim, or (``check_placement``) misses the scene the snow lies on.
     @throw OutputError for a bad variant set, variant or prim name (naming the flag).
     """
     out_dir, asset, layer = Path(out_dir), Path(asset), Path(layer)
@@ -160,6 +165,8 @@ def write_handoff(out_dir: Path | str, asset: Path | str, layer: Path | str, fra
     if asset_stage.GetPrimAtPath(snow_path):
         raise SceneError(f"{asset}: {snow_path} already exists; choose another --prim")
     _check_target(layer, asset_stage, force)
+    if check_placement:
+        _check_placement(asset, out_dir)
 
     snow_stage = Usd.Stage.Open(str(snow_layer_path(out_dir)), Usd.Stage.LoadNone)
     snow_up, snow_mpu = str(UsdGeom.GetStageUpAxis(snow_stage)), float(UsdGeom.GetStageMetersPerUnit(snow_stage))
@@ -229,6 +236,35 @@ def _sim_time_code(out_dir: Path, asset_stage: Usd.Stage) -> Usd.TimeCode:
         return scene_time_code(asset_stage)
     value = scene["time_code"]
     return Usd.TimeCode.Default() if value is None else Usd.TimeCode(float(value))
+
+
+def _check_placement(asset: Path, out_dir: Path) -> None:
+    """The snow lies on the scene the shot was simulated on, where the sim read it: refuse an
+    asset whose collision geometry, read the same way (the same walker, at the sim's time code),
+    does not span that scene's bound (stats.json's ``scene.bounds_m``) to within a voxel. A
+    different asset, or the same one placed elsewhere, would get snow floating beside it; an
+    asset that adds to the scene (a set dressed around it) still spans it. Output from before
+    the bound was recorded is not checked."""
+    stats = read_stats(out_dir)
+    scene = stats.get("scene") if isinstance(stats.get("scene"), dict) else {}
+    bound, voxel = scene.get("bounds_m"), stats.get("voxel_size_m")
+    try:
+        sim_lo, sim_hi = np.asarray(bound["min"], float), np.asarray(bound["max"], float)
+        voxel = float(voxel)
+    except (TypeError, KeyError, ValueError):
+        log.info("%s: stats.json records no scene bound; the asset's placement is not checked", out_dir)
+        return
+    with held_warnings("snowpipe.ingest", "snowpipe.geometry") as findings:
+        lo, hi = load_scene(asset, scene.get("time_code")).bounds()
+    miss = float(max(np.max(lo - sim_lo), np.max(sim_hi - hi), 0.0))
+    if miss > voxel:
+        def box(a: np.ndarray, b: np.ndarray) -> str:
+            return f"[{', '.join(f'{v:.3g}' for v in a)}]-[{', '.join(f'{v:.3g}' for v in b)}]"
+        raise SceneError(f"{asset}: its geometry spans {box(lo, hi)} m (metres, Z up), which misses the scene "
+                         f"{out_dir} was simulated on, {box(sim_lo, sim_hi)} m, by {miss:.3g} m; the snow would "
+                         f"not lie on it [hint: hand off onto the asset the shot was simulated on, or one that "
+                         f"places it the same way; --no-placement-check hands off anyway]")
+    findings.emit_held()
 
 
 def _check_names(variant_set: str, variant: str, prim_name: str) -> None:

@@ -226,9 +226,14 @@ def test10_overrides_apply_and_errors_name_the_set_text(tmp_path: Path) -> None:
     assert cfg.wind.velocity_mps == (1.0, 0.0, 0.0) and cfg.render.resolution == (640, 480)
     # An override of one grid key replaces the file's choice of the other ...
     assert load_shot(path, ["grid.resolution=32"]).grid == GridSection(resolution=32, voxel_size_m=None)
-    # ... but two overrides still clash.
+    # ... but two overrides still clash ...
     with pytest.raises(ConfigError, match="both given"):
         load_shot(path, ["grid.resolution=32", "grid.voxel_size_m=0.1"])
+    # ... and an override does not hide a file that gives both: it would fail without the --set.
+    both = write_shot(tmp_path / "both", MINIMAL + "[grid]\nresolution = 64\nvoxel_size_m = 0.1\n")
+    with pytest.raises(ConfigError, match=rf"^{re.escape(str(both))}: grid\.resolution = 64 and "
+                                          r"grid\.voxel_size_m = 0\.1 both given"):
+        load_shot(both, ["grid.resolution=32"])
     for bad, fragment in [
         ("snow.temperature_c=5", "--set 'snow.temperature_c=5': snow.temperature_c = 5: expected"),
         ("snow.temprature_c=-5", "--set 'snow.temprature_c=-5': unknown key snow.temprature_c"),
@@ -290,6 +295,19 @@ def test14b_schema1_file_upgrades_with_a_warning_about_its_snowfall(tmp_path: Pa
     assert dataclasses.replace(old, path=new.path) == new
     assert old.snow.deposit_height_voxels == 1.0
     assert any("schema 1" in r.message and "snow.snowfall_depth_m = 2.0" in r.message for r in caplog.records)
+
+
+def test14c_a_refused_old_file_gets_only_its_error(tmp_path: Path, caplog) -> None:
+    """Bad input gets one line: an old file that is then refused gets its error, not the upgrade's
+    advice about a config that cannot load anyway; the advice comes once the file loads."""
+    bad = write_shot(tmp_path / "bad", MINIMAL + "schema = 0\n[snow]\ntemperature = 5\n")
+    with caplog.at_level(logging.INFO, logger="snowpipe.config"):
+        with pytest.raises(ConfigError, match=r"snow\.temperature_c = 5: expected"):
+            load_shot(bad)
+    assert caplog.records == []
+    with caplog.at_level(logging.INFO, logger="snowpipe.config"):
+        load_shot(write_shot(tmp_path / "good", MINIMAL + "schema = 0\n[snow]\ntemperature = -5\n"))
+    assert [r.levelno for r in caplog.records].count(logging.WARNING) == 1
 
 
 def test15_upgrade_registry_refuses_a_second_function_for_a_version() -> None:

@@ -267,6 +267,47 @@ def test08_refusals_name_the_problem_and_write_nothing(project: Path, tmp_path: 
     assert write_handoff(out, asset, first.layer).frame == 3, "a handoff layer may be rewritten"
 
 
+DRESSED = """#usda 1.0
+(
+    defaultPrim = "World"
+    metersPerUnit = 1
+    upAxis = "Y"
+)
+
+def Xform "World" (kind = "assembly")
+{
+    def "Set" (references = @./scene.usda@) {}
+    def Cube "Crate"
+    {
+        double size = 0.5
+        double3 xformOp:translate = (4, 0.25, 3)
+        uniform token[] xformOpOrder = ["xformOp:translate"]
+    }
+}
+"""
+
+
+def test08c_an_asset_that_misses_the_simulated_scene_is_refused(project: Path, tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture) -> None:
+    """Snow simulated on the set as it stands, handed onto the set moved and turned (moved.usda):
+    it would float where the set used to be. Refused, naming both bounds, and nothing written;
+    --no-placement-check hands it off anyway. The set dressed with one more prim still spans the
+    simulated scene and is handed off, and so is the same set in Z-up centimetres (test05)."""
+    out = project / "out" / "scene"
+    layer = tmp_path / "moved_snow.usda"
+    with pytest.raises(SceneError, match=r"moved\.usda: its geometry spans .* which misses the scene .* was "
+                                         r"simulated on, .* by [0-9.]+ m; the snow would not lie on it"):
+        write_handoff(out, project / "assets" / "moved.usda", layer)
+    assert not layer.exists()
+    argv = [str(out), "--asset", str(project / "assets" / "moved.usda"), "--out", str(layer)]
+    assert handoff_main(argv) == 2
+    assert capsys.readouterr().err.count("\n") == 1 and not layer.exists()
+    assert handoff_main([*argv, "--no-placement-check"]) == 0 and layer.is_file()
+    (project / "assets" / "dressed.usda").write_text(DRESSED)
+    dressed = write_handoff(out, project / "assets" / "dressed.usda", tmp_path / "dressed_snow.usda")
+    assert_lines_up(dressed.layer, out)
+
+
 @pytest.mark.parametrize(("shot", "variant"), [("none", "none_snow"), ("-x", "_-x"), ("fig 10", "fig_10")])
 def test08b_a_shot_name_that_is_no_variant_name_still_gets_a_variant(project: Path, tmp_path: Path,
                                                                     shot: str, variant: str) -> None:

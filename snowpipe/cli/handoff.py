@@ -9,8 +9,9 @@ LAYER may replace an earlier handoff layer, but only one that nobody edited sinc
 wrote it (its recorded digest still matches); ``--force`` replaces an edited one too.
 
 Exit codes: 0 written, 1 internal error, 2 bad input (unfinished OUT, unpublished frame or
-unreadable VDB, asset without a default prim or that already carries OUT's snow, LAYER that
-is not a handoff layer or was edited since it was written, bad names).
+unreadable VDB, asset without a default prim, that already carries OUT's snow or whose geometry
+misses the scene OUT was simulated on, LAYER that is not a handoff layer or was edited since it
+was written, bad names).
 """
 from __future__ import annotations
 
@@ -50,6 +51,9 @@ def _parsed_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--force", action="store_true",
                         help="replace LAYER even if it was edited since snowpipe wrote it (or an older "
                              "snowpipe wrote it); a file that is no handoff layer is still never replaced")
+    parser.add_argument("--no-placement-check", dest="check_placement", action="store_false",
+                        help="hand off even onto an asset whose geometry does not span the scene OUT was "
+                             "simulated on (by default refused: the snow would not lie on it)")
     return parser.parse_args(argv)
 
 
@@ -65,7 +69,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             result = write_handoff(args.out_dir, args.asset, args.out, frame=args.frame,
                                    variant_set=args.variant_set, variant=args.variant,
                                    animated=args.animated, prim_name=args.prim, force=args.force,
-                                   time_offset=args.time_offset)
+                                   time_offset=args.time_offset, check_placement=args.check_placement)
         print(result.layer)
         return 0
 
