@@ -303,9 +303,32 @@ def _upgrade_1_to_2(raw: dict[str, Any], source: str) -> dict[str, Any]:
     return raw
 
 
-def _upgrade(raw: dict[str, Any], source: str) -> dict[str, Any]:
+#: Keys an upgrade renames, by the schema that had the old name.
+_RENAMED_FROM: dict[int, dict[str, str]] = {0: {"snow.temperature_c": "snow.temperature"}}
+
+
+def _file_version(raw: dict[str, Any]) -> Any:
     shot = raw.get("shot")
-    version = shot.get("schema", CURRENT_SCHEMA) if isinstance(shot, dict) else CURRENT_SCHEMA
+    return shot.get("schema", CURRENT_SCHEMA) if isinstance(shot, dict) else CURRENT_SCHEMA
+
+
+def _renamed_sources(raw: dict[str, Any], source: str) -> dict[str, str]:
+    """For each key the upgrades will rename, where the file gave it: an error about the new
+    key then names the old one, which is the key the user can find in the file."""
+    version = _file_version(raw)
+    found: dict[str, str] = {}
+    if not is_int(version):
+        return found  # _upgrade refuses it
+    for step in range(max(version, 0), CURRENT_SCHEMA):
+        for new, old in _RENAMED_FROM.get(step, {}).items():
+            section, _, key = old.partition(".")
+            if isinstance(raw.get(section), dict) and key in raw[section]:
+                found[new] = f"{source}, {old} (schema {version}'s name)"
+    return found
+
+
+def _upgrade(raw: dict[str, Any], source: str) -> dict[str, Any]:
+    version = _file_version(raw)
     if not is_int(version) or not 0 <= version <= CURRENT_SCHEMA:
         raise ConfigError(f"{source}: shot.schema = {_show(version)}: expected an integer in "
                           f"[0, {CURRENT_SCHEMA}] (this snowpipe reads schemas up to {CURRENT_SCHEMA})")
@@ -555,11 +578,13 @@ def load_shot(path: Path | str, overrides: Sequence[str] = ()) -> ShotConfig:
         raise ConfigError(f"{toml_path}: shot config not found (give a shot folder or its {SHOT_FILE})")
     # An upgrade's advice waits for the file to load: a refused file gets only its error line.
     with held_warnings(__name__) as advice:
-        raw = _upgrade(_read_toml(toml_path), str(toml_path))
+        raw = _read_toml(toml_path)
+        # dotted key -> what gave it, when not the file's own key: a --set text, an old name
+        sources = _renamed_sources(raw, str(toml_path))
+        raw = _upgrade(raw, str(toml_path))
         # The file's own clash first: an override of one grid key drops the file's other one.
         if isinstance(raw.get("grid"), dict):
             _check_grid_choice(raw["grid"], {}, str(toml_path))
-        sources: dict[str, str] = {}  # dotted key -> the --set text that gave it
         for text in overrides:
             key, value = parse_override(text)
             if not isinstance(value, str) and _takes_text(key):

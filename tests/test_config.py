@@ -302,7 +302,9 @@ def test14c_a_refused_old_file_gets_only_its_error(tmp_path: Path, caplog) -> No
     advice about a config that cannot load anyway; the advice comes once the file loads."""
     bad = write_shot(tmp_path / "bad", MINIMAL + "schema = 0\n[snow]\ntemperature = 5\n")
     with caplog.at_level(logging.INFO, logger="snowpipe.config"):
-        with pytest.raises(ConfigError, match=r"snow\.temperature_c = 5: expected"):
+        # ... blamed on the key the file holds, schema 0's snow.temperature
+        with pytest.raises(ConfigError, match=r"shot\.toml, snow\.temperature \(schema 0's name\): "
+                                              r"snow\.temperature_c = 5: expected"):
             load_shot(bad)
     assert caplog.records == []
     with caplog.at_level(logging.INFO, logger="snowpipe.config"):
