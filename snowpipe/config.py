@@ -595,7 +595,6 @@ def load_shot(path: Path | str, overrides: Sequence[str] = ()) -> ShotConfig:
     return cfg
 
 
-
 def hashed_settings(cfg: ShotConfig) -> dict[str, Any]:
     """The settings that change the simulation or its published files, as plain values: the
     shot's frame range and fps and the snow, grid, wind and publish sections. Render settings and
